@@ -1,0 +1,147 @@
+"""Data types of the traffic simulator: one scenario, everything a pytree.
+
+All positions are in the road's Frenet frame: ``s`` is the station along the centreline [m]
+and ``l`` the lateral offset, positive to the left [m]. Lanes are numbered from the left as in
+the paper's Fig. 4 and Table 3: lane index 0 (the paper's "lane 1") is the leftmost, with the
+largest ``l``. Lane ``k`` of ``n`` lanes of width ``L`` has its centre at
+``l = ((n - 1) / 2 - k) * L`` (3 lanes: +3.5, 0, -3.5 m).
+
+The ring road: station is periodic with period ``EnvParams.ring_length`` so that the traffic
+density stays constant over a 50 s episode (docs/paper_notes.md). Relative stations are always
+taken with :func:`wrap_ds`.
+
+Batched versions of these types carry extra leading axes; the simulator itself is written for
+one scenario and ``jax.vmap``-ed at the call site.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+@struct.dataclass
+class Vehicles:
+    """Other traffic participants (cars, parked cars). Shapes ``(N,)``."""
+
+    s: jax.Array  # (N,) station [m], in [0, ring_length)
+    l: jax.Array  # (N,) lateral offset of the CG [m], +left
+    v: jax.Array  # (N,) speed along the heading [m/s], >= 0
+    yaw: jax.Array  # (N,) heading relative to the road tangent [rad]
+    v_des: jax.Array  # (N,) IDM desired speed [m/s]
+    lane: jax.Array  # (N,) int32 lane the CG is nearest to
+    target_lane: jax.Array  # (N,) int32 lane being changed to (== lane when keeping)
+    length: jax.Array  # (N,) body length [m]
+    half_width: jax.Array  # (N,) half body width, the paper's b [m]
+    coop: jax.Array  # (N,) cooperativeness in [0, 1]: how much it yields to a merging ego [-]
+    active: jax.Array  # (N,) bool: takes part in the scene
+    parked: jax.Array  # (N,) bool: static obstacle (never moves)
+
+
+@struct.dataclass
+class Pedestrians:
+    """Pedestrians, modelled as discs walking at constant speed. Shapes ``(M,)``."""
+
+    s: jax.Array  # (M,) station [m]
+    l: jax.Array  # (M,) lateral offset [m]
+    vs: jax.Array  # (M,) velocity along the road [m/s]
+    vl: jax.Array  # (M,) velocity across the road [m/s]
+    l_lo: jax.Array  # (M,) lower lateral turn-around point [m]
+    l_hi: jax.Array  # (M,) upper lateral turn-around point [m]
+    radius: jax.Array  # (M,) body radius [m]
+    active: jax.Array  # (M,) bool
+
+
+@struct.dataclass
+class Ego:
+    """The autonomous vehicle. Scalars (shape ``()``)."""
+
+    s: jax.Array  # station [m]
+    l: jax.Array  # lateral offset [m]
+    v: jax.Array  # speed [m/s]
+    yaw: jax.Array  # heading relative to the road tangent [rad]
+    a_tau: jax.Array  # tangential acceleration at the end of the last decision [m/s^2]
+    a_n: jax.Array  # normal acceleration at the end of the last decision [m/s^2]
+    target_lane: jax.Array  # int32 lane the chosen path candidate ends in (intention)
+    path_idx: jax.Array  # int32 last chosen path candidate i
+    speed_idx: jax.Array  # int32 last chosen speed candidate j
+
+
+def wrap_ds(ds: jax.Array, ring_length: jax.Array) -> jax.Array:
+    """Signed station difference on the ring, in [-ring_length / 2, ring_length / 2) [m]."""
+    return jnp.mod(ds + 0.5 * ring_length, ring_length) - 0.5 * ring_length
+
+
+def lane_centres(num_lanes: jax.Array, lane_width: jax.Array, max_lanes: int) -> jax.Array:
+    """Centre offsets of lanes 0..max_lanes-1 [m], shape ``(max_lanes,)``.
+
+    Lanes at index >= ``num_lanes`` do not exist; their centres continue the pattern to the right
+    and callers mask them with :func:`lane_valid`.
+    """
+    k = jnp.arange(max_lanes, dtype=jnp.float32)
+    return (0.5 * (num_lanes - 1.0) - k) * lane_width
+
+
+def lane_valid(num_lanes: jax.Array, max_lanes: int) -> jax.Array:
+    """Which of the ``max_lanes`` lane slots exist, shape ``(max_lanes,)`` bool."""
+    return jnp.arange(max_lanes) < num_lanes
+
+
+def nearest_lane(l: jax.Array, num_lanes: jax.Array, lane_width: jax.Array) -> jax.Array:
+    """Index of the lane whose centre is nearest to ``l`` (clipped to the road), int32."""
+    k = jnp.round(0.5 * (num_lanes - 1.0) - l / lane_width)
+    return jnp.clip(k, 0, num_lanes - 1).astype(jnp.int32)
+
+
+@struct.dataclass
+class EnvParams:
+    """Everything a sweep may vary, as (traced) scalars: a sweep is a ``vmap`` over params.
+
+    Defaults are the paper's values where it gives one (Tables 1-3, eqs. 8 and 22) and are
+    documented in ``configs/default.py`` and ``docs/paper_notes.md`` otherwise.
+    """
+
+    # Driving style and reference (eqs. 21, 24).
+    lambda_e: jax.Array = 0.5  # weight on efficiency [-]
+    lambda_c: jax.Array = 0.5  # weight on comfort [-]
+    v_ref: jax.Array = 13.0  # reference speed of the road [m/s]
+    # Road.
+    num_lanes: jax.Array = 3  # lanes in use (<= EnvConfig.max_lanes) [-]
+    lane_width: jax.Array = 3.5  # lane width L [m]
+    ring_length: jax.Array = 400.0  # period of the ring road [m]
+    # Candidates (eq. 8).
+    accel: jax.Array = 2.0  # a_e, acceleration of common driving [m/s^2]
+    decel: jax.Array = -3.0  # d_e, deceleration of common driving [m/s^2]
+    min_path_length: jax.Array = 5.0  # shortest station span of a path candidate [m]
+    # Safety (eqs. 22-23).
+    reaction_time: jax.Array = 1.0  # t_r [s]
+    max_decel: jax.Array = 5.0  # d_m [m/s^2]
+    stop_gap: jax.Array = 0.5  # G [m]
+    safety_floor: jax.Array = -3.0  # lower bound of F [-]
+    collision_penalty: jax.Array = 10.0  # subtracted from the reward on a collision [-]
+    offroad_margin: jax.Array = 0.0  # body may overhang the outer lane edge by this [m]
+    comfort_scale_s: jax.Array = 0.0  # comfort station scale [m]; 0 = span of candidates
+    comfort_scale_l: jax.Array = 0.0  # comfort lateral scale [m]; 0 = lane width
+    # Other traffic (IDM, MOBIL).
+    num_active: jax.Array = 12  # vehicles in use (<= EnvConfig.max_vehicles) [-]
+    v_des_lo: jax.Array = 8.0  # desired speed, lower bound of the uniform draw [m/s]
+    v_des_hi: jax.Array = 16.0  # desired speed, upper bound [m/s]
+    idm_a: jax.Array = 1.5  # IDM maximum acceleration [m/s^2]
+    idm_b: jax.Array = 2.0  # IDM comfortable deceleration [m/s^2]
+    idm_T: jax.Array = 1.2  # IDM safe time headway [s]
+    idm_s0: jax.Array = 2.0  # IDM jam distance [m]
+    idm_b_max: jax.Array = 8.0  # hard braking limit of the others [m/s^2]
+    mobil_politeness: jax.Array = 0.3  # MOBIL p [-]
+    mobil_threshold: jax.Array = 0.2  # MOBIL a_th [m/s^2]
+    mobil_b_safe: jax.Array = 3.0  # MOBIL safe braking of the new follower [m/s^2]
+    mobil_rate: jax.Array = 0.2  # probability per second that a driver considers a change [1/s]
+    lane_change_time: jax.Array = 4.0  # duration of a lateral lane change of the others [s]
+    coop_lo: jax.Array = 0.0  # cooperativeness, lower bound of the uniform draw [-]
+    coop_hi: jax.Array = 1.0  # cooperativeness, upper bound [-]
+    # Ego at reset (random generator).
+    ego_v_lo: jax.Array = 5.0  # initial ego speed, lower bound [m/s]
+    ego_v_hi: jax.Array = 15.0  # initial ego speed, upper bound [m/s]
+    min_spawn_gap: jax.Array = 12.0  # minimum centre distance between vehicles at reset [m]
+    ego_length: jax.Array = 4.5  # ego body length [m]
+    ego_half_width: jax.Array = 0.95  # ego half width, the paper's b (Table 2) [m]
