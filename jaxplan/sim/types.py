@@ -113,7 +113,7 @@ class EnvParams:
     # Candidates (eq. 8).
     accel: jax.Array = 2.0  # a_e, acceleration of common driving [m/s^2]
     decel: jax.Array = -3.0  # d_e, deceleration of common driving [m/s^2]
-    min_path_length: jax.Array = 5.0  # shortest station span of a path candidate [m]
+    min_path_length: jax.Array = 15.0  # shortest station span of a path candidate [m]
     # Safety (eqs. 22-23).
     reaction_time: jax.Array = 1.0  # t_r [s]
     max_decel: jax.Array = 5.0  # d_m [m/s^2]

@@ -1,0 +1,78 @@
+"""n-step bootstrapped returns over a time-major rollout with gymnax-style auto-reset.
+
+Rollout arrays are ``(T, B...)``: step ``t`` of environment ``b`` yields reward ``r_t`` and two
+flags:
+
+* ``terminated[t]``: the episode ended in a true terminal state; nothing is bootstrapped.
+* ``truncated[t]``: the episode hit its time limit; bootstrap from the critic's value of the
+  final pre-reset observation, ``values_next_bootstrap[t]``.
+
+Because the environment auto-resets, the next rollout row already belongs to a new episode, so
+the recursion is cut at either flag (Algorithm 1 of the paper)::
+
+    R_T = last_value
+    R_t = r_t + gamma * (0                        if term_t
+                         values_next_bootstrap[t] if trunc_t (and not term_t)
+                         R_{t+1}                  otherwise)
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+__all__ = ["advantages", "n_step_returns"]
+
+
+def n_step_returns(
+    rewards: jax.Array,
+    values_next_bootstrap: jax.Array,
+    terminated: jax.Array,
+    truncated: jax.Array,
+    last_value: jax.Array,
+    gamma: float | jax.Array,
+) -> jax.Array:
+    """Discounted returns, bootstrapped at truncations and at the end of the rollout.
+
+    Args:
+        rewards: ``(T, B...)`` rewards ``r_t``.
+        values_next_bootstrap: ``(T, B...)`` critic value of the final pre-reset observation of
+            step ``t``; only read where ``truncated[t] & ~terminated[t]``.
+        terminated: ``(T, B...)`` bool (or 0/1), true terminal state at step ``t``.
+        truncated: ``(T, B...)`` bool (or 0/1), time-limit end at step ``t``; ``terminated``
+            wins when both are set.
+        last_value: ``(B...)`` critic value of the observation after the last step.
+        gamma: discount factor in ``[0, 1]``.
+
+    Returns:
+        ``(T, B...)`` returns ``R_t`` in the dtype of ``rewards`` (promoted with the values).
+    """
+    dtype = jnp.result_type(rewards, values_next_bootstrap, last_value)
+    rewards = jnp.asarray(rewards, dtype)
+    boot = jnp.asarray(values_next_bootstrap, dtype)
+    term = jnp.asarray(terminated).astype(bool)
+    trunc = jnp.asarray(truncated).astype(bool)
+    carry0 = jnp.broadcast_to(jnp.asarray(last_value, dtype), rewards.shape[1:])
+    gamma = jnp.asarray(gamma, dtype)
+
+    def step(next_return, xs):
+        r, v_boot, te, tr = xs
+        nxt = jnp.where(te, jnp.zeros_like(r), jnp.where(tr, v_boot, next_return))
+        ret = r + gamma * nxt
+        return ret, ret
+
+    _, returns = jax.lax.scan(step, carry0, (rewards, boot, term, trunc), reverse=True)
+    return returns
+
+
+def advantages(returns: jax.Array, values: jax.Array) -> jax.Array:
+    """Advantage estimates ``A_t = R_t - V(s_t)``.
+
+    Args:
+        returns: ``(T, B...)`` returns from :func:`n_step_returns`.
+        values: ``(T, B...)`` critic values of the observations the actions were taken in.
+
+    Returns:
+        ``(T, B...)`` advantages.
+    """
+    return returns - values

@@ -1,0 +1,289 @@
+"""Configuration: load ``configs/*.py``, apply command-line overrides, validate once.
+
+The flax-examples convention: ``--config=configs/X.py`` names a file whose ``get_config()``
+returns an ``ml_collections.ConfigDict``; ``--config.a.b=VALUE`` overrides one field;
+``--workdir=DIR`` picks the run directory. The config is locked (no new keys) and every bad input
+is a :class:`ConfigError` with a one-line message that names the key and what is allowed.
+"""
+
+from __future__ import annotations
+
+import ast
+import difflib
+import importlib.util
+import json
+import math
+import pathlib
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import ml_collections
+
+DEFAULT_CONFIG = pathlib.Path(__file__).resolve().parent.parent / "configs" / "default.py"
+
+
+class ConfigError(ValueError):
+    """A bad config file, key or value. The message is one line."""
+
+
+# ---------------------------------------------------------------------------------------------
+# Validation rules: key -> (predicate, what is allowed). One place, used by train.py and eval.py.
+# ---------------------------------------------------------------------------------------------
+def _pos(x):
+    return x > 0
+
+
+def _nonneg(x):
+    return x >= 0
+
+
+def _ge(n):
+    return lambda x: x >= n
+
+
+RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "candidates.num_path": (_ge(1), "an integer >= 1 (C_p)"),
+    "candidates.num_speed": (_ge(1), "an integer >= 1 (C_s)"),
+    "candidates.horizon_steps": (_ge(2), "an integer >= 2 (N_p)"),
+    "candidates.dt": (_pos, "a number > 0 (T_p, seconds)"),
+    "candidates.accel": (_pos, "a number > 0 (a_e, m/s^2)"),
+    "candidates.decel": (lambda x: x < 0, "a number < 0 (d_e, m/s^2)"),
+    "candidates.min_path_length": (_pos, "a number > 0 (metres)"),
+    "env.num_lanes": (_ge(1), "an integer >= 1"),
+    "env.lane_width": (_pos, "a number > 0 (metres)"),
+    "env.num_vehicles": (_ge(0), "an integer >= 0"),
+    "env.ring_length": (_pos, "a number > 0 (metres)"),
+    "env.decision_steps": (_ge(1), "an integer >= 1"),
+    "env.horizon": (_pos, "a number > 0 (seconds)"),
+    "env.v_ref": (_pos, "a number > 0 (m/s)"),
+    "env.v_des_lo": (_pos, "a number > 0 (m/s)"),
+    "env.v_des_hi": (_pos, "a number > 0 (m/s)"),
+    "env.ego_v_lo": (_nonneg, "a number >= 0 (m/s)"),
+    "env.ego_v_hi": (_nonneg, "a number >= 0 (m/s)"),
+    "reward.lambda_e": (_nonneg, "a number >= 0"),
+    "reward.lambda_c": (_nonneg, "a number >= 0"),
+    "reward.style_lo": (_nonneg, "a number >= 0"),
+    "reward.style_hi": (_nonneg, "a number >= 0"),
+    "reward.reaction_time": (_nonneg, "a number >= 0 (seconds)"),
+    "reward.max_decel": (_pos, "a number > 0 (m/s^2)"),
+    "reward.stop_gap": (_nonneg, "a number >= 0 (metres)"),
+    "reward.safety_floor": (lambda x: x < 1, "a number < 1"),
+    "reward.collision_penalty": (_nonneg, "a number >= 0"),
+    "reward.split": (lambda x: x in ("paper", "full"), "one of 'paper', 'full'"),
+    "train.num_envs": (_ge(1), "an integer >= 1"),
+    "train.num_steps": (_ge(1), "an integer >= 1 (N_d)"),
+    "train.total_env_steps": (_ge(1), "an integer >= 1"),
+    "train.actor_lr": (_pos, "a number > 0"),
+    "train.critic_lr": (_pos, "a number > 0"),
+    "train.gamma": (lambda x: 0 <= x < 1, "a number in [0, 1)"),
+    "train.entropy_coef": (_nonneg, "a number >= 0"),
+    "train.max_grad_norm": (_nonneg, "a number >= 0 (0 disables clipping)"),
+    "train.hidden": (
+        lambda x: len(x) >= 1 and all(isinstance(h, int) and h >= 1 for h in x),
+        "a non-empty tuple of integers >= 1",
+    ),
+    "train.phases": (
+        lambda x: len(x) >= 1 and all(p in ("lane_keep", "lane_change") for p in x),
+        "a non-empty tuple of 'lane_keep' / 'lane_change'",
+    ),
+    "train.updates_per_chunk": (_ge(1), "an integer >= 1"),
+    "train.num_seeds": (_ge(1), "an integer >= 1"),
+    "train.keep_checkpoints": (_ge(1), "an integer >= 1"),
+}
+
+# Relations between fields: (check, message).
+CROSS_RULES: list[tuple[Callable[[ml_collections.ConfigDict], bool], str]] = [
+    (
+        lambda c: c.env.v_des_lo <= c.env.v_des_hi,
+        "env.v_des_lo must be <= env.v_des_hi",
+    ),
+    (
+        lambda c: c.env.ego_v_lo <= c.env.ego_v_hi,
+        "env.ego_v_lo must be <= env.ego_v_hi",
+    ),
+    (
+        lambda c: c.reward.style_lo <= c.reward.style_hi,
+        "reward.style_lo must be <= reward.style_hi",
+    ),
+    (
+        lambda c: c.env.decision_steps <= c.candidates.horizon_steps,
+        "env.decision_steps must be <= candidates.horizon_steps (a decision executes part of "
+        "one planned trajectory)",
+    ),
+    (
+        lambda c: c.train.num_envs % c.train.num_seeds == 0 or c.train.num_seeds == 1,
+        "train.num_envs must be divisible by train.num_seeds",
+    ),
+]
+
+
+def _flatten(cfg: ml_collections.ConfigDict, prefix: str = "") -> dict[str, Any]:
+    out = {}
+    for k, v in cfg.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, ml_collections.ConfigDict):
+            out.update(_flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def validate(cfg: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
+    """Checks every value against :data:`RULES` and :data:`CROSS_RULES`; returns ``cfg``.
+
+    Raises:
+        ConfigError: naming the first bad key, its value and what is allowed.
+    """
+    flat = _flatten(cfg)
+    for key, (ok, allowed) in RULES.items():
+        if key not in flat:
+            continue
+        value = flat[key]
+        try:
+            good = bool(ok(value))
+        except TypeError:
+            good = False
+        if isinstance(value, float) and not math.isfinite(value):
+            good = False
+        if not good:
+            raise ConfigError(f"config.{key}={value!r} is invalid: must be {allowed}")
+    for ok, message in CROSS_RULES:
+        if not ok(cfg):
+            raise ConfigError(message)
+    return cfg
+
+
+def load(path: str | pathlib.Path | None = None) -> ml_collections.ConfigDict:
+    """Imports a config file and returns its ``get_config()``, unlocked."""
+    path = pathlib.Path(path) if path is not None else DEFAULT_CONFIG
+    if not path.is_file():
+        raise ConfigError(f"--config={path}: no such file (configs live in configs/*.py)")
+    spec = importlib.util.spec_from_file_location(f"jaxplan_config_{path.stem}", path)
+    module = importlib.util.module_from_spec(spec)
+    try:
+        spec.loader.exec_module(module)
+    except Exception as e:  # noqa: BLE001 - reported as one line
+        raise ConfigError(f"--config={path}: failed to import: {e}") from e
+    if not hasattr(module, "get_config"):
+        raise ConfigError(f"--config={path}: the file defines no get_config()")
+    cfg = module.get_config()
+    if not isinstance(cfg, ml_collections.ConfigDict):
+        raise ConfigError(f"--config={path}: get_config() must return an ml_collections.ConfigDict")
+    return cfg
+
+
+def _parse_value(key: str, text: str, current: Any) -> Any:
+    """Parses ``text`` as the type of the field's current value."""
+    kind = type(current)
+    try:
+        if isinstance(current, bool):
+            low = text.strip().lower()
+            if low in ("true", "1", "yes"):
+                return True
+            if low in ("false", "0", "no"):
+                return False
+            raise ValueError
+        if isinstance(current, int):
+            value = ast.literal_eval(text)
+            if isinstance(value, float) and value.is_integer():
+                value = int(value)
+            if not isinstance(value, int) or isinstance(value, bool):
+                raise ValueError
+            return value
+        if isinstance(current, float):
+            return float(text)  # accepts 1, 1e-3, nan, inf; validate() rejects non-finite
+        if isinstance(current, str):
+            return text
+        if isinstance(current, (tuple, list)):
+            value = ast.literal_eval(text)
+            if isinstance(value, (str, int, float)):
+                value = (value,)
+            if not isinstance(value, (tuple, list)):
+                raise ValueError
+            return tuple(value)
+    except (ValueError, SyntaxError):
+        pass
+    raise ConfigError(
+        f"--config.{key}={text!r}: wrong type, expected {kind.__name__} like {current!r}"
+    )
+
+
+def apply_overrides(
+    cfg: ml_collections.ConfigDict, overrides: dict[str, str]
+) -> ml_collections.ConfigDict:
+    """Sets ``{"a.b": "text"}`` overrides, each parsed as the type of the existing field.
+
+    Raises:
+        ConfigError: for an unknown key (with the closest known key as a suggestion) or a value
+            that does not parse as the field's type.
+    """
+    flat = _flatten(cfg)
+    for key, text in overrides.items():
+        if key not in flat:
+            close = difflib.get_close_matches(key, list(flat), n=1, cutoff=0.5)
+            hint = f"; did you mean --config.{close[0]}?" if close else ""
+            raise ConfigError(f"unknown config key --config.{key}{hint}")
+        value = _parse_value(key, text, flat[key])
+        node = cfg
+        *parents, leaf = key.split(".")
+        for p in parents:
+            node = node[p]
+        with node.unlocked():
+            node[leaf] = value
+    return cfg
+
+
+def parse_args(
+    argv: Sequence[str], default_workdir: str | None = None
+) -> tuple[ml_collections.ConfigDict, str | None, dict[str, str]]:
+    """Parses ``--config=``, ``--config.KEY=VALUE`` and ``--workdir=``.
+
+    Returns:
+        (validated and locked config, workdir or ``default_workdir``, remaining ``--flag=value``
+        options that the script handles itself, without their leading dashes).
+    """
+    config_path = None
+    overrides: dict[str, str] = {}
+    rest: dict[str, str] = {}
+    workdir = default_workdir
+    for arg in argv:
+        if not arg.startswith("--"):
+            raise ConfigError(f"unexpected argument {arg!r}: options look like --name=value")
+        name, eq, value = arg[2:].partition("=")
+        if name == "config":
+            if not eq:
+                raise ConfigError("--config needs a file: --config=configs/default.py")
+            config_path = value
+        elif name.startswith("config."):
+            if not eq:
+                raise ConfigError(f"--{name} needs a value: --{name}=VALUE")
+            overrides[name[len("config.") :]] = value
+        elif name == "workdir":
+            if not value:
+                raise ConfigError("--workdir needs a directory: --workdir=runs/NAME")
+            workdir = value
+        else:
+            rest[name] = value if eq else "true"
+    cfg = load(config_path)
+    apply_overrides(cfg, overrides)
+    validate(cfg)
+    cfg.lock()
+    return cfg, workdir, rest
+
+
+def to_json(cfg: ml_collections.ConfigDict) -> str:
+    """A canonical JSON text of the config (sorted keys), used for hashing and the workdir."""
+    return json.dumps(cfg.to_dict(), sort_keys=True, indent=2, default=list)
+
+
+def from_json(text: str) -> ml_collections.ConfigDict:
+    """The inverse of :func:`to_json` (lists become tuples, as configs use tuples)."""
+
+    def fix(x):
+        if isinstance(x, dict):
+            return {k: fix(v) for k, v in x.items()}
+        if isinstance(x, list):
+            return tuple(fix(v) for v in x)
+        return x
+
+    return ml_collections.ConfigDict(fix(json.loads(text)))

@@ -1,0 +1,104 @@
+"""Fig. 3: the traversal trajectories on a straight road, an S-curve and an intersection turn.
+
+``python -m jaxplan.viz.traversal --workdir=runs/fig3`` writes ``fig3_traversal.png`` there.
+Host-only: nothing jitted imports this module.
+"""
+
+from __future__ import annotations
+
+import pathlib
+import sys
+
+import matplotlib
+
+matplotlib.use("Agg")
+import jax.numpy as jnp  # noqa: E402
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from jaxplan.geometry import road as rd  # noqa: E402
+from jaxplan.planning.candidates import CandidateSpec, candidate_grid  # noqa: E402
+from jaxplan.planning.rollout import to_global  # noqa: E402
+
+
+def draw_road(ax, road: rd.Road, num_lanes: int, lane_width: float, s_max: float | None = None):
+    """Lane edges (solid) and lane dividers (dashed) of ``road`` up to station ``s_max``."""
+    s = np.arange(0.0, float(road.length if s_max is None else s_max), 0.5)
+    half = 0.5 * num_lanes * lane_width
+    for k in range(num_lanes + 1):
+        off = half - k * lane_width
+        x, y, _ = rd.frenet_to_cartesian(road, jnp.asarray(s), jnp.full(s.shape, off))
+        edge = k in (0, num_lanes)
+        ax.plot(
+            x,
+            y,
+            color="0.3" if edge else "0.6",
+            lw=1.2 if edge else 0.8,
+            ls="-" if edge else "--",
+            zorder=1,
+        )
+
+
+def traversal_figure(num_path: int = 5, num_speed: int = 5, v0: float = 10.0):
+    """The three panels of Fig. 3; returns the matplotlib figure."""
+    spec = CandidateSpec(num_path=num_path, num_speed=num_speed)
+    lanes, width = 3, 3.5
+    cases = [
+        ("(a) straight road", rd.straight(120.0), 20.0, 0.0, 0.0),
+        ("(b) curved road", rd.s_curve(lead_in=10.0), 45.0, -3.5, 0.0),
+        ("(c) turning intersection", rd.turn(lead_in=20.0, radius=15.0), 12.0, 0.0, 0.0),
+    ]
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.4))
+    cmap = plt.get_cmap("viridis")
+    for ax, (title, road, s0, l0, yaw0) in zip(axes, cases, strict=True):
+        draw_road(ax, road, lanes, width, s_max=s0 + 60.0)
+        half = 0.5 * (lanes - 1) * width
+        tr = candidate_grid(s0, l0, v0, yaw0, -half, half, spec)
+        x, y, _ = to_global(road, tr)
+        x, y = np.asarray(x), np.asarray(y)
+        for j in range(num_speed):
+            color = cmap(j / max(num_speed - 1, 1))
+            for i in range(num_path):
+                ax.plot(x[i, j], y[i, j], color=color, lw=0.9, zorder=2)
+            ax.scatter(
+                x[:, j, -1],
+                y[:, j, -1],
+                color=color,
+                s=14,
+                zorder=3,
+                label=f"end speed {float(tr.v[0, j, -1]) if num_path else 0:.1f} m/s",
+            )
+        x0, y0, _ = rd.frenet_to_cartesian(road, jnp.float32(s0), jnp.float32(l0))
+        ax.scatter([x0], [y0], marker="s", color="crimson", s=40, zorder=4, label="ego")
+        ax.set_title(title)
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+        ax.set_aspect("equal", adjustable="datalim")
+    axes[0].legend(fontsize=7, loc="upper left")
+    fig.suptitle(
+        f"Traversal trajectories: {num_path} path x {num_speed} speed candidates, v0 = {v0} m/s,"
+        f" horizon {spec.horizon:.1f} s (end-points form a 2-D feasible region)"
+    )
+    fig.tight_layout()
+    return fig
+
+
+def main(argv: list[str]) -> int:
+    workdir = "runs/fig3"
+    for arg in argv:
+        if arg.startswith("--workdir="):
+            workdir = arg.split("=", 1)[1]
+        else:
+            print(f"error: unexpected argument {arg!r}; usage: --workdir=DIR", file=sys.stderr)
+            return 2
+    out = pathlib.Path(workdir)
+    out.mkdir(parents=True, exist_ok=True)
+    fig = traversal_figure()
+    path = out / "fig3_traversal.png"
+    fig.savefig(path, dpi=110)
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
