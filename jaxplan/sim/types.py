@@ -121,8 +121,7 @@ class EnvParams:
     safety_floor: jax.Array = -3.0  # lower bound of F [-]
     collision_penalty: jax.Array = 10.0  # subtracted from the reward on a collision [-]
     offroad_margin: jax.Array = 0.0  # body may overhang the outer lane edge by this [m]
-    comfort_scale_s: jax.Array = 0.0  # comfort station scale [m]; 0 = span of candidates
-    comfort_scale_l: jax.Array = 0.0  # comfort lateral scale [m]; 0 = lane width
+    comfort_normalise: jax.Array = 1.0  # 1: eq. 25 per candidate span and lane width; 0: metres
     # Other traffic (IDM, MOBIL).
     num_active: jax.Array = 12  # vehicles in use (<= EnvConfig.max_vehicles) [-]
     v_des_lo: jax.Array = 8.0  # desired speed, lower bound of the uniform draw [m/s]

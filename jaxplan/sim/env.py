@@ -1,0 +1,320 @@
+"""The traffic environment: a stateless, gymnax-1.0-shaped simulator of one scenario.
+
+``reset(key, params) -> (obs, state)`` and ``step(key, state, action, params) -> (obs, state,
+reward, terminated, truncated, info)``; batch with ``jax.vmap(env.step, in_axes=(0, 0, 0, None))``
+(or ``0`` for params that differ per scenario). Auto-reset happens in :meth:`TrafficEnv.step`,
+the only place; ``info["final_obs"]`` keeps the pre-reset observation for bootstrapping.
+
+One decision (``T_d = decision_steps x T_p = 0.5 s``): the ego builds its ``C_p x C_s``
+candidates (section 2), follows the chosen trajectory ``(i, j)`` for ``decision_steps`` planning
+periods (receding horizon: the rest of the 2 s plan is dropped and re-planned), while the
+others move with IDM + MOBIL and the pedestrians walk; collisions are checked at every planning
+period. Then the reward (eqs. 21-25) and the next observation (section 3.2).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from jaxplan.planning.candidates import (
+    CandidateSpec,
+    Trajectories,
+    couple,
+    path_end_offsets,
+    speed_end_spans,
+)
+from jaxplan.sim import features, reward
+from jaxplan.sim.collision import ego_collision, off_road
+from jaxplan.sim.traffic import pedestrians_step, traffic_step
+from jaxplan.sim.types import (
+    Ego,
+    EnvParams,
+    Pedestrians,
+    Vehicles,
+    lane_centres,
+    nearest_lane,
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Static settings: they fix array shapes or Python control flow, so they are not traced."""
+
+    spec: CandidateSpec = CandidateSpec()  # candidate grid sizes and T_p
+    decision_steps: int = 5  # planning periods per decision, T_d / T_p [-]
+    horizon: int = 100  # decisions per episode, H_d / T_d [-]
+    max_lanes: int = 3  # lane slots in the observation [-]
+    max_vehicles: int = 12  # vehicle slots [-]
+    max_pedestrians: int = 2  # pedestrian slots [-]
+    spawn_slots: int = 24  # random reset: slots per lane on the ring [-]
+    reward_split: str = "paper"  # per-network rewards, see jaxplan.sim.reward [-]
+
+    def __post_init__(self):
+        checks = [
+            ("decision_steps", self.decision_steps >= 1, "an int >= 1"),
+            (
+                "decision_steps",
+                self.decision_steps <= self.spec.horizon_steps,
+                f"<= spec.horizon_steps = {self.spec.horizon_steps}",
+            ),
+            ("horizon", self.horizon >= 1, "an int >= 1"),
+            ("max_lanes", self.max_lanes >= 1, "an int >= 1"),
+            ("max_vehicles", self.max_vehicles >= 1, "an int >= 1"),
+            ("max_pedestrians", self.max_pedestrians >= 1, "an int >= 1 (slots may be inactive)"),
+            ("spawn_slots", self.spawn_slots >= 4, "an int >= 4"),
+            ("reward_split", self.reward_split in ("paper", "full"), "'paper' or 'full'"),
+        ]
+        for name, ok, allowed in checks:
+            if not ok:
+                raise ValueError(f"EnvConfig.{name}={getattr(self, name)!r} is invalid: {allowed}")
+
+    @property
+    def decision_period(self) -> float:
+        """T_d [s]."""
+        return self.decision_steps * self.spec.dt
+
+
+@struct.dataclass
+class EnvState:
+    """One scenario."""
+
+    ego: Ego
+    others: Vehicles  # (N,)
+    peds: Pedestrians  # (M,)
+    t: jax.Array  # int32 decisions taken in this episode
+
+
+class TrafficEnv:
+    """The multi-lane traffic environment of sections 2-3.2 (see module docstring)."""
+
+    def __init__(self, cfg: EnvConfig = EnvConfig()):
+        self.cfg = cfg
+
+    # ----------------------------------------------------------------------------- helpers
+    @property
+    def num_actions(self) -> tuple[int, int]:
+        """(C_p, C_s)."""
+        return self.cfg.spec.num_path, self.cfg.spec.num_speed
+
+    @property
+    def obs_dims(self) -> tuple[int, int]:
+        """(lane-change input size, lane-keep input size)."""
+        return features.lc_dim(self.cfg.max_lanes), features.LK_DIM
+
+    def default_params(self) -> EnvParams:
+        return EnvParams()
+
+    def path_ends(self, params: EnvParams) -> jax.Array:
+        """End lateral offsets of the path candidates, (C_p,) [m]; candidate 0 is leftmost.
+
+        With ``C_p == max_lanes`` candidate ``i`` ends at the centre of lane ``i`` (lanes that do
+        not exist are masked in the observation): one network then serves roads with fewer
+        lanes (Table 2's C_p = 2 is the 2-lane case). Otherwise eq. 3 spreads ``C_p`` ends
+        between the outermost lane centres of the road.
+        """
+        cfg = self.cfg
+        if cfg.spec.num_path == cfg.max_lanes:
+            return lane_centres(params.num_lanes, params.lane_width, cfg.max_lanes)
+        half = 0.5 * (params.num_lanes - 1.0) * params.lane_width
+        return path_end_offsets(-half, half, cfg.spec.num_path)[::-1]
+
+    def speed_spans(self, ego: Ego, params: EnvParams) -> jax.Array:
+        """End-station spans of the speed candidates, (C_s,) [m] (eqs. 8-9)."""
+        spec = self.cfg.spec
+        return speed_end_spans(
+            ego.v, ego.yaw, spec.horizon, params.accel, params.decel, spec.num_speed
+        )
+
+    def candidates(self, state: EnvState, params: EnvParams) -> Trajectories:
+        """The full ``C_p x C_s`` grid of the ego's coupled trajectories (eq. 11)."""
+        ego, spec = state.ego, self.cfg.spec
+        l_end = self.path_ends(params)
+        spans = self.speed_spans(ego, params)
+        return couple(
+            ego.s,
+            ego.l,
+            ego.v,
+            ego.yaw,
+            l_end[:, None],
+            spans[None, :],
+            spec,
+            params.min_path_length,
+        )
+
+    def observe(self, state: EnvState, params: EnvParams) -> features.Observation:
+        cfg = self.cfg
+        return features.observe(
+            state.ego,
+            state.others,
+            state.peds,
+            params,
+            cfg.max_lanes,
+            cfg.spec.num_path,
+            cfg.spec.num_speed,
+        )
+
+    def comfort_scales(self, ego: Ego, params: EnvParams) -> tuple[jax.Array, jax.Array]:
+        """Station and lateral scales of eq. 25 (1 m each when not normalised)."""
+        spec = self.cfg.spec
+        t = spec.horizon
+        vs = ego.v * jnp.cos(ego.yaw)
+        s_max = vs * t + 0.5 * params.accel * t**2
+        s_min = jnp.maximum(vs * t + 0.5 * params.decel * t**2, 0.5 * vs * t)
+        on = params.comfort_normalise > 0.5
+        s_scale = jnp.where(on, jnp.maximum(s_max - s_min, 1e-3), 1.0)
+        l_scale = jnp.where(on, params.lane_width, 1.0)
+        return s_scale, l_scale
+
+    # ----------------------------------------------------------------------------- reset
+    def reset(self, key: jax.Array, params: EnvParams):
+        state = self.reset_env(key, params)
+        return self.observe(state, params), state
+
+    def reset_env(self, key: jax.Array, params: EnvParams) -> EnvState:
+        """Random dense traffic on the ring: the ego at station 0, the others in random slots."""
+        cfg = self.cfg
+        n, m, lanes, slots = cfg.max_vehicles, cfg.max_pedestrians, cfg.max_lanes, cfg.spawn_slots
+        k_lane, k_v, k_slot, k_jit, k_des, k_frac, k_coop = jax.random.split(key, 7)
+        f32 = jnp.float32
+        ego_lane = jax.random.randint(k_lane, (), 0, params.num_lanes)
+        centres = lane_centres(params.num_lanes, params.lane_width, lanes)
+        ego = Ego(
+            s=jnp.zeros((), f32),
+            l=centres[ego_lane],
+            v=jax.random.uniform(k_v, (), f32, params.ego_v_lo, params.ego_v_hi),
+            yaw=jnp.zeros((), f32),
+            a_tau=jnp.zeros((), f32),
+            a_n=jnp.zeros((), f32),
+            target_lane=ego_lane.astype(jnp.int32),
+            path_idx=ego_lane.astype(jnp.int32),
+            speed_idx=jnp.asarray(cfg.spec.num_speed // 2, jnp.int32),
+        )
+        # Slots: lane-major; the ego's slot, the two ahead of it and the one behind are kept free.
+        ids = jnp.arange(lanes * slots)
+        lane_of, slot_of = ids // slots, ids % slots
+        blocked = (lane_of == ego_lane) & ((slot_of <= 2) | (slot_of == slots - 1))
+        p = ((lane_of < params.num_lanes) & ~blocked).astype(f32)
+        chosen = jax.random.choice(k_slot, ids, (n,), replace=False, p=p / p.sum())
+        spacing = params.ring_length / slots
+        jitter = 0.5 * jnp.maximum(spacing - params.min_spawn_gap, 0.0)
+        s = slot_of[chosen] * spacing + jax.random.uniform(k_jit, (n,), f32, -jitter, jitter)
+        lane = lane_of[chosen].astype(jnp.int32)
+        v_des = jax.random.uniform(k_des, (n,), f32, params.v_des_lo, params.v_des_hi)
+        active = jnp.arange(n) < params.num_active
+        others = Vehicles(
+            s=jnp.mod(s, params.ring_length),
+            l=centres[lane],
+            v=v_des * jax.random.uniform(k_frac, (n,), f32, 0.7, 1.0),
+            yaw=jnp.zeros((n,), f32),
+            v_des=v_des,
+            lane=lane,
+            target_lane=lane,
+            length=jnp.full((n,), 4.5, f32),
+            half_width=jnp.full((n,), 0.95, f32),
+            coop=jax.random.uniform(k_coop, (n,), f32, params.coop_lo, params.coop_hi),
+            active=active,
+            parked=jnp.zeros((n,), bool),
+        )
+        z = jnp.zeros((m,), f32)
+        peds = Pedestrians(
+            s=z,
+            l=z + 100.0,
+            vs=z,
+            vl=z,
+            l_lo=z,
+            l_hi=z,
+            radius=z + 0.3,
+            active=jnp.zeros((m,), bool),
+        )
+        return EnvState(ego=ego, others=others, peds=peds, t=jnp.zeros((), jnp.int32))
+
+    # ----------------------------------------------------------------------------- step
+    def step(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
+        """One decision with auto-reset (the only place it happens)."""
+        k_step, k_reset = jax.random.split(key)
+        state_next, rew, terminated, info = self.step_env(k_step, state, action, params)
+        truncated = (state_next.t >= self.cfg.horizon) & ~terminated
+        done = terminated | truncated
+        final_obs = self.observe(state_next, params)
+        state_reset = self.reset_env(k_reset, params)
+        state_out = jax.tree.map(lambda r, s: jnp.where(done, r, s), state_reset, state_next)
+        obs_out = jax.tree.map(
+            lambda r, s: jnp.where(done, r, s), self.observe(state_reset, params), final_obs
+        )
+        info = dict(info, final_obs=final_obs)
+        return obs_out, state_out, rew, terminated, truncated, info
+
+    def step_env(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
+        """One decision without reset: ``(state, reward, terminated, info)``.
+
+        Args:
+            action: (2,) int32 ``(i, j)``: path candidate ``i`` in ``[0, C_p)`` and speed
+                candidate ``j`` in ``[0, C_s)`` (clipped into range).
+        """
+        cfg = self.cfg
+        spec = cfg.spec
+        ego = state.ego
+        i = jnp.clip(action[0], 0, spec.num_path - 1).astype(jnp.int32)
+        j = jnp.clip(action[1], 0, spec.num_speed - 1).astype(jnp.int32)
+        l_end = self.path_ends(params)[i]
+        span = self.speed_spans(ego, params)[j]
+        traj = couple(ego.s, ego.l, ego.v, ego.yaw, l_end, span, spec, params.min_path_length)
+        target = nearest_lane(l_end, params.num_lanes, params.lane_width)
+
+        def pose(k):
+            return Ego(
+                s=traj.s[k],
+                l=traj.l[k],
+                v=traj.v[k],
+                yaw=traj.yaw[k],
+                a_tau=traj.a_tau[k],
+                a_n=traj.a_n[k],
+                target_lane=target,
+                path_idx=i,
+                speed_idx=j,
+            )
+
+        def substep(carry, k):
+            others, peds, crashed, key = carry
+            key, sub = jax.random.split(key)
+            others = traffic_step(sub, others, pose(k - 1), params, spec.dt)
+            peds = pedestrians_step(peds, spec.dt)
+            me = pose(k)
+            hit, _, _ = ego_collision(me, others, peds, params)
+            out = off_road(me.l, me.yaw, params.ego_length, params.ego_half_width, params)
+            return (others, peds, crashed | hit | out, key), None
+
+        ks = jnp.arange(1, cfg.decision_steps + 1)
+        (others, peds, crashed, _), _ = jax.lax.scan(
+            substep, (state.others, state.peds, jnp.zeros((), bool), key), ks
+        )
+        new_ego = pose(cfg.decision_steps)
+        new_ego = new_ego.replace(s=jnp.mod(new_ego.s, params.ring_length))
+        new_state = EnvState(ego=new_ego, others=others, peds=peds, t=state.t + 1)
+
+        # Reward (eqs. 21-25) on the scene after the decision, for the decided end-point.
+        sur = features.surroundings(new_ego, others, peds, params, cfg.max_lanes)
+        _, own = features.ego_lanes(new_ego, params, cfg.max_lanes)
+        fr = features.front_rear(sur, own, params.ego_length)
+        f = reward.safety(fr, new_ego.v, params)
+        e = reward.efficiency(new_ego.v, params.v_ref)
+        ref_s = ego.s + ego.v * jnp.cos(ego.yaw) * spec.horizon
+        ref_l = lane_centres(params.num_lanes, params.lane_width, cfg.max_lanes)[
+            nearest_lane(ego.l, params.num_lanes, params.lane_width)
+        ]
+        s_scale, l_scale = self.comfort_scales(ego, params)
+        c = reward.comfort(traj.end_s, traj.end_l, ref_s, ref_l, s_scale, l_scale)
+        terms = reward.combine(f, e, c, crashed, params, cfg.reward_split)
+        info = {
+            "reward": terms,
+            "crashed": crashed,
+            "speed": new_ego.v,
+            "lane_change": target != nearest_lane(ego.l, params.num_lanes, params.lane_width),
+            "a_tau": new_ego.a_tau,
+            "a_n": new_ego.a_n,
+        }
+        return new_state, terms.total, crashed, info

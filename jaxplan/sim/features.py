@@ -1,0 +1,259 @@
+"""The traffic state of section 3.2: time-headway grid (eq. 19), lane occupancy (eq. 20), speeds.
+
+Everything the two networks see is derived here, in one place, from one :class:`Surroundings`
+view of the scene relative to the ego:
+
+* the lane-change input: per lane the Fig. 4 row (9 time-headway bins and the rear / own / front
+  speeds), whether the ego occupies the lane and whether the lane exists, plus the ego's speed,
+  offset from its lane centre, yaw and the style weights;
+* the lane-keep input: gap, time headway, relative speed and safe-distance margin (eq. 22) of the
+  nearest front and rear object in the ego's lanes, the ego's speed against ``v_ref``, its
+  acceleration and the style weights.
+
+Pedestrians and parked cars are objects like any other (a pedestrian is a disc of half length
+and half width equal to its radius, moving at its along-road speed).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from jaxplan.sim.traffic import occupied_lanes
+from jaxplan.sim.types import (
+    Ego,
+    EnvParams,
+    Pedestrians,
+    Vehicles,
+    lane_centres,
+    lane_valid,
+    nearest_lane,
+    wrap_ds,
+)
+
+TH_BINS = (-1.0, -0.5, -0.2, 0.0, 0.2, 0.5, 1.0, 1.8, 3.0)  # xi of eq. 19 [s]
+TH_WINDOW = (-1.25, 3.6)  # observed TH range: half a bin gap beyond the outer bins [s]
+V_FLOOR = 2.0  # speed floor of the TH denominator: at standstill the window is 2 m/s x TH [m/s]
+V_SCALE = 30.0  # speeds are divided by this in the network inputs [m/s]
+GAP_SCALE = 50.0  # gaps are divided by this (and clipped to 2) [m]
+FAR = 1e4  # stand-in distance for "no object" [m]
+
+
+@struct.dataclass
+class Observation:
+    """Inputs of the two networks and their action masks."""
+
+    lc: jax.Array  # (max_lanes * 14 + 6,) lane-change network input
+    lk: jax.Array  # (LK_DIM,) lane-keep network input
+    path_mask: jax.Array  # (C_p,) bool: path candidates that end in an existing lane
+    speed_mask: jax.Array  # (C_s,) bool
+
+
+LK_DIM = 16
+
+
+def lc_dim(max_lanes: int) -> int:
+    """Size of the lane-change input."""
+    return max_lanes * 14 + 6
+
+
+@struct.dataclass
+class Surroundings:
+    """All other objects (vehicles then pedestrians) relative to the ego. Shapes ``(K,)``."""
+
+    ds: jax.Array  # (K,) wrapped station of the object minus the ego's [m]
+    v: jax.Array  # (K,) along-road speed [m/s]
+    half_len: jax.Array  # (K,) half length [m]
+    occ: jax.Array  # (K, max_lanes) bool: lanes it occupies (eq. 20)
+    present: jax.Array  # (K,) bool
+    moving: jax.Array  # (K,) bool: a vehicle that drives (a possible rear threat)
+
+
+def surroundings(
+    ego: Ego, others: Vehicles, peds: Pedestrians, params: EnvParams, max_lanes: int
+) -> Surroundings:
+    """Gathers vehicles and pedestrians into one relative view."""
+    ring = params.ring_length
+    ds_v = wrap_ds(others.s - ego.s, ring)
+    ds_p = wrap_ds(peds.s - ego.s, ring)
+    return Surroundings(
+        ds=jnp.concatenate([ds_v, ds_p]),
+        v=jnp.concatenate([jnp.where(others.parked, 0.0, others.v * jnp.cos(others.yaw)), peds.vs]),
+        half_len=jnp.concatenate([0.5 * others.length, peds.radius]),
+        occ=jnp.concatenate(
+            [
+                occupied_lanes(others.l, others.half_width, params, max_lanes),
+                occupied_lanes(peds.l, peds.radius, params, max_lanes),
+            ]
+        ),
+        present=jnp.concatenate([others.active, peds.active]),
+        moving=jnp.concatenate([others.active & ~others.parked, jnp.zeros_like(peds.active)]),
+    )
+
+
+def time_headway(sur: Surroundings, ego_v: jax.Array) -> jax.Array:
+    """TH of every object: centre distance over the ego speed (floored at V_FLOOR) [s], (K,)."""
+    return sur.ds / jnp.maximum(ego_v, V_FLOOR)
+
+
+def time_headway_grid(sur: Surroundings, ego_v: jax.Array) -> jax.Array:
+    """Eq. 19 with eq. 20: ``(max_lanes, 9)`` occupancy of the TH bins, 1 where an object is.
+
+    Each object's TH snaps to the nearest bin of xi; objects outside ``TH_WINDOW`` are not seen.
+    An object straddling two lanes (eq. 20) marks both rows.
+    """
+    th = time_headway(sur, ego_v)
+    bins = jnp.asarray(TH_BINS, jnp.float32)
+    idx = jnp.argmin(jnp.abs(th[:, None] - bins[None, :]), axis=-1)  # (K,)
+    seen = sur.present & (th >= TH_WINDOW[0]) & (th <= TH_WINDOW[1])
+    onehot = jax.nn.one_hot(idx, bins.shape[0], dtype=jnp.float32) * seen[:, None]  # (K, 9)
+    cells = sur.occ[:, :, None].astype(jnp.float32) * onehot[:, None, :]  # (K, lanes, 9)
+    return jnp.max(cells, axis=0) if cells.shape[0] else jnp.zeros(cells.shape[1:])
+
+
+def _nearest(sur: Surroundings, lanes: jax.Array, ahead: bool, extra: jax.Array | None = None):
+    """Nearest object ahead (``ds > 0``) or behind (``ds <= 0``) occupying one of ``lanes``.
+
+    Args:
+        lanes: (..., max_lanes) bool lanes to search (broadcast against the objects).
+
+    Returns:
+        (index, centre distance |ds| [m] or FAR, exists) with the leading shape of ``lanes``.
+    """
+    in_lane = jnp.any(sur.occ & lanes[..., None, :], axis=-1)  # (..., K)
+    side = sur.ds > 0 if ahead else sur.ds <= 0
+    ok = in_lane & side & sur.present
+    if extra is not None:
+        ok = ok & extra
+    dist = jnp.where(ok, jnp.abs(sur.ds), FAR)
+    idx = jnp.argmin(dist, axis=-1)
+    return idx, jnp.min(dist, axis=-1), jnp.any(ok, axis=-1)
+
+
+def lane_speeds(sur: Surroundings, ego: Ego, ego_occ: jax.Array, max_lanes: int) -> jax.Array:
+    """Rear / own / front speed per lane (Fig. 4), ``(max_lanes, 3)`` [m/s], 0 where none.
+
+    Rear and front: the nearest object behind / ahead in the lane within the TH window. Own: the
+    ego's speed in the lanes the ego occupies (eq. 20), 0 elsewhere.
+    """
+    lanes = jnp.eye(max_lanes, dtype=bool)  # one row per lane
+    th = time_headway(sur, ego.v)
+    seen = (th >= TH_WINDOW[0]) & (th <= TH_WINDOW[1])
+    i_f, _, has_f = _nearest(sur, lanes, ahead=True, extra=seen)
+    i_r, _, has_r = _nearest(sur, lanes, ahead=False, extra=seen)
+    v_f = jnp.where(has_f, sur.v[i_f], 0.0)
+    v_r = jnp.where(has_r, sur.v[i_r], 0.0)
+    v_o = jnp.where(ego_occ, ego.v, 0.0)
+    return jnp.stack([v_r, v_o, v_f], axis=-1)
+
+
+def safe_distance(v_follow: jax.Array, v_lead: jax.Array, params: EnvParams) -> jax.Array:
+    """Eq. 22: ``v_f t_r + v_f^2 / (2 d_m) - v_l^2 / (2 d_m) + G``, at least ``G`` [m]."""
+    d = (
+        v_follow * params.reaction_time
+        + (v_follow**2 - v_lead**2) / (2.0 * params.max_decel)
+        + params.stop_gap
+    )
+    return jnp.maximum(d, params.stop_gap)
+
+
+@struct.dataclass
+class FrontRear:
+    """Nearest front and rear object in the ego's lanes (bumper gaps)."""
+
+    gap_f: jax.Array  # bumper gap to the front object [m] (FAR if none)
+    v_f: jax.Array  # its along-road speed [m/s]
+    has_f: jax.Array  # bool
+    gap_r: jax.Array  # bumper gap to the rear object [m] (FAR if none)
+    v_r: jax.Array  # its speed [m/s]
+    has_r: jax.Array  # bool: a moving vehicle behind
+
+
+def front_rear(sur: Surroundings, lanes: jax.Array, ego_len: jax.Array) -> FrontRear:
+    """Front (any object) and rear (moving vehicles only) neighbours in ``lanes``."""
+    i_f, d_f, has_f = _nearest(sur, lanes, ahead=True)
+    i_r, d_r, has_r = _nearest(sur, lanes, ahead=False, extra=sur.moving)
+    gap_f = jnp.where(has_f, d_f - 0.5 * ego_len - sur.half_len[i_f], FAR)
+    gap_r = jnp.where(has_r, d_r - 0.5 * ego_len - sur.half_len[i_r], FAR)
+    return FrontRear(
+        gap_f,
+        jnp.where(has_f, sur.v[i_f], 0.0),
+        has_f,
+        gap_r,
+        jnp.where(has_r, sur.v[i_r], 0.0),
+        has_r,
+    )
+
+
+def ego_lanes(ego: Ego, params: EnvParams, max_lanes: int) -> tuple[jax.Array, jax.Array]:
+    """(lanes the ego occupies by eq. 20, those plus its target lane), each (max_lanes,) bool."""
+    occ = occupied_lanes(ego.l, params.ego_half_width, params, max_lanes)
+    own = occ | (jnp.arange(max_lanes) == ego.target_lane)
+    return occ, own & lane_valid(params.num_lanes, max_lanes)
+
+
+def observe(
+    ego: Ego,
+    others: Vehicles,
+    peds: Pedestrians,
+    params: EnvParams,
+    max_lanes: int,
+    num_path: int,
+    num_speed: int,
+) -> Observation:
+    """Both network inputs from one scene."""
+    sur = surroundings(ego, others, peds, params, max_lanes)
+    occ, own = ego_lanes(ego, params, max_lanes)
+    valid = lane_valid(params.num_lanes, max_lanes)
+    grid = time_headway_grid(sur, ego.v)  # (lanes, 9)
+    speeds = lane_speeds(sur, ego, occ, max_lanes) / V_SCALE  # (lanes, 3)
+    rows = jnp.concatenate(
+        [grid, speeds, occ[:, None].astype(jnp.float32), valid[:, None].astype(jnp.float32)],
+        axis=-1,
+    )
+    centre = lane_centres(params.num_lanes, params.lane_width, max_lanes)[
+        nearest_lane(ego.l, params.num_lanes, params.lane_width)
+    ]
+    style = jnp.stack([params.lambda_e, params.lambda_c]).astype(jnp.float32)
+    ego_feat = jnp.stack(
+        [
+            ego.v / V_SCALE,
+            (ego.l - centre) / params.lane_width,
+            ego.yaw,
+            params.v_ref / V_SCALE,
+        ]
+    ).astype(jnp.float32)
+    lc = jnp.concatenate([rows.reshape(-1), ego_feat, style])
+
+    fr = front_rear(sur, own, params.ego_length)
+    v_e = ego.v
+    th_f = fr.gap_f / jnp.maximum(v_e, V_FLOOR)
+    margin_f = fr.gap_f - safe_distance(v_e, fr.v_f, params)
+    margin_r = fr.gap_r - safe_distance(fr.v_r, v_e, params)
+    clipg = lambda g: jnp.clip(g / GAP_SCALE, -1.0, 2.0)  # noqa: E731
+    lk = jnp.stack(
+        [
+            fr.has_f.astype(jnp.float32),
+            clipg(fr.gap_f),
+            jnp.clip(th_f, -1.0, 5.0) / 5.0,
+            jnp.where(fr.has_f, (fr.v_f - v_e) / V_SCALE, 0.0),
+            jnp.clip(margin_f / 20.0, -2.0, 2.0),
+            fr.has_r.astype(jnp.float32),
+            clipg(fr.gap_r),
+            jnp.where(fr.has_r, (fr.v_r - v_e) / V_SCALE, 0.0),
+            jnp.clip(margin_r / 20.0, -2.0, 2.0),
+            v_e / V_SCALE,
+            (v_e - params.v_ref) / params.v_ref,
+            params.v_ref / V_SCALE,
+            ego.a_tau / 3.0,
+            jnp.any(occ & ~(jnp.arange(max_lanes) == ego.target_lane)).astype(jnp.float32),
+            params.lambda_e,
+            params.lambda_c,
+        ]
+    ).astype(jnp.float32)
+    if num_path == max_lanes:
+        path_mask = valid
+    else:
+        path_mask = jnp.ones((num_path,), bool)
+    return Observation(lc=lc, lk=lk, path_mask=path_mask, speed_mask=jnp.ones((num_speed,), bool))

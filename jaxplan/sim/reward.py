@@ -1,0 +1,88 @@
+"""Reward of eqs. 21-25: safety from the safe-distance model, efficiency, comfort.
+
+``r = F + lambda_e E + lambda_c C`` (eq. 21), with
+
+* F (eqs. 22-23): 1 when the bumper gap to the nearest front object (and from the nearest rear
+  vehicle) in the ego's lanes is at least the safe distance, else ``2 - (d_sf / d_es)^2``, which
+  goes to minus infinity as the gap closes; it is floored at ``params.safety_floor``. The worse
+  of front and rear counts;
+* E (eq. 24): ``1 - |v - v_ref| / v_ref``;
+* C (eq. 25): ``-sqrt(((S_t - S_r) / s_scale)^2 + ((L_t - L_r) / l_scale)^2)``, where ``(S_t,
+  L_t)`` is the chosen end-point and ``(S_r, L_r)`` the end-point of uniform motion in the ego's
+  current lane. The paper mixes metres into a reward whose other terms are dimensionless and
+  near 1, so by default each axis is divided by its natural span (the spread of the speed
+  candidates' end stations and the lane width); ``comfort_normalise = 0`` restores metres.
+
+Per-network rewards (section 3.3.1): the paper gives the lane-keep network "safety and
+efficiency" and the lane-change network "safety and comfort" (``split = "paper"``); ``"full"``
+gives both eq. 21 whole. A collision or leaving the road subtracts ``collision_penalty`` from all.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from jaxplan.sim.features import FrontRear, safe_distance
+
+
+@struct.dataclass
+class RewardTerms:
+    """The components of one decision's reward (scalars)."""
+
+    safety: jax.Array  # F, eq. 23 [-]
+    efficiency: jax.Array  # E, eq. 24 [-]
+    comfort: jax.Array  # C, eq. 25 [-] (or [m] when not normalised)
+    total: jax.Array  # eq. 21 minus the collision penalty [-]
+    lane_keep: jax.Array  # the lane-keep network's reward [-]
+    lane_change: jax.Array  # the lane-change network's reward [-]
+    crashed: jax.Array  # bool: collision or off road
+
+
+def safety_score(gap: jax.Array, d_safe: jax.Array, floor: jax.Array) -> jax.Array:
+    """Eq. 23: 1 if ``gap >= d_safe`` else ``2 - (d_safe / gap)^2``, floored at ``floor``."""
+    ratio = d_safe / jnp.maximum(gap, 1e-3)
+    return jnp.where(gap >= d_safe, 1.0, jnp.maximum(2.0 - ratio**2, floor))
+
+
+def safety(fr: FrontRear, v_ego: jax.Array, params) -> jax.Array:
+    """F of the ego against its front object and rear vehicle (the worse of the two)."""
+    f_front = safety_score(fr.gap_f, safe_distance(v_ego, fr.v_f, params), params.safety_floor)
+    f_rear = safety_score(fr.gap_r, safe_distance(fr.v_r, v_ego, params), params.safety_floor)
+    f_front = jnp.where(fr.has_f, f_front, 1.0)
+    f_rear = jnp.where(fr.has_r, f_rear, 1.0)
+    return jnp.minimum(f_front, f_rear)
+
+
+def efficiency(v: jax.Array, v_ref: jax.Array) -> jax.Array:
+    """Eq. 24."""
+    return 1.0 - jnp.abs(v - v_ref) / v_ref
+
+
+def comfort(
+    end_s: jax.Array,
+    end_l: jax.Array,
+    ref_s: jax.Array,
+    ref_l: jax.Array,
+    s_scale: jax.Array,
+    l_scale: jax.Array,
+) -> jax.Array:
+    """Eq. 25 with each axis divided by its scale (1 for the paper's metres)."""
+    return -jnp.sqrt(((end_s - ref_s) / s_scale) ** 2 + ((end_l - ref_l) / l_scale) ** 2)
+
+
+def combine(
+    f: jax.Array, e: jax.Array, c: jax.Array, crashed: jax.Array, params, split: str
+) -> RewardTerms:
+    """Eq. 21 and the per-network rewards of section 3.3.1."""
+    penalty = jnp.where(crashed, params.collision_penalty, 0.0)
+    total = f + params.lambda_e * e + params.lambda_c * c - penalty
+    if split == "paper":
+        lk = f + params.lambda_e * e - penalty
+        lc = f + params.lambda_c * c - penalty
+    elif split == "full":
+        lk = lc = total
+    else:
+        raise ValueError(f"reward split {split!r} is invalid: must be 'paper' or 'full'")
+    return RewardTerms(f, e, c, total, lk, lc, crashed)
