@@ -61,7 +61,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.train.max_grad_norm = 1.0  # global gradient-norm clip; 0 disables [-]
     c.train.hidden = (100, 100, 100)  # hidden units of every actor and critic (Fig. 5) [-]
     c.train.phases = ("lane_keep", "lane_change")  # modular schedule, trained in this order [-]
-    c.train.updates_per_chunk = 25  # updates per jitted chunk (progress, log, checkpoint) [-]
+    c.train.updates_per_chunk = 10  # updates per jitted chunk (progress, log, checkpoint) [-]
     c.train.num_seeds = 1  # independent seeds trained at once with jax.vmap [-]
     c.train.keep_checkpoints = 3  # checkpoints kept in the workdir [-]
     return c

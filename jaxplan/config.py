@@ -172,6 +172,11 @@ def load(path: str | pathlib.Path | None = None) -> ml_collections.ConfigDict:
     return cfg
 
 
+def load_base(name: str) -> ml_collections.ConfigDict:
+    """Loads ``configs/<name>.py`` (next to the default config), for configs built on another."""
+    return load(DEFAULT_CONFIG.parent / f"{name}.py")
+
+
 def _parse_value(key: str, text: str, current: Any) -> Any:
     """Parses ``text`` as the type of the field's current value."""
     kind = type(current)
