@@ -26,8 +26,14 @@ def _dot(a: jax.Array, b: jax.Array) -> jax.Array:
 
 
 def rectangles_overlap(
-    c1: jax.Array, yaw1: jax.Array, half_len1: jax.Array, half_wid1: jax.Array,
-    c2: jax.Array, yaw2: jax.Array, half_len2: jax.Array, half_wid2: jax.Array,
+    c1: jax.Array,
+    yaw1: jax.Array,
+    half_len1: jax.Array,
+    half_wid1: jax.Array,
+    c2: jax.Array,
+    yaw2: jax.Array,
+    half_len2: jax.Array,
+    half_wid2: jax.Array,
 ) -> jax.Array:
     """Separating-axis test of two oriented rectangles.
 
@@ -49,23 +55,42 @@ def rectangles_overlap(
     """
     c1 = jnp.asarray(c1, jnp.float32)
     c2 = jnp.asarray(c2, jnp.float32)
-    f1, s1 = _axes(jnp.asarray(yaw1, jnp.float32))
-    f2, s2 = _axes(jnp.asarray(yaw2, jnp.float32))
-    d = c2 - c1
+    return _sat(
+        c2[..., 0] - c1[..., 0],
+        c2[..., 1] - c1[..., 1],
+        yaw1,
+        half_len1,
+        half_wid1,
+        yaw2,
+        half_len2,
+        half_wid2,
+    )
 
-    def radius(axis, f, s, hl, hw):
-        return hl * jnp.abs(_dot(axis, f)) + hw * jnp.abs(_dot(axis, s))
 
-    separated = jnp.zeros(jnp.broadcast_shapes(d.shape[:-1], f1.shape[:-1], f2.shape[:-1]), bool)
-    for axis in (f1, s1, f2, s2):
-        reach = radius(axis, f1, s1, half_len1, half_wid1) + radius(axis, f2, s2, half_len2,
-                                                                    half_wid2)
-        separated = separated | (jnp.abs(_dot(d, axis)) >= reach)
-    return ~separated
+def _sat(dx, dy, yaw1, hl1, hw1, yaw2, hl2, hw2) -> jax.Array:
+    """The separating-axis test on scalar components (no trailing (2,) axes: this is the hot
+    path, and XLA's CPU backend vectorises plain elementwise arithmetic far better)."""
+    yaw1 = jnp.asarray(yaw1, jnp.float32)
+    yaw2 = jnp.asarray(yaw2, jnp.float32)
+    c1, s1 = jnp.cos(yaw1), jnp.sin(yaw1)
+    c2, s2 = jnp.cos(yaw2), jnp.sin(yaw2)
+    # |cos| and |sin| of the relative heading: the projections of one body's axes on the other's.
+    cr = jnp.abs(c1 * c2 + s1 * s2)
+    sr = jnp.abs(s1 * c2 - c1 * s2)
+    # Centre offset in body 1's frame and in body 2's frame.
+    x1, y1 = jnp.abs(dx * c1 + dy * s1), jnp.abs(-dx * s1 + dy * c1)
+    x2, y2 = jnp.abs(dx * c2 + dy * s2), jnp.abs(-dx * s2 + dy * c2)
+    sep = (x1 >= hl1 + hl2 * cr + hw2 * sr) | (y1 >= hw1 + hl2 * sr + hw2 * cr)
+    sep = sep | (x2 >= hl2 + hl1 * cr + hw1 * sr) | (y2 >= hw2 + hl1 * sr + hw1 * cr)
+    return ~sep
 
 
 def disc_rectangle_overlap(
-    p: jax.Array, radius: jax.Array, c: jax.Array, yaw: jax.Array, half_len: jax.Array,
+    p: jax.Array,
+    radius: jax.Array,
+    c: jax.Array,
+    yaw: jax.Array,
+    half_len: jax.Array,
     half_wid: jax.Array,
 ) -> jax.Array:
     """Disc versus oriented rectangle: the closest rectangle point is nearer than ``radius``.
@@ -106,17 +131,25 @@ def ego_collision(
     Returns:
         ``(any, with_vehicle, with_ped)``: scalar bool, ``(N,)`` bool, ``(M,)`` bool.
     """
-    ego_c = jnp.stack([jnp.zeros((), jnp.float32), jnp.asarray(ego.l, jnp.float32)])
     ring = params.ring_length
-    veh_c = jnp.stack([wrap_ds(others.s - ego.s, ring), others.l], axis=-1)
-    with_vehicle = others.active & rectangles_overlap(
-        ego_c, ego.yaw, 0.5 * params.ego_length, params.ego_half_width,
-        veh_c, others.yaw, 0.5 * others.length, others.half_width,
+    ds_v = wrap_ds(others.s - ego.s, ring)
+    with_vehicle = others.active & _sat(
+        ds_v,
+        others.l - ego.l,
+        ego.yaw,
+        0.5 * params.ego_length,
+        params.ego_half_width,
+        others.yaw,
+        0.5 * others.length,
+        others.half_width,
     )
-    ped_c = jnp.stack([wrap_ds(peds.s - ego.s, ring), peds.l], axis=-1)
-    with_ped = peds.active & disc_rectangle_overlap(
-        ped_c, peds.radius, ego_c, ego.yaw, 0.5 * params.ego_length, params.ego_half_width
-    )
+    # Pedestrian disc in the ego's frame: distance to the closest point of the ego's rectangle.
+    c, s = jnp.cos(ego.yaw), jnp.sin(ego.yaw)
+    dx, dy = wrap_ds(peds.s - ego.s, ring), peds.l - ego.l
+    x, y = dx * c + dy * s, -dx * s + dy * c
+    hl, hw = 0.5 * params.ego_length, params.ego_half_width
+    ex, ey = x - jnp.clip(x, -hl, hl), y - jnp.clip(y, -hw, hw)
+    with_ped = peds.active & (ex**2 + ey**2 < peds.radius**2)
     return jnp.any(with_vehicle) | jnp.any(with_ped), with_vehicle, with_ped
 
 

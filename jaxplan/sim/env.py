@@ -37,6 +37,7 @@ from jaxplan.sim.types import (
     Vehicles,
     lane_centres,
     nearest_lane,
+    wrap_ds,
 )
 
 
@@ -51,6 +52,7 @@ class EnvConfig:
     max_vehicles: int = 12  # vehicle slots [-]
     max_pedestrians: int = 2  # pedestrian slots [-]
     spawn_slots: int = 24  # random reset: slots per lane on the ring [-]
+    traffic_substeps: int = 1  # updates of the other traffic per decision (divides decision_steps)
     reward_split: str = "paper"  # per-network rewards, see jaxplan.sim.reward [-]
 
     def __post_init__(self):
@@ -66,6 +68,11 @@ class EnvConfig:
             ("max_vehicles", self.max_vehicles >= 1, "an int >= 1"),
             ("max_pedestrians", self.max_pedestrians >= 1, "an int >= 1 (slots may be inactive)"),
             ("spawn_slots", self.spawn_slots >= 4, "an int >= 4"),
+            (
+                "traffic_substeps",
+                self.traffic_substeps >= 1 and self.decision_steps % self.traffic_substeps == 0,
+                f"an int >= 1 that divides decision_steps = {self.decision_steps}",
+            ),
             ("reward_split", self.reward_split in ("paper", "full"), "'paper' or 'full'"),
         ]
         for name, ok, allowed in checks:
@@ -278,19 +285,35 @@ class TrafficEnv:
                 speed_idx=j,
             )
 
-        def substep(carry, k):
+        # The others move in ``traffic_substeps`` updates of the decision period; collisions are
+        # checked at every planning period, with the others' motion interpolated linearly
+        # within an update (exact for the pedestrians' constant velocity).
+        per = cfg.decision_steps // cfg.traffic_substeps
+        dt_traffic = per * spec.dt
+        ring = params.ring_length
+
+        def update(carry, u):
             others, peds, crashed, key = carry
             key, sub = jax.random.split(key)
-            others = traffic_step(sub, others, pose(k - 1), params, spec.dt)
-            peds = pedestrians_step(peds, spec.dt)
-            me = pose(k)
-            hit, _, _ = ego_collision(me, others, peds, params)
-            out = off_road(me.l, me.yaw, params.ego_length, params.ego_half_width, params)
-            return (others, peds, crashed | hit | out, key), None
+            moved = traffic_step(sub, others, pose(u * per), params, dt_traffic)
+            peds_end = pedestrians_step(peds, dt_traffic)
+            ds = wrap_ds(moved.s - others.s, ring)
+            for q in range(1, per + 1):
+                f = q / per
+                between = moved.replace(
+                    s=jnp.mod(others.s + f * ds, ring), l=others.l + f * (moved.l - others.l)
+                )
+                walking = pedestrians_step(peds, q * spec.dt) if q < per else peds_end
+                me = pose(u * per + q)
+                hit, _, _ = ego_collision(me, between, walking, params)
+                out = off_road(me.l, me.yaw, params.ego_length, params.ego_half_width, params)
+                crashed = crashed | hit | out
+            return (moved, peds_end, crashed, key), None
 
-        ks = jnp.arange(1, cfg.decision_steps + 1)
         (others, peds, crashed, _), _ = jax.lax.scan(
-            substep, (state.others, state.peds, jnp.zeros((), bool), key), ks
+            update,
+            (state.others, state.peds, jnp.zeros((), bool), key),
+            jnp.arange(cfg.traffic_substeps),
         )
         new_ego = pose(cfg.decision_steps)
         new_ego = new_ego.replace(s=jnp.mod(new_ego.s, params.ring_length))
