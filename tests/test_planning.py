@@ -78,7 +78,8 @@ def test_end_points_inside_road_and_on_the_grid(states, grid):
     t = SPEC.horizon
     vs = v * np.cos(yaw)
     s_max = vs * t + 0.5 * A_E * t**2
-    s_min = np.maximum(vs * t + 0.5 * D_E * t**2, 0.5 * vs * t)
+    s_min = np.maximum.reduce([vs * t + 0.5 * D_E * t**2, 0.5 * vs * t + D_E * t**2 / 12,
+                               0.25 * vs * t])
     spans = s_min[:, None] + np.array([0.0, 0.5, 1.0]) * (s_max - s_min)[:, None]
     np.testing.assert_allclose(
         grid.end_s - s[:, None, None], np.broadcast_to(spans[:, None, :], (N, 3, 3)), atol=2e-3
@@ -98,14 +99,15 @@ def test_speed_candidates_match_numpy_solve(states, grid):
     for j in range(3):
         span = np.asarray(grid.end_s[:, 0, j], np.float64) - s
         vs = v * np.cos(yaw)
-        v_end = 2 * span / t_h - vs
+        v_end = np.maximum(2 * span / t_h - vs, 0.0)
         a = _solve_quartic(np.zeros(N), s, vs, np.full(N, t_h), s + span, v_end, np.zeros(N))
         ref = _poly(a[:, None, :], tk[None, :])
         for i in range(3):
             np.testing.assert_allclose(grid.s[:, i, j], ref, atol=3e-3)
         # End conditions: speed of the station = v_end >= 0, zero end acceleration.
         np.testing.assert_allclose(grid.s_dot[:, 0, j, -1], v_end, atol=2e-3)
-        assert v_end.min() >= -1e-4
+        # The clamp is what keeps the uniform-acceleration end speed from going negative.
+        assert (2 * span / t_h - vs).min() >= -vs.max() * 0.5 - 1e-3
 
 
 def test_path_candidates_match_numpy_solve(states, grid):
@@ -204,13 +206,27 @@ def test_generator_traces_once_for_a_fixed_shape():
 
 
 def test_standstill_by_hand():
-    """v = 0: s_min = max(0 + d_e T^2/2, 0) = 0, s_max = a_e T^2 / 2 = 4 m -> spans 0, 2, 4 m."""
+    """v = 0: s_min = max(d_e T^2/2, d_e T^2/12, 0) = 0, s_max = a_e T^2/2 = 4 m -> 0, 2, 4 m."""
     tr = candidate_grid(10.0, 0.0, 0.0, 0.0, L_MIN, L_MAX, SPEC, A_E, D_E, MIN_PATH)
     np.testing.assert_allclose(tr.end_s[1] - 10.0, [0.0, 2.0, 4.0], atol=1e-5)
     # Standing still (j = 0) keeps the vehicle where it is, whatever the path.
     np.testing.assert_allclose(tr.s[:, 0], 10.0, atol=1e-5)
     np.testing.assert_allclose(tr.l[:, 0], 0.0, atol=1e-5)
     chex.assert_tree_all_finite(tr)
+
+
+def test_low_speed_braking_stops_by_hand():
+    """v = 2 m/s, T = 2 s: s_min = max(4 - 6, 2 - 1, 1) = 1 m, v_end = max(2 * 1 / 2 - 2, 0) = 0.
+
+    The station rate is then (1 - tau)^2 (v T + (12 S - 4 v T) tau) / T (a double root at the
+    end), here (1 - tau)^2 (4 - 4 tau) / 2 = 2 (1 - tau)^3: the car stops after 2 s and 1 m,
+    never reversing, and brakes at first with (12 S - 6 v T) / T^2 = -3 m/s^2 = d_e.
+    """
+    tr = candidate_grid(0.0, 0.0, 2.0, 0.0, L_MIN, L_MAX, SPEC, A_E, D_E, MIN_PATH)
+    np.testing.assert_allclose(tr.end_s[1, 0], 1.0, atol=1e-5)
+    tau = np.arange(21) / 20
+    np.testing.assert_allclose(tr.s_dot[1, 0], 2 * (1 - tau) ** 3, atol=1e-5)
+    np.testing.assert_allclose(tr.a_tau[1, 0, 0], D_E, atol=1e-4)
 
 
 def test_uniform_acceleration_end_speed_by_hand():

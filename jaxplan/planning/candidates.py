@@ -9,10 +9,13 @@ From the ego state ``(s_t, l_t, v_t, phi_t)`` in the road frame:
   ``l(s_end) = l_end``, ``l'(s_end) = 0``, ``l''(s_end) = 0``;
 * eq. 5 (corrected): curvature ``l'' / (1 + l'^2)^(3/2)`` and ``a_n = C v^2``;
 * eqs. 7-9: ``C_s`` end stations ``linspace(s_min, s_max, C_s)``, ``s_max = s_t + v T + a_e T^2/2``,
-  ``s_min = s_t + max(v T + d_e T^2 / 2, v T / 2)`` (the second term keeps the end speed >= 0),
-  and for each the quartic ``s(t)`` with ``s(t) = s_t``, ``ds/dt = v``, ``s(t+T) = s_end``,
-  ``ds/dt(t+T) = v_end``, ``d2s/dt2(t+T) = 0``, where the end speed is "decided by the end
-  station" as the uniform-acceleration one, ``v_end = 2 (s_end - s_t) / T - v``;
+  ``s_min = s_t + max(v T + d_e T^2 / 2, v T / 2 + d_e T^2 / 12, v T / 4)`` (the last two terms
+  apply below ``v = |d_e| T``, where eq. 8 would make the vehicle reverse: they stop it within
+  the horizon with an initial deceleration of at most ``|d_e|``), and for each the quartic
+  ``s(t)`` with ``s(t) = s_t``, ``ds/dt = v``, ``s(t+T) = s_end``, ``ds/dt(t+T) = v_end``,
+  ``d2s/dt2(t+T) = 0``, where the end speed is "decided by the end station" as the
+  uniform-acceleration one, ``v_end = max(2 (s_end - s_t) / T - v, 0)``. The speed is then
+  monotone and never negative for every span >= ``v T / 4`` (docs/paper_notes.md, eq. 7);
 * eq. 10: ``a_tau = dv/dt`` of the coupled trajectory (``= s''(t)`` when the path is straight);
 * eq. 11: the ``C_p x C_s`` grid of couplings: trajectory ``(i, j)`` runs along path ``i`` with the
   station profile ``j``, and the path quartic of the pair ends at the speed candidate's end station.
@@ -110,18 +113,27 @@ def speed_end_spans(
         num_speed: C_s; with one candidate it is the uniform-motion span ``v T``.
 
     Returns:
-        (..., C_s) spans [m]; the smallest is clamped to ``v T / 2`` so ``v_end >= 0``.
+        (..., C_s) spans [m]; the smallest is clamped so that the vehicle never reverses (see the
+        module docstring).
     """
     vs = jnp.asarray(v0 * jnp.cos(yaw0), jnp.float32)[..., None]
     accel = jnp.asarray(accel, jnp.float32)[..., None]
     decel = jnp.asarray(decel, jnp.float32)[..., None]
     t = horizon
     s_max = vs * t + 0.5 * accel * t**2
-    s_min = jnp.maximum(vs * t + 0.5 * decel * t**2, 0.5 * vs * t)
+    s_min = min_span(vs, t, decel)
     if num_speed == 1:
         return vs * t
     frac = jnp.linspace(0.0, 1.0, num_speed, dtype=jnp.float32)
     return s_min + frac * (s_max - s_min)
+
+
+def min_span(vs: jax.Array, horizon: float, decel: jax.Array) -> jax.Array:
+    """Smallest end-station span (eq. 8 with the low-speed clamp of the module docstring) [m]."""
+    t = horizon
+    return jnp.maximum(
+        jnp.maximum(vs * t + 0.5 * decel * t**2, 0.5 * vs * t + decel * t**2 / 12.0), 0.25 * vs * t
+    )
 
 
 def couple(
@@ -140,7 +152,7 @@ def couple(
         s0, l0, v0, yaw0: ego station [m], offset [m], speed [m/s], yaw [rad]; all broadcast
             against ``l_end`` and ``span``.
         l_end: end lateral offset of the path [m].
-        span: end-station span ``s_end - s_t`` [m], >= ``v0 cos(yaw0) T / 2``.
+        span: end-station span ``s_end - s_t`` [m], >= ``v0 cos(yaw0) T / 4``.
         spec: the static grid sizes.
         min_path_length: the path quartic spans at least this many metres of station, so a
             slow vehicle does not plan a lateral jump; it then covers only part of the path
@@ -155,7 +167,8 @@ def couple(
     )
     vs = v0 * jnp.cos(yaw0)
     # Speed quartic in tau = t / T with q = s - s_t (eq. 7); its end speed follows the span.
-    sc = quartic.coeffs(0.0, vs * t_h, span, 2.0 * span - vs * t_h)
+    v_end = jnp.maximum(2.0 * span / t_h - vs, 0.0)
+    sc = quartic.coeffs(0.0, vs * t_h, span, v_end * t_h)
     tau = jnp.arange(spec.horizon_steps + 1, dtype=jnp.float32) / spec.horizon_steps
     ex = lambda c: tuple(a[..., None] for a in c)  # noqa: E731 - broadcast over samples
     q, dq, ddq = quartic.evaluate(ex(sc), tau)

@@ -24,6 +24,7 @@ from jaxplan.planning.candidates import (
     CandidateSpec,
     Trajectories,
     couple,
+    min_span,
     path_end_offsets,
     speed_end_spans,
 )
@@ -170,7 +171,7 @@ class TrafficEnv:
         t = spec.horizon
         vs = ego.v * jnp.cos(ego.yaw)
         s_max = vs * t + 0.5 * params.accel * t**2
-        s_min = jnp.maximum(vs * t + 0.5 * params.decel * t**2, 0.5 * vs * t)
+        s_min = min_span(vs, t, params.decel)
         on = params.comfort_normalise > 0.5
         s_scale = jnp.where(on, jnp.maximum(s_max - s_min, 1e-3), 1.0)
         l_scale = jnp.where(on, params.lane_width, 1.0)
@@ -182,10 +183,18 @@ class TrafficEnv:
         return self.observe(state, params), state
 
     def reset_env(self, key: jax.Array, params: EnvParams) -> EnvState:
-        """Random dense traffic on the ring: the ego at station 0, the others in random slots."""
+        """Random dense traffic on the ring: the ego at station 0, the others in random slots.
+
+        Each vehicle is parked (static, in its lane) with probability ``params.parked_prob``;
+        each pedestrian slot is used with probability ``params.ped_prob``: it walks along the
+        outer edge of the leftmost or rightmost lane, 0.6 m inside the road edge, at
+        ``ped_speed`` in either direction (it then occupies that lane by eq. 20).
+        """
         cfg = self.cfg
         n, m, lanes, slots = cfg.max_vehicles, cfg.max_pedestrians, cfg.max_lanes, cfg.spawn_slots
-        k_lane, k_v, k_slot, k_jit, k_des, k_frac, k_coop = jax.random.split(key, 7)
+        keys = jax.random.split(key, 12)
+        k_lane, k_v, k_slot, k_jit, k_des, k_frac, k_coop, k_park = keys[:8]
+        k_ped, k_ped_s, k_ped_side, k_ped_dir = keys[8:]
         f32 = jnp.float32
         ego_lane = jax.random.randint(k_lane, (), 0, params.num_lanes)
         centres = lane_centres(params.num_lanes, params.lane_width, lanes)
@@ -205,13 +214,18 @@ class TrafficEnv:
         lane_of, slot_of = ids // slots, ids % slots
         blocked = (lane_of == ego_lane) & ((slot_of <= 2) | (slot_of == slots - 1))
         p = ((lane_of < params.num_lanes) & ~blocked).astype(f32)
-        chosen = jax.random.choice(k_slot, ids, (n,), replace=False, p=p / p.sum())
+        # Uniform sampling without replacement among the allowed slots: the n largest of
+        # uniform noise (blocked slots can never win).
+        noise = jnp.where(p > 0, jax.random.uniform(k_slot, p.shape), -1.0)
+        _, chosen = jax.lax.top_k(noise, n)
         spacing = params.ring_length / slots
         jitter = 0.5 * jnp.maximum(spacing - params.min_spawn_gap, 0.0)
         s = slot_of[chosen] * spacing + jax.random.uniform(k_jit, (n,), f32, -jitter, jitter)
         lane = lane_of[chosen].astype(jnp.int32)
         v_des = jax.random.uniform(k_des, (n,), f32, params.v_des_lo, params.v_des_hi)
         active = jnp.arange(n) < params.num_active
+        parked = active & (jax.random.uniform(k_park, (n,)) < params.parked_prob)
+        v_des = jnp.where(parked, 0.0, v_des)
         others = Vehicles(
             s=jnp.mod(s, params.ring_length),
             l=centres[lane],
@@ -224,18 +238,23 @@ class TrafficEnv:
             half_width=jnp.full((n,), 0.95, f32),
             coop=jax.random.uniform(k_coop, (n,), f32, params.coop_lo, params.coop_hi),
             active=active,
-            parked=jnp.zeros((n,), bool),
+            parked=parked,
         )
         z = jnp.zeros((m,), f32)
+        edge = 0.5 * params.num_lanes * params.lane_width - 0.6
+        side = jnp.where(jax.random.uniform(k_ped_side, (m,)) < 0.5, 1.0, -1.0)
+        ped_dir = jnp.where(jax.random.uniform(k_ped_dir, (m,)) < 0.5, 1.0, -1.0)
+        # Pedestrians start at least 30 m from the ego so that no scene starts in a collision.
+        ped_s = jax.random.uniform(k_ped_s, (m,), f32, 30.0, params.ring_length - 30.0)
         peds = Pedestrians(
-            s=z,
-            l=z + 100.0,
-            vs=z,
+            s=ped_s,
+            l=side * edge,
+            vs=ped_dir * params.ped_speed,
             vl=z,
-            l_lo=z,
-            l_hi=z,
+            l_lo=z - 100.0,
+            l_hi=z + 100.0,
             radius=z + 0.3,
-            active=jnp.zeros((m,), bool),
+            active=jax.random.uniform(k_ped, (m,)) < params.ped_prob,
         )
         return EnvState(ego=ego, others=others, peds=peds, t=jnp.zeros((), jnp.int32))
 

@@ -142,5 +142,8 @@ class EnvParams:
     ego_v_lo: jax.Array = 5.0  # initial ego speed, lower bound [m/s]
     ego_v_hi: jax.Array = 15.0  # initial ego speed, upper bound [m/s]
     min_spawn_gap: jax.Array = 12.0  # minimum centre distance between vehicles at reset [m]
+    parked_prob: jax.Array = 0.0  # random reset: chance that a vehicle is parked [-]
+    ped_prob: jax.Array = 0.0  # random reset: chance that a pedestrian slot is used [-]
+    ped_speed: jax.Array = 1.2  # walking speed of pedestrians (section 4.1) [m/s]
     ego_length: jax.Array = 4.5  # ego body length [m]
     ego_half_width: jax.Array = 0.95  # ego half width, the paper's b (Table 2) [m]
