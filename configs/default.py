@@ -23,7 +23,8 @@ def get_config() -> ml_collections.ConfigDict:
 
     # Road and traffic (section 3.2; the environment of the training runs).
     c.env = ml_collections.ConfigDict()
-    c.env.num_lanes = 3  # lanes on the road [-]
+    c.env.num_lanes = 3  # lanes on the road (and lane slots of the lane-change input) [-]
+    c.env.min_lanes = 2  # training scenes draw their lane count from [min_lanes, num_lanes] [-]
     c.env.lane_width = 3.5  # L, lane width [m]
     c.env.num_vehicles = 12  # other vehicles on the ring road [-]
     c.env.ring_length = 400.0  # period of the ring road (sets the traffic density) [m]
@@ -34,6 +35,8 @@ def get_config() -> ml_collections.ConfigDict:
     c.env.v_des_hi = 16.0  # others' desired speed, upper bound [m/s]
     c.env.ego_v_lo = 5.0  # initial ego speed, lower bound [m/s]
     c.env.ego_v_hi = 15.0  # initial ego speed, upper bound [m/s]
+    c.env.parked_prob = 0.05  # chance that a vehicle of a random scene is parked [-]
+    c.env.ped_prob = 0.25  # chance that each of the 2 pedestrian slots walks in a scene [-]
 
     # Reward (eqs. 21-25).
     c.reward = ml_collections.ConfigDict()

@@ -50,6 +50,9 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "candidates.decel": (lambda x: x < 0, "a number < 0 (d_e, m/s^2)"),
     "candidates.min_path_length": (_pos, "a number > 0 (metres)"),
     "env.num_lanes": (_ge(1), "an integer >= 1"),
+    "env.min_lanes": (_ge(1), "an integer >= 1"),
+    "env.parked_prob": (lambda x: 0 <= x <= 1, "a number in [0, 1]"),
+    "env.ped_prob": (lambda x: 0 <= x <= 1, "a number in [0, 1]"),
     "env.lane_width": (_pos, "a number > 0 (metres)"),
     "env.num_vehicles": (_ge(0), "an integer >= 0"),
     "env.ring_length": (_pos, "a number > 0 (metres)"),
@@ -96,6 +99,10 @@ CROSS_RULES: list[tuple[Callable[[ml_collections.ConfigDict], bool], str]] = [
     (
         lambda c: c.env.v_des_lo <= c.env.v_des_hi,
         "env.v_des_lo must be <= env.v_des_hi",
+    ),
+    (
+        lambda c: c.env.min_lanes <= c.env.num_lanes,
+        "env.min_lanes must be <= env.num_lanes",
     ),
     (
         lambda c: c.env.ego_v_lo <= c.env.ego_v_hi,

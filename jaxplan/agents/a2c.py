@@ -37,7 +37,7 @@ from jaxplan.agents import networks as nets
 from jaxplan.agents.returns import n_step_returns
 from jaxplan.sim.env import EnvState, TrafficEnv
 from jaxplan.sim.features import Observation
-from jaxplan.sim.scenarios import env_from_config, sample_styles, with_styles
+from jaxplan.sim.scenarios import env_from_config, sample_lanes, sample_styles, with_styles
 from jaxplan.sim.types import EnvParams, lane_centres, nearest_lane
 
 PHASES = ("lane_keep", "lane_change")
@@ -204,7 +204,7 @@ def make_train(
     v_keep = jax.vmap(lambda s, p: keep_lane_action(env, s, p))
 
     def init(key: jax.Array, params: dict | None = None) -> Runner:
-        k_net, k_style, k_env, key = jax.random.split(key, 4)
+        k_net, k_style, k_env, k_lanes, key = jax.random.split(key, 5)
         if params is None:
             params = networks.init(k_net)
         if config.reward.sample_styles:
@@ -217,6 +217,7 @@ def make_train(
                 jnp.full((n_envs,), config.reward.lambda_e),
                 jnp.full((n_envs,), config.reward.lambda_c),
             )
+        env_params = sample_lanes(k_lanes, env_params, config.env.min_lanes, config.env.num_lanes)
         obs, env_state = v_reset(jax.random.split(k_env, n_envs), env_params)
         z = jnp.zeros((n_envs,), jnp.float32)
         return Runner(

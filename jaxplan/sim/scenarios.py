@@ -50,6 +50,8 @@ def env_from_config(cfg: ml_collections.ConfigDict) -> tuple[TrafficEnv, EnvPara
         v_des_hi=e.v_des_hi,
         ego_v_lo=e.ego_v_lo,
         ego_v_hi=e.ego_v_hi,
+        parked_prob=e.parked_prob,
+        ped_prob=e.ped_prob,
     )
     params = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), params)
     return TrafficEnv(env_cfg), params
@@ -70,3 +72,10 @@ def sample_styles(key: jax.Array, params: EnvParams, n: int, lo: float, hi: floa
     lam_e = jax.random.uniform(ke, (n,), jnp.float32, lo, hi)
     lam_c = jax.random.uniform(kc, (n,), jnp.float32, lo, hi)
     return with_styles(params, lam_e, lam_c)
+
+
+def sample_lanes(key: jax.Array, params: EnvParams, lo: int, hi: int) -> EnvParams:
+    """Batched ``params`` with each scenario's lane count drawn uniformly from [lo, hi]."""
+    n = params.lambda_e.shape[0]
+    lanes = jax.random.randint(key, (n,), lo, hi + 1).astype(jnp.float32)
+    return params.replace(num_lanes=lanes)

@@ -1,0 +1,58 @@
+"""Metrics of a rollout (section 4 and Fig. 9), in ``jax.numpy`` so that they ``vmap``.
+
+All are computed over the decisions where the scene was running (``trace.alive``).
+
+* ``collision``: 1 if the scene ended in a collision (or off the road);
+* ``min_ttc`` [s], ``min_gap`` [m]: to the front object in the ego's lanes;
+* ``mean_speed`` [m/s], ``efficiency``, ``comfort``, ``safety``, ``reward``: means of eq. 24,
+  eq. 25, eq. 23 and eq. 21 per decision;
+* ``lane_changes``: times the lane nearest the ego changed;
+* ``action_increment`` [m/s^2]: Fig. 9(d), the mean change between consecutive decisions of the
+  commanded accelerations, ``|d mean(a_tau)| + |d mean(a_n)|`` over each decision's executed part;
+* ``endpoint_increment`` [-]: the mean change of the chosen candidate indices, ``|di| + |dj|``;
+* ``jerk`` [m/s^3]: RMS of the tangential jerk over the executed planning periods.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxplan.evaluation.rollout import Trace
+from jaxplan.sim.types import nearest_lane
+
+
+def _mean(x, w):
+    w = w.astype(jnp.float32)
+    return jnp.sum(x * w) / jnp.maximum(jnp.sum(w), 1.0)
+
+
+def scene_metrics(trace: Trace, dt: float, num_lanes, lane_width) -> dict[str, jax.Array]:
+    """Metrics of one scenario's trace (see module docstring). ``dt`` is T_p [s]."""
+    alive = trace.alive
+    pair = alive[1:] & alive[:-1]
+    a_mean = jnp.mean(trace.a_tau, axis=-1)
+    n_mean = jnp.mean(trace.a_n, axis=-1)
+    inc = jnp.abs(jnp.diff(a_mean)) + jnp.abs(jnp.diff(n_mean))
+    idx_inc = jnp.sum(jnp.abs(jnp.diff(trace.action, axis=0)), axis=-1).astype(jnp.float32)
+    lane = nearest_lane(trace.l, num_lanes, lane_width)
+    changes = jnp.sum((jnp.diff(lane) != 0) & pair)
+    a_flat = trace.a_tau.reshape(-1)
+    alive_flat = jnp.repeat(alive, trace.a_tau.shape[-1])
+    jerk = jnp.diff(a_flat) / dt
+    jerk_ok = alive_flat[1:] & alive_flat[:-1]
+    big = jnp.float32(1e9)
+    return {
+        "collision": jnp.any(trace.crashed).astype(jnp.float32),
+        "min_ttc": jnp.min(jnp.where(alive, trace.ttc, big)),
+        "min_gap": jnp.min(jnp.where(alive, trace.gap_front, big)),
+        "mean_speed": _mean(trace.v, alive),
+        "efficiency": _mean(trace.efficiency, alive),
+        "comfort": _mean(trace.comfort, alive),
+        "safety": _mean(trace.safety, alive),
+        "reward": _mean(trace.reward, alive),
+        "lane_changes": changes.astype(jnp.float32),
+        "action_increment": _mean(inc, pair),
+        "endpoint_increment": _mean(idx_inc, pair),
+        "jerk": jnp.sqrt(_mean(jerk**2, jerk_ok)),
+    }

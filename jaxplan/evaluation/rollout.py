@@ -1,0 +1,112 @@
+"""Rollouts of any planner on a scenario, recording what the metrics and figures need.
+
+No auto-reset: a scenario runs for a fixed number of decisions; after a collision the scene is
+frozen (the trace keeps its last state) and ``alive`` is False from then on.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from jaxplan.evaluation.planners import Planner
+from jaxplan.sim import features
+from jaxplan.sim.env import EnvState, TrafficEnv
+from jaxplan.sim.types import EnvParams
+
+
+@struct.dataclass
+class Trace:
+    """Per decision (leading axis T), for one scenario."""
+
+    s: jax.Array  # (T,) ego station at the decision [m]
+    l: jax.Array  # (T,) ego lateral offset [m]
+    v: jax.Array  # (T,) ego speed [m/s]
+    yaw: jax.Array  # (T,) ego yaw [rad]
+    action: jax.Array  # (T, 2) chosen (i, j)
+    end_s: jax.Array  # (T,) chosen end station relative to the ego's station [m]
+    end_l: jax.Array  # (T,) chosen end lateral offset [m]
+    a_tau: jax.Array  # (T, D) executed tangential accelerations over the decision [m/s^2]
+    a_n: jax.Array  # (T, D) executed normal accelerations [m/s^2]
+    fan_s: jax.Array  # (T, Cp, Cs, K) candidate stations (for the figures) [m]
+    fan_l: jax.Array  # (T, Cp, Cs, K) candidate lateral offsets [m]
+    reward: jax.Array  # (T,) eq. 21
+    safety: jax.Array  # (T,) F
+    efficiency: jax.Array  # (T,) E
+    comfort: jax.Array  # (T,) C
+    gap_front: jax.Array  # (T,) bumper gap to the front object in the ego's lanes [m]
+    ttc: jax.Array  # (T,) time to collision with it (inf when not closing) [s]
+    crashed: jax.Array  # (T,) bool: this decision ended in a collision
+    alive: jax.Array  # (T,) bool: the scene was running at this decision
+    others_s: jax.Array  # (T, N) [m]
+    others_l: jax.Array  # (T, N) [m]
+    others_yaw: jax.Array  # (T, N) [rad]
+    others_v: jax.Array  # (T, N) [m/s]
+    peds_s: jax.Array  # (T, M) [m]
+    peds_l: jax.Array  # (T, M) [m]
+
+
+def rollout(
+    env: TrafficEnv,
+    plan: Planner,
+    state: EnvState,
+    params: EnvParams,
+    key: jax.Array,
+    num_decisions: int,
+    record_fan: bool = True,
+) -> Trace:
+    """Runs ``plan`` for ``num_decisions`` decisions from ``state`` (one scenario; vmap it)."""
+    cfg = env.cfg
+
+    def one(carry, k):
+        st, alive = carry
+        k_plan, k_step = jax.random.split(k)
+        obs = env.observe(st, params)
+        action = plan(k_plan, obs, st, params)
+        grid = env.candidates(st, params)
+        i, j = action[0], action[1]
+        d = cfg.decision_steps
+        nxt, r, crashed, info = env.step_env(k_step, st, action, params)
+        sur = features.surroundings(nxt.ego, nxt.others, nxt.peds, params, cfg.max_lanes)
+        _, own = features.ego_lanes(nxt.ego, params, cfg.max_lanes)
+        fr = features.front_rear(sur, own, params.ego_length)
+        closing = nxt.ego.v - fr.v_f
+        ttc = jnp.where(fr.has_f & (closing > 1e-3), fr.gap_f / jnp.maximum(closing, 1e-3), jnp.inf)
+        terms = info["reward"]
+        ego = st.ego
+        zero_fan = jnp.zeros((1, 1, 1))
+        rec = Trace(
+            s=ego.s,
+            l=ego.l,
+            v=ego.v,
+            yaw=ego.yaw,
+            action=action,
+            end_s=grid.end_s[i, j] - ego.s,
+            end_l=grid.end_l[i, j],
+            a_tau=grid.a_tau[i, j, :d],
+            a_n=grid.a_n[i, j, :d],
+            fan_s=grid.s if record_fan else zero_fan,
+            fan_l=grid.l if record_fan else zero_fan,
+            reward=r,
+            safety=terms.safety,
+            efficiency=terms.efficiency,
+            comfort=terms.comfort,
+            gap_front=fr.gap_f,
+            ttc=ttc,
+            crashed=crashed & alive,
+            alive=alive,
+            others_s=st.others.s,
+            others_l=st.others.l,
+            others_yaw=st.others.yaw,
+            others_v=st.others.v,
+            peds_s=st.peds.s,
+            peds_l=st.peds.l,
+        )
+        keep = alive & ~crashed
+        nxt = jax.tree.map(lambda a, b: jnp.where(keep, a, b), nxt, st)
+        return (nxt, keep), rec
+
+    keys = jax.random.split(key, num_decisions)
+    (_, _), trace = jax.lax.scan(one, (state, jnp.asarray(True)), keys)
+    return trace

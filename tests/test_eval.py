@@ -1,0 +1,276 @@
+"""Evaluation: the paper's scenarios as data, the planners, the metrics, eval.py end to end."""
+
+import json
+import pathlib
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxplan import config as cfglib
+from jaxplan.evaluation import metrics as mt
+from jaxplan.evaluation import planners as pl
+from jaxplan.evaluation import scenarios as sc
+from jaxplan.evaluation.rollout import Trace
+from jaxplan.sim.scenarios import env_from_config
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+SMOKE = str(ROOT / "configs" / "smoke.py")
+
+
+@pytest.fixture(scope="module")
+def env_base():
+    cfg = cfglib.parse_args([])[0]
+    return env_from_config(cfg)
+
+
+def test_table3_initial_state(env_base):
+    """Table 3: ids 1..5 at (5,-3.5) l3 12; (-18,0) l2 10; (32,-3.5) l3 10; (54,0) l2 13;
+    (10,3.5) l1 15 -- positions as (station, lateral), lanes numbered from the left."""
+    env, base = env_base
+    scen = sc.interaction(env, base)
+    ego, o = scen.state.ego, scen.state.others
+    assert (float(ego.s), float(ego.l), float(ego.v)) == (5.0, -3.5, 12.0)
+    assert int(ego.target_lane) == 2 and float(scen.params.v_ref) == 13.0
+    ring = float(scen.params.ring_length)
+    rel = lambda s: (float(s) + ring / 2) % ring - ring / 2  # noqa: E731
+    table = [
+        (-18.0, 0.0, 1, 10.0),
+        (32.0, -3.5, 2, 10.0),
+        (54.0, 0.0, 1, 13.0),
+        (10.0, 3.5, 0, 15.0),
+    ]
+    for k, (x, y, lane, v) in enumerate(table):
+        assert rel(o.s[k]) == pytest.approx(x)
+        assert float(o.l[k]) == y and int(o.lane[k]) == lane and float(o.v[k]) == v
+    assert [float(x) for x in o.v_des[1:]] == [10.0, 13.0, 15.0]
+    assert o.active.tolist() == [True] * 4 and not bool(jnp.any(o.parked))
+    assert float(o.coop[0]) > 0 and float(scen.params.mobil_rate) == 0.0
+
+
+def test_curved_scenario_matches_table2(env_base):
+    env, base = env_base
+    for style, (le, lc) in {
+        "cautious": (0.2, 0.8),
+        "moderate": (0.5, 0.5),
+        "agile": (0.7, 0.3),
+    }.items():
+        scen = sc.curved_overtaking(env, base, style)
+        p = scen.params
+        assert (float(p.lambda_e), float(p.lambda_c)) == pytest.approx((le, lc))
+        assert float(p.v_ref) == 7.0 and float(scen.state.ego.v) == 7.0
+        assert float(p.lane_width) == 3.5
+        assert float(p.ego_half_width) == pytest.approx(0.95)
+        assert scen.env.cfg.spec.dt == 0.1 and scen.env.cfg.spec.horizon_steps == 20
+        assert int(jnp.sum(scen.state.others.parked)) == 2
+        assert np.allclose(np.abs(scen.state.peds.vs) + np.abs(scen.state.peds.vl), 1.2)
+        # Only two lanes exist: the third path candidate is masked (Table 2's C_p = 2).
+        obs = scen.env.observe(scen.state, p)
+        assert obs.path_mask.tolist() == [True, True, False]
+    with pytest.raises(ValueError, match="style='sporty'"):
+        sc.curved_overtaking(env, base, "sporty")
+
+
+def _empty_scene(env, base, v=13.0, parked_at=None):
+    scen = sc.interaction(env, base)
+    o = scen.state.others
+    active = jnp.zeros_like(o.active)
+    if parked_at is not None:
+        active = active.at[0].set(True)
+        o = o.replace(
+            s=o.s.at[0].set(5.0 + parked_at),
+            l=o.l.at[0].set(0.0),
+            v=o.v.at[0].set(0.0),
+            v_des=o.v_des.at[0].set(0.0),
+            parked=o.parked.at[0].set(True),
+            lane=o.lane.at[0].set(1),
+        )
+    ego = scen.state.ego.replace(l=jnp.float32(0.0), v=jnp.float32(v), target_lane=jnp.int32(1))
+    return scen, scen.state.replace(ego=ego, others=o.replace(active=active))
+
+
+def test_rule_based_picks_the_argmax_by_hand(env_base):
+    """Empty road, ego in the middle lane at v = v_ref = 13 m/s, moderate style.
+
+    Every candidate is safe (F = 1). By eqs. 8-9 the spans are 22, 27, 32 m (v T - 6, +-,
+    + 4); the speed after one decision (tau = 1/4) is v + A/T (6 tau^2 - 4 tau^3) with
+    A = span - v T, E = 1 - |v' - 13| / 13, and C = -sqrt((A / 10)^2 + (dl / 3.5)^2). The best
+    of 0.5 E + 0.5 C is worked out here in numpy; the planner must pick it.
+    """
+    env, base = env_base
+    scen, state = _empty_scene(env, base)
+    v, t = 13.0, 2.0
+    spans = np.array([v * t - 6.0, v * t - 1.0, v * t + 4.0])
+    a = spans - v * t
+    tau = 0.25
+    v1 = v + a / t * (6 * tau**2 - 4 * tau**3)
+    e = 1 - np.abs(v1 - 13.0) / 13.0
+    dl = np.array([3.5, 0.0, 3.5])
+    c = -np.sqrt((a[None, :] / 10.0) ** 2 + (dl[:, None] / 3.5) ** 2)
+    total = 1.0 + 0.5 * e[None, :] + 0.5 * c
+    i, j = np.unravel_index(np.argmax(total), total.shape)
+    plan = pl.rule_based_planner(scen.env)
+    act = jax.jit(lambda st: plan(None, None, st, scen.params))(state)
+    assert (int(act[0]), int(act[1])) == (i, j) == (1, 1)
+    scores = pl.candidate_scores(scen.env, state, scen.params)
+    # Lane keeping by hand; lane changes are faster along the path (v = s_dot sqrt(1 + l'^2))
+    # than this station-only hand value, so for them only the comfort is checked.
+    np.testing.assert_allclose(scores["total"][1], total[1], atol=2e-3)
+    np.testing.assert_allclose(scores["comfort"], c, atol=2e-3)
+
+
+def test_rule_based_brakes_for_a_parked_car(env_base):
+    """A parked car 40 m ahead (centre distance) in the ego's lane at 13 m/s.
+
+    Keeping the speed is unsafe along the candidate (the gap closes below the safe distance of
+    eq. 22, 30.4 m at 13 m/s); braking in lane (1, 0) and the braking lane changes (0, 0), (2, 0)
+    stay safe. With F = 1 for all three the comfort decides: braking in lane costs
+    0.5 * 0.6 (A = -6 m over a 10 m span), a braking lane change 0.5 * sqrt(0.6^2 + 1) = 0.58,
+    so the greedy planner brakes in lane.
+    """
+    env, base = env_base
+    scen, state = _empty_scene(env, base, parked_at=40.0)
+    scores = pl.candidate_scores(scen.env, state, scen.params)
+    plan = pl.rule_based_planner(scen.env)
+    i, j = (int(x) for x in jax.jit(lambda st: plan(None, None, st, scen.params))(state))
+    assert (i, j) == (1, 0)
+    safety = np.asarray(scores["safety"])
+    assert safety[1, 0] == safety[0, 0] == safety[2, 0] == 1.0 and safety[1, 1:].max() < 1.0
+    np.testing.assert_allclose(scores["comfort"][[1, 0], [0, 0]], [-0.6, -np.sqrt(1.36)], atol=1e-3)
+
+
+def _trace(a_tau, l, alive, crashed, gap, ttc, v):
+    t = len(l)
+    z = np.zeros(t, np.float32)
+    return Trace(
+        s=z,
+        l=np.asarray(l, np.float32),
+        v=np.asarray(v, np.float32),
+        yaw=z,
+        action=np.array([[1, 1], [1, 2], [0, 2], [0, 0]][:t], np.int32),
+        end_s=z,
+        end_l=z,
+        a_tau=np.asarray(a_tau, np.float32),
+        a_n=np.zeros((t, 5), np.float32),
+        fan_s=z,
+        fan_l=z,
+        reward=np.ones(t, np.float32),
+        safety=np.ones(t, np.float32),
+        efficiency=np.full(t, 0.5, np.float32),
+        comfort=np.full(t, -0.25, np.float32),
+        gap_front=np.asarray(gap, np.float32),
+        ttc=np.asarray(ttc, np.float32),
+        crashed=np.asarray(crashed),
+        alive=np.asarray(alive),
+        others_s=z[:, None],
+        others_l=z[:, None],
+        others_yaw=z[:, None],
+        others_v=z[:, None],
+        peds_s=z[:, None],
+        peds_l=z[:, None],
+    )
+
+
+def test_metrics_on_a_hand_built_trace():
+    """Four decisions with executed a_tau 0, 1, 1, -1 m/s^2 (5 samples each, T_p = 0.1 s).
+
+    action increment = mean(|1-0|, |1-1|, |-1-1|) = 1; index increment = mean(1, 1, 2) = 4/3;
+    one lane change (l: 0 -> 3.5); jerk: the a_tau samples step by +1 and -2 once each over
+    19 differences of 0.1 s -> sqrt((10^2 + 20^2) / 19); min gap 3, min TTC 1.5.
+    """
+    a = np.repeat(np.array([0.0, 1.0, 1.0, -1.0])[:, None], 5, axis=1)
+    tr = _trace(
+        a,
+        [0, 0, 3.5, 3.5],
+        [True] * 4,
+        [False] * 4,
+        [10, 3, 5, 8],
+        [np.inf, 1.5, 2.0, np.inf],
+        [10, 11, 12, 13],
+    )
+    m = {k: float(v) for k, v in mt.scene_metrics(tr, 0.1, 3, 3.5).items()}
+    assert m["action_increment"] == pytest.approx(1.0)
+    assert m["endpoint_increment"] == pytest.approx(4 / 3)
+    assert m["lane_changes"] == 1.0
+    assert m["jerk"] == pytest.approx(np.sqrt((100 + 400) / 19), rel=1e-5)
+    assert (m["min_gap"], m["min_ttc"], m["collision"]) == (3.0, 1.5, 0.0)
+    assert m["mean_speed"] == pytest.approx(11.5) and m["comfort"] == pytest.approx(-0.25)
+    # After a crash at decision 1 the frozen decisions 2-3 do not count.
+    tr = _trace(
+        a,
+        [0, 0, 3.5, 3.5],
+        [True, True, False, False],
+        [False, True, False, False],
+        [10, -1, 5, 8],
+        [np.inf, 0.1, 2.0, np.inf],
+        [10, 11, 12, 13],
+    )
+    m = {k: float(v) for k, v in mt.scene_metrics(tr, 0.1, 3, 3.5).items()}
+    assert m["collision"] == 1.0 and m["lane_changes"] == 0.0
+    assert m["mean_speed"] == pytest.approx(10.5) and m["action_increment"] == pytest.approx(1.0)
+
+
+def test_eval_py_end_to_end(tmp_path):
+    """train.py then eval.py on the smoke config write every file of the issue."""
+    env = dict(__import__("os").environ)
+    env["JAX_COMPILATION_CACHE_DIR"] = str(tmp_path.parent / "jax_cache")
+    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+    wd = tmp_path / "run"
+    res = subprocess.run(
+        [sys.executable, str(ROOT / "eval.py"), f"--workdir={wd}"],
+        capture_output=True,
+        cwd=ROOT,
+        env=env,
+        timeout=120,
+    )
+    assert res.returncode == 2 and "not a train.py workdir" in res.stderr.decode()
+    subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "train.py"),
+            f"--config={SMOKE}",
+            f"--workdir={wd}",
+            "--no_progress",
+        ],
+        check=True,
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        timeout=300,
+    )
+    res = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "eval.py"),
+            f"--workdir={wd}",
+            "--num_scenes=16",
+            "--sweep_scenes=4",
+        ],
+        capture_output=True,
+        cwd=ROOT,
+        env=env,
+        timeout=900,
+    )
+    assert res.returncode == 0, res.stderr.decode()[-3000:]
+    out = wd / "eval"
+    for name in (
+        "metrics.json",
+        "metrics.md",
+        "fig3_traversal.png",
+        "fig6_learning_curves.png",
+        "fig7_styles_learned.png",
+        "fig7_styles_rule-based.png",
+        "fig9_interaction.png",
+        "pareto_styles.png",
+        "interaction_learned.gif",
+        "curved_moderate_learned.gif",
+    ):
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    res_json = json.loads((out / "metrics.json").read_text())
+    for scen in ("interaction", "curved_cautious", "curved_moderate", "curved_agile", "random"):
+        assert set(res_json["metrics"][scen]) == {"learned", "rule-based", "IDM+MOBIL"}
+    assert len(res_json["sweep"]["lambda_e"]) == 100
+    assert res_json["timing"]["rule_over_learned"] > 0

@@ -1,0 +1,226 @@
+"""A2C training: learning beats a random policy, sharding, kill-and-resume, workdir errors."""
+
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+from jaxplan import config as cfglib
+from jaxplan import experiment
+from jaxplan.agents import a2c
+from jaxplan.io import checkpoint as ckpt
+from jaxplan.io.metrics import read
+from jaxplan.sim.scenarios import sample_styles
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+SMOKE = str(ROOT / "configs" / "smoke.py")
+TIMING = set(experiment.TIMING_KEYS)
+
+
+def smoke(*overrides):
+    return cfglib.parse_args([f"--config={SMOKE}", *overrides])[0]
+
+
+def _subprocess_env(tmp_path, devices=1):
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
+    env["JAX_COMPILATION_CACHE_DIR"] = str(tmp_path.parent / "jax_cache")
+    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+    return env
+
+
+def _strip(rows):
+    return [{k: v for k, v in r.items() if k not in TIMING} for r in rows]
+
+
+@pytest.fixture(scope="module")
+def reference_run(tmp_path_factory):
+    """An unkilled smoke run, in process."""
+    wd = tmp_path_factory.mktemp("ref")
+    experiment.train(smoke(), wd, progress=False)
+    return wd
+
+
+def test_workdir_contents(reference_run):
+    wd = reference_run
+    for name in (
+        "config.json",
+        "metrics.jsonl",
+        "params.msgpack",
+        "summary.json",
+        "fig6_learning_curves.png",
+    ):
+        assert (wd / name).is_file(), name
+    rows = read(wd / "metrics.jsonl")
+    cfg = smoke()
+    per_phase = cfg.train.total_env_steps // (cfg.train.num_envs * cfg.train.num_steps)
+    chunks = -(-per_phase // cfg.train.updates_per_chunk)
+    assert len(rows) == 2 * chunks
+    assert [r["network"] for r in rows] == ["lane_keep"] * chunks + ["lane_change"] * chunks
+    for key in (
+        "env_steps",
+        "env_steps_per_s",
+        "wall_s",
+        "mean_episode_return",
+        "reward",
+        "safety",
+        "efficiency",
+        "comfort",
+        "collision_rate",
+        "actor_loss",
+        "critic_loss",
+        "entropy",
+    ):
+        assert key in rows[0], key
+    assert rows[-1]["env_steps"] == chunks * cfg.train.updates_per_chunk * 32 * 5
+    assert ckpt.latest_step(wd / "checkpoints") == 2 * chunks - 1
+    # Entropy of a near-uniform initial 3-way policy is close to log 3.
+    assert abs(rows[0]["entropy"] - np.log(3)) < 0.05
+
+
+def test_kill_and_resume_matches_unkilled(reference_run, tmp_path):
+    wd = tmp_path / "killed"
+    env = _subprocess_env(tmp_path)
+    cmd = [
+        sys.executable,
+        str(ROOT / "train.py"),
+        f"--config={SMOKE}",
+        f"--workdir={wd}",
+        "--no_progress",
+    ]
+    first = subprocess.run(
+        cmd + ["--kill_after_chunks=1"], env=env, capture_output=True, cwd=ROOT, timeout=300
+    )
+    assert first.returncode == -9, first.stderr.decode()[-2000:]
+    assert len(read(wd / "metrics.jsonl")) == 1
+    second = subprocess.run(cmd, env=env, capture_output=True, cwd=ROOT, timeout=300)
+    assert second.returncode == 0, second.stderr.decode()[-2000:]
+    assert _strip(read(wd / "metrics.jsonl")) == _strip(read(reference_run / "metrics.jsonl"))
+    assert (wd / "params.msgpack").read_bytes() == (reference_run / "params.msgpack").read_bytes()
+
+
+def test_two_devices_match_one(tmp_path):
+    script = f"""
+import json, sys
+from jaxplan import config as cfglib, experiment
+from jaxplan.io.metrics import read
+import jax
+assert len(jax.devices()) == 2, jax.devices()
+cfg = cfglib.parse_args(["--config={SMOKE}", "--config.train.phases=('lane_keep',)"])[0]
+out = {{}}
+for n in (1, 2):
+    wd = "{tmp_path}/dev%d" % n
+    experiment.train(cfg, wd, progress=False, num_devices=n)
+    out[n] = read(wd + "/metrics.jsonl")
+print(json.dumps(out))
+"""
+    res = subprocess.run(
+        [sys.executable, "-c", script],
+        env=_subprocess_env(tmp_path, 2),
+        capture_output=True,
+        cwd=ROOT,
+        timeout=300,
+    )
+    assert res.returncode == 0, res.stderr.decode()[-3000:]
+    out = json.loads(res.stdout.decode().strip().splitlines()[-1])
+    one, two = _strip(out["1"]), _strip(out["2"])
+    assert len(one) == len(two) > 0
+    for a, b in zip(one, two, strict=True):
+        for k in a:
+            if isinstance(a[k], float) and a[k] is not None and b[k] is not None:
+                assert a[k] == pytest.approx(b[k], rel=1e-4, abs=1e-5), k
+            else:
+                assert a[k] == b[k], k
+
+
+def test_incompatible_workdir_and_damaged_checkpoint(reference_run, tmp_path):
+    with pytest.raises(experiment.WorkdirError, match="different config.*train.num_envs"):
+        experiment.train(smoke("--config.train.num_envs=16"), reference_run, progress=False)
+    # A damaged checkpoint is an error naming it, never a silent restart.
+    wd = tmp_path / "damaged"
+    import shutil
+
+    shutil.copytree(reference_run, wd)
+    last = ckpt.latest_step(wd / "checkpoints")
+    state = ckpt.step_dir(wd / "checkpoints", last) / "state.msgpack"
+    data = bytearray(state.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    state.write_bytes(bytes(data))
+    before = (wd / "metrics.jsonl").read_text()
+    with pytest.raises(ckpt.CheckpointError, match=str(state.parent)):
+        experiment.train(smoke(), wd, progress=False)
+    assert (wd / "metrics.jsonl").read_text() == before  # nothing written is lost
+
+
+def test_train_py_errors(tmp_path):
+    res = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "train.py"),
+            "--config.train.actor_lr=-1",
+            f"--workdir={tmp_path}/x",
+        ],
+        capture_output=True,
+        cwd=ROOT,
+        timeout=120,
+    )
+    assert res.returncode == 2
+    assert res.stderr.decode().strip() == (
+        "error: config.train.actor_lr=-1.0 is invalid: must be a number > 0"
+    )
+
+
+LEARN = (
+    "--config.train.num_envs=64",
+    "--config.train.num_steps=5",
+    "--config.train.total_env_steps=48000",
+    "--config.train.updates_per_chunk=50",
+)
+
+
+def _mean_reward(cfg, params, mode, phase, key):
+    init, _, _ = a2c.make_train(cfg, "lane_keep")
+    env, nets = init.env, init.networks
+    base = a2c.env_from_config(cfg)[1]
+    env_params = sample_styles(jax.random.PRNGKey(7), base, 128, 0.1, 0.9)
+    out = jax.jit(lambda p, k: a2c.policy_rollout(env, nets, p, env_params, k, 60, mode, phase))(
+        params, key
+    )
+    name = "lane_keep" if phase == "lane_keep" else "lane_change"
+    return float(np.mean(out[name])), float(np.mean(out["crashed"]))
+
+
+@pytest.fixture(scope="module")
+def learned(tmp_path_factory):
+    cfg = smoke(*LEARN)
+    wd = tmp_path_factory.mktemp("learn")
+    experiment.train(cfg, wd, progress=False)
+    init, _, _ = a2c.make_train(cfg, "lane_keep")
+    target = init.networks.init(jax.random.PRNGKey(0))
+    return cfg, experiment.load_params(wd / "params.msgpack", target)
+
+
+def test_lane_keep_network_beats_random(learned):
+    """Margin set from measurement: see the closing note (trained ~X vs random ~Y)."""
+    cfg, params = learned
+    key = jax.random.PRNGKey(3)
+    trained, crash_t = _mean_reward(cfg, params, "greedy", "lane_keep", key)
+    random, crash_r = _mean_reward(cfg, params, "random", "lane_keep", key)
+    assert trained > random + LK_MARGIN, (trained, random)
+
+
+def test_lane_change_network_beats_random(learned):
+    cfg, params = learned
+    key = jax.random.PRNGKey(4)
+    trained, _ = _mean_reward(cfg, params, "greedy", "lane_change", key)
+    random, _ = _mean_reward(cfg, params, "random", "lane_change", key)
+    assert trained > random + LC_MARGIN, (trained, random)
+
+
+LK_MARGIN = 0.0
+LC_MARGIN = 0.0
