@@ -132,8 +132,8 @@ def random_scenes(
     for name, plan in planners.items():
 
         def scenes(keys, plan=plan):
-            def one(k, p):
-                k0, k1 = jax.random.split(k)
+            def one(scene_key, p):
+                k0, k1 = jax.random.split(scene_key)
                 state = env.reset_env(k0, p)
                 tr = rollout(env, plan, state, p, k1, num_decisions, record_fan=False)
                 return mt.scene_metrics(tr, dt, p.num_lanes, p.lane_width)
