@@ -50,7 +50,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.reward.stop_gap = 0.5  # G of eq. 22 [m]
     c.reward.safety_floor = -3.0  # lower bound of F (eq. 23 goes to -inf as the gap closes) [-]
     c.reward.collision_penalty = 10.0  # subtracted on a collision or leaving the road [-]
-    c.reward.split = "paper"  # per-network rewards: "paper" (LK: F+E, LC: F+C) or "full" [-]
+    c.reward.split = "paper"  # per-network rewards: paper (LK F+E, LC F+C), full, lc_full [-]
 
     # A2C learner (Algorithm 1, Table 1).
     c.train = ml_collections.ConfigDict()

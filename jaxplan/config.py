@@ -72,7 +72,9 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "reward.stop_gap": (_nonneg, "a number >= 0 (metres)"),
     "reward.safety_floor": (lambda x: x < 1, "a number < 1"),
     "reward.collision_penalty": (_nonneg, "a number >= 0"),
-    "reward.split": (lambda x: x in ("paper", "full"), "one of 'paper', 'full'"),
+    "reward.split": (
+        lambda x: x in ("paper", "full", "lc_full"), "one of 'paper', 'full', 'lc_full'"
+    ),
     "train.num_envs": (_ge(1), "an integer >= 1"),
     "train.num_steps": (_ge(1), "an integer >= 1 (N_d)"),
     "train.total_env_steps": (_ge(1), "an integer >= 1"),

@@ -43,7 +43,7 @@ def test_override_types():
         ("--config.env.lane_width=0", ["env.lane_width=0.0", "> 0"]),
         ("--config.env.lane_width=-3.5", ["env.lane_width=-3.5", "> 0"]),
         ("--config.train.gamma=1.0", ["train.gamma=1.0", "[0, 1)"]),
-        ("--config.reward.split=half", ["reward.split='half'", "'paper', 'full'"]),
+        ("--config.reward.split=half", ["reward.split='half'", "'paper', 'full', 'lc_full'"]),
         ("--config.candidates.decel=3", ["candidates.decel=3.0", "< 0"]),
         ("--config.candidates.dt=nan", ["candidates.dt=nan"]),
     ],

@@ -398,6 +398,21 @@ def test_step_lane_change_uniform_speed_comfort(normalise, expected):
                                atol=1e-5)
 
 
+def test_comfort_reference_is_the_lane_being_kept():
+    """Eq. 25's L_r is the lane the ego's last decision ended in (``ego.target_lane``).
+
+    Ego half way into lane 0 (l = 1.75, target_lane 0), uniform middle speed (a_e = -d_e = 3):
+    continuing to lane 0 (path 0) costs no comfort; turning back to lane 1 (path 1) costs one
+    lane width, -1 normalised. (With L_r from the nearest lane, lane 1 at l = 1.75 by
+    rounding, the costs would be the other way round.)
+    """
+    params = P(accel=3.0, decel=-3.0)
+    ego = make_ego(l=1.75, lane=0)
+    for path, expected in ((0, 0.0), (1, -1.0)):
+        _, _, _, _, _, info = STEP(KEY, make_state(ego), act(path, 1), params)
+        np.testing.assert_allclose(info["reward"].comfort, expected, atol=1e-4)
+
+
 def test_step_safety_behind_parked_car():
     # As in the lane-keep test (ego at 0, 10 m/s, middle speed): after 0.5 s the ego is at
     # s = 4.97265625 with v = 9.84375. A parked car (length 4.5) at 25 m in lane 1: bumper gap

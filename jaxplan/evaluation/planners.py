@@ -96,12 +96,7 @@ def candidate_scores(env: TrafficEnv, state: EnvState, params: EnvParams) -> dic
     safety = jnp.min(f_k, axis=0)
     collides = jnp.any(crash_k, axis=0)
     efficiency = reward.efficiency(grid.v[..., cfg.decision_steps], params.v_ref)
-    ref_s = ego.s + ego.v * jnp.cos(ego.yaw) * spec.horizon
-    ref_l = lane_centres(params.num_lanes, params.lane_width, cfg.max_lanes)[
-        nearest_lane(ego.l, params.num_lanes, params.lane_width)
-    ]
-    s_scale, l_scale = env.comfort_scales(ego, params)
-    comfort = reward.comfort(grid.end_s, grid.end_l, ref_s, ref_l, s_scale, l_scale)
+    comfort = env.comfort(ego, grid.end_s, grid.end_l, params)
     total = reward.combine(safety, efficiency, comfort, collides, params, "full").total
     valid = env.observe(state, params).path_mask
     total = jnp.where(valid[:, None], total, -jnp.inf)

@@ -15,7 +15,9 @@
 
 Per-network rewards (section 3.3.1): the paper gives the lane-keep network "safety and
 efficiency" and the lane-change network "safety and comfort" (``split = "paper"``); ``"full"``
-gives both eq. 21 whole. A collision or leaving the road subtracts ``collision_penalty`` from all.
+gives both eq. 21 whole; ``"lc_full"`` keeps the paper's lane-keep reward and gives the
+lane-change network eq. 21 whole (without efficiency it has no reason to leave a slow lane).
+A collision or leaving the road subtracts ``collision_penalty`` from all.
 """
 
 from __future__ import annotations
@@ -72,6 +74,9 @@ def comfort(
     return -jnp.sqrt(((end_s - ref_s) / s_scale) ** 2 + ((end_l - ref_l) / l_scale) ** 2)
 
 
+SPLITS = ("paper", "full", "lc_full")
+
+
 def combine(
     f: jax.Array, e: jax.Array, c: jax.Array, crashed: jax.Array, params, split: str
 ) -> RewardTerms:
@@ -83,6 +88,9 @@ def combine(
         lc = f + params.lambda_c * c - penalty
     elif split == "full":
         lk = lc = total
+    elif split == "lc_full":
+        lk = f + params.lambda_e * e - penalty
+        lc = total
     else:
-        raise ValueError(f"reward split {split!r} is invalid: must be 'paper' or 'full'")
+        raise ValueError(f"reward split {split!r} is invalid: must be one of {SPLITS}")
     return RewardTerms(f, e, c, total, lk, lc, crashed)
