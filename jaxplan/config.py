@@ -59,6 +59,8 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "env.decision_steps": (_ge(1), "an integer >= 1"),
     "env.horizon": (_pos, "a number > 0 (seconds)"),
     "env.v_ref": (_pos, "a number > 0 (m/s)"),
+    "env.v_ref_lo": (_pos, "a number > 0 (m/s)"),
+    "env.v_ref_hi": (_pos, "a number > 0 (m/s)"),
     "env.v_des_lo": (_pos, "a number > 0 (m/s)"),
     "env.v_des_hi": (_pos, "a number > 0 (m/s)"),
     "env.ego_v_lo": (_nonneg, "a number >= 0 (m/s)"),
@@ -101,6 +103,10 @@ CROSS_RULES: list[tuple[Callable[[ml_collections.ConfigDict], bool], str]] = [
     (
         lambda c: c.env.v_des_lo <= c.env.v_des_hi,
         "env.v_des_lo must be <= env.v_des_hi",
+    ),
+    (
+        lambda c: c.env.v_ref_lo <= c.env.v_ref_hi,
+        "env.v_ref_lo must be <= env.v_ref_hi",
     ),
     (
         lambda c: c.env.min_lanes <= c.env.num_lanes,

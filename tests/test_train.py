@@ -206,7 +206,11 @@ def learned(tmp_path_factory):
 
 
 def test_lane_keep_network_beats_random(learned):
-    """Margin set from measurement: see the closing note (trained ~X vs random ~Y)."""
+    """Mean lane-keep reward per decision, greedy vs uniformly random speed candidates.
+
+    Margin from measurement (200 updates, 256k decisions): trained 1.35 vs random 1.15 on these
+    128 scenes x 60 decisions; the test asks for half of that gap.
+    """
     cfg, params = learned
     key = jax.random.PRNGKey(3)
     trained, crash_t = _mean_reward(cfg, params, "greedy", "lane_keep", key)
@@ -215,6 +219,8 @@ def test_lane_keep_network_beats_random(learned):
 
 
 def test_lane_change_network_beats_random(learned):
+    """Lane-change reward, greedy vs uniformly random path candidates (speed: the trained
+    lane-keep network). Measured 0.70 vs 0.13; the test asks for about half of that gap."""
     cfg, params = learned
     key = jax.random.PRNGKey(4)
     trained, _ = _mean_reward(cfg, params, "greedy", "lane_change", key)
@@ -222,5 +228,5 @@ def test_lane_change_network_beats_random(learned):
     assert trained > random + LC_MARGIN, (trained, random)
 
 
-LK_MARGIN = 0.0
-LC_MARGIN = 0.0
+LK_MARGIN = 0.1
+LC_MARGIN = 0.3

@@ -37,7 +37,13 @@ from jaxplan.agents import networks as nets
 from jaxplan.agents.returns import n_step_returns
 from jaxplan.sim.env import EnvState, TrafficEnv
 from jaxplan.sim.features import Observation
-from jaxplan.sim.scenarios import env_from_config, sample_lanes, sample_styles, with_styles
+from jaxplan.sim.scenarios import (
+    env_from_config,
+    sample_lanes,
+    sample_styles,
+    sample_v_ref,
+    with_styles,
+)
 from jaxplan.sim.types import EnvParams, lane_centres, nearest_lane
 
 PHASES = ("lane_keep", "lane_change")
@@ -204,7 +210,7 @@ def make_train(
     v_keep = jax.vmap(lambda s, p: keep_lane_action(env, s, p))
 
     def init(key: jax.Array, params: dict | None = None) -> Runner:
-        k_net, k_style, k_env, k_lanes, key = jax.random.split(key, 5)
+        k_net, k_style, k_env, k_lanes, k_vref, key = jax.random.split(key, 6)
         if params is None:
             params = networks.init(k_net)
         if config.reward.sample_styles:
@@ -218,6 +224,7 @@ def make_train(
                 jnp.full((n_envs,), config.reward.lambda_c),
             )
         env_params = sample_lanes(k_lanes, env_params, config.env.min_lanes, config.env.num_lanes)
+        env_params = sample_v_ref(k_vref, env_params, config.env.v_ref_lo, config.env.v_ref_hi)
         obs, env_state = v_reset(jax.random.split(k_env, n_envs), env_params)
         z = jnp.zeros((n_envs,), jnp.float32)
         return Runner(

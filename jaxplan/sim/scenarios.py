@@ -74,6 +74,12 @@ def sample_styles(key: jax.Array, params: EnvParams, n: int, lo: float, hi: floa
     return with_styles(params, lam_e, lam_c)
 
 
+def sample_v_ref(key: jax.Array, params: EnvParams, lo: float, hi: float) -> EnvParams:
+    """Batched ``params`` with each scenario's reference speed drawn from U[lo, hi] [m/s]."""
+    n = params.lambda_e.shape[0]
+    return params.replace(v_ref=jax.random.uniform(key, (n,), jnp.float32, lo, hi))
+
+
 def sample_lanes(key: jax.Array, params: EnvParams, lo: int, hi: int) -> EnvParams:
     """Batched ``params`` with each scenario's lane count drawn uniformly from [lo, hi]."""
     n = params.lambda_e.shape[0]
