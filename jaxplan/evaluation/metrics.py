@@ -3,7 +3,8 @@
 All are computed over the decisions where the scene was running (``trace.alive``).
 
 * ``collision``: 1 if the scene ended in a collision (or off the road);
-* ``min_ttc`` [s], ``min_gap`` [m]: to the front object in the ego's lanes;
+* ``min_ttc`` [s], ``min_gap`` [m]: to the front object in the ego's lanes, capped at
+  ``TTC_CAP`` = 60 s and ``GAP_CAP`` = 100 m (no threat / nobody ahead);
 * ``mean_speed`` [m/s], ``efficiency``, ``comfort``, ``safety``, ``reward``: means of eq. 24,
   eq. 25, eq. 23 and eq. 21 per decision;
 * ``lane_changes``: times the lane nearest the ego changed;
@@ -20,6 +21,9 @@ import jax.numpy as jnp
 
 from jaxplan.evaluation.rollout import Trace
 from jaxplan.sim.types import nearest_lane
+
+TTC_CAP = 60.0  # [s]
+GAP_CAP = 100.0  # [m]
 
 
 def _mean(x, w):
@@ -41,11 +45,10 @@ def scene_metrics(trace: Trace, dt: float, num_lanes, lane_width) -> dict[str, j
     alive_flat = jnp.repeat(alive, trace.a_tau.shape[-1])
     jerk = jnp.diff(a_flat) / dt
     jerk_ok = alive_flat[1:] & alive_flat[:-1]
-    big = jnp.float32(1e9)
     return {
         "collision": jnp.any(trace.crashed).astype(jnp.float32),
-        "min_ttc": jnp.min(jnp.where(alive, trace.ttc, big)),
-        "min_gap": jnp.min(jnp.where(alive, trace.gap_front, big)),
+        "min_ttc": jnp.min(jnp.where(alive, jnp.minimum(trace.ttc, TTC_CAP), TTC_CAP)),
+        "min_gap": jnp.min(jnp.where(alive, jnp.minimum(trace.gap_front, GAP_CAP), GAP_CAP)),
         "mean_speed": _mean(trace.v, alive),
         "efficiency": _mean(trace.efficiency, alive),
         "comfort": _mean(trace.comfort, alive),

@@ -37,7 +37,12 @@ def load_workdir(workdir: str | pathlib.Path):
     cfg_path = wd / "config.json"
     if not cfg_path.is_file():
         raise FileNotFoundError(f"{wd} is not a train.py workdir (no config.json)")
-    cfg = cfglib.validate(cfglib.from_json(cfg_path.read_text()))
+    saved = cfglib._flatten(cfglib.from_json(cfg_path.read_text()))
+    cfg = cfglib.load()  # keys added since the run was trained keep their defaults
+    cfglib.apply_overrides(
+        cfg, {k: repr(v) if not isinstance(v, str) else v for k, v in saved.items()}
+    )
+    cfg = cfglib.validate(cfg)
     env, base = env_from_config(cfg)
     nets = Networks(env, cfg.train.hidden)
     params = experiment.load_params(wd / "params.msgpack", nets.init(jax.random.PRNGKey(0)))
@@ -114,6 +119,37 @@ def decision_times(scen: sc.Scenario, planners: dict, trace: Trace, names, repea
                 ts.append(time.perf_counter() - t0)
             times[n][t] = np.median(ts)
     return times
+
+
+def batched_decision_times(
+    env: TrafficEnv,
+    base: EnvParams,
+    planners: dict,
+    names,
+    key: jax.Array,
+    batch: int = 1024,
+    repeats: int = 7,
+) -> dict:
+    """Compute time per decision [s] of each planner when ``batch`` scenes decide at once.
+
+    A single decision is so small that one call is dominated by the fixed cost of dispatching a
+    jitted function (~0.1 ms here); deciding for ``batch`` random scenes in one call shows the
+    planners' own cost. Alternating, median of ``repeats`` calls, divided by ``batch``.
+    """
+    params = with_styles(base, jnp.full((batch,), base.lambda_e), jnp.full((batch,), base.lambda_c))
+    states = jax.vmap(env.reset_env)(jax.random.split(key, batch), params)
+    fns = {}
+    for n in names:
+        plan = planners[n]
+        fns[n] = jax.jit(jax.vmap(lambda st, p, plan=plan: plan(None, env.observe(st, p), st, p)))
+        jax.block_until_ready(fns[n](states, params))
+    times = {n: [] for n in names}
+    for _ in range(repeats):
+        for n, f in fns.items():
+            t0 = time.perf_counter()
+            jax.block_until_ready(f(states, params))
+            times[n].append((time.perf_counter() - t0) / batch)
+    return {n: float(np.median(v)) for n, v in times.items()}
 
 
 def random_scenes(
@@ -225,10 +261,16 @@ def evaluate(
             n: _metrics(tr, scen.params, env.cfg.spec.dt) for n, tr in traces.items()
         }
         ratio = np.median(times["rule-based"]) / np.median(times["learned"])
+        batched = batched_decision_times(
+            env, base, make_planners(env, nets, params), ["learned", "rule-based"], key
+        )
         results["timing"] = {
             "learned_ms_median": 1e3 * float(np.median(times["learned"])),
             "rule_based_ms_median": 1e3 * float(np.median(times["rule-based"])),
             "rule_over_learned": float(ratio),
+            "batched_learned_us_per_decision": 1e6 * batched["learned"],
+            "batched_rule_based_us_per_decision": 1e6 * batched["rule-based"],
+            "batched_rule_over_learned": batched["rule-based"] / batched["learned"],
         }
         figs["interaction"] = (scen, traces, times)
     if "curved" in only:
