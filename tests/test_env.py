@@ -26,7 +26,7 @@ I32 = jnp.int32
 ENV = TrafficEnv()
 CFG = ENV.cfg
 N, M, LANES = CFG.max_vehicles, CFG.max_pedestrians, CFG.max_lanes
-LC_DIM, LK_DIM = LANES * 14 + 6, 16
+LC_DIM, LK_DIM = LANES * 17 + 6, 16
 T_H = 2.0  # planning horizon T = N_p T_p = 20 x 0.1 s
 T_D = 0.5  # decision period = 5 x 0.1 s
 
@@ -198,14 +198,28 @@ def test_straddling_vehicle_marks_both_lanes():
 
 
 def test_ego_at_standstill_is_finite():
-    # V_FLOOR = 2 m/s: 2 m ahead of a standing ego -> TH 1 s (bin 6); 1 m behind -> -0.5 s.
+    # V_FLOOR = 5 m/s: 5 m ahead of a standing ego -> TH 1 s (bin 6); 2.5 m behind -> -0.5 s.
     ego = make_ego(v=0.0)
-    rows = [dict(s=2.0, l=0.0, v=0.0, parked=True), dict(s=-1.0, l=3.5, v=3.0)]
+    rows = [dict(s=5.0, l=0.0, v=0.0, parked=True), dict(s=-2.5, l=3.5, v=3.0)]
     grid, speeds = grid_and_speeds(ego, rows)
     assert np.isfinite(grid).all() and np.isfinite(speeds).all()
     assert grid[1, 6] == 1 and grid[0, 1] == 1 and grid.sum() == 2
     obs = observe(ego, rows)
     chex.assert_tree_all_finite(obs)
+
+
+def test_lane_change_input_sees_beyond_the_th_window():
+    """A standing ego and a parked car 25 m ahead (centre distance) in its lane: TH = 25 / 5 =
+    5 s is outside the window, so the grid is empty; the per-lane "nearest ahead" block (after
+    the 14-column rows and the 6 ego/style numbers) still has it: (1, (25 - 4.5) / 50, 0)."""
+    ego = make_ego(v=0.0)
+    rows = [dict(s=25.0, l=0.0, v=0.0, parked=True)]
+    grid, _ = grid_and_speeds(ego, rows)
+    assert grid.sum() == 0
+    obs = observe(ego, rows)
+    ahead = np.asarray(obs.lc[LANES * 14 + 6 :]).reshape(LANES, 3)
+    np.testing.assert_allclose(ahead[1], [1.0, 20.5 / 50.0, 0.0], atol=1e-5)
+    np.testing.assert_allclose(ahead[[0, 2]], [[0.0, 2.0, 0.0]] * 2, atol=1e-6)  # nobody: clip 2
 
 
 def test_two_lane_road_masks_third_lane():
@@ -229,7 +243,7 @@ def _np_grid_speeds(ego_s, ego_l, ego_v, s, l, v, parked, active, num_lanes, rin
     best_f, best_r = np.full(LANES, np.inf), np.full(LANES, np.inf)
     for k in range(len(s)):
         ds = (s[k] - ego_s + ring / 2) % ring - ring / 2
-        th = ds / max(ego_v, 2.0)
+        th = ds / max(ego_v, 5.0)  # the V_FLOOR of docs/paper_notes.md (eq. 19)
         if not active[k] or not -1.25 <= th <= 3.6:
             continue
         vk = 0.0 if parked[k] else v[k]

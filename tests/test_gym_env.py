@@ -37,7 +37,7 @@ def test_spaces(env):
     lc_dim, lk_dim = env.env.obs_dims
     assert isinstance(env.action_space, gym.spaces.MultiDiscrete)
     np.testing.assert_array_equal(env.action_space.nvec, [3, 3])
-    assert env.observation_space["lc"].shape == (lc_dim,) == (48,)
+    assert env.observation_space["lc"].shape == (lc_dim,) == (57,)
     assert env.observation_space["lk"].shape == (lk_dim,) == (16,)
     assert env.observation_space["lc"].dtype == np.float32
 

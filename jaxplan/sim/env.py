@@ -29,7 +29,16 @@ from jaxplan.planning.candidates import (
     speed_end_spans,
 )
 from jaxplan.sim import features, reward
-from jaxplan.sim.collision import ego_collision, off_road
+from jaxplan.sim.collision import (
+    ego_collision,
+    off_road,
+    ring_mod,
+    rng_randint,
+    rng_split,
+    rng_uniform,
+    sin_cos,
+    wrap_ds,
+)
 from jaxplan.sim.traffic import pedestrians_step, traffic_step
 from jaxplan.sim.types import (
     Ego,
@@ -38,7 +47,6 @@ from jaxplan.sim.types import (
     Vehicles,
     lane_centres,
     nearest_lane,
-    wrap_ds,
 )
 
 
@@ -74,7 +82,7 @@ class EnvConfig:
                 self.traffic_substeps >= 1 and self.decision_steps % self.traffic_substeps == 0,
                 f"an int >= 1 that divides decision_steps = {self.decision_steps}",
             ),
-            ("reward_split", self.reward_split in ("paper", "full"), "'paper' or 'full'"),
+            ("reward_split", self.reward_split in reward.SPLITS, f"one of {reward.SPLITS}"),
         ]
         for name, ok, allowed in checks:
             if not ok:
@@ -165,11 +173,26 @@ class TrafficEnv:
             cfg.spec.num_speed,
         )
 
+    def comfort(self, ego: Ego, end_s: jax.Array, end_l: jax.Array, params: EnvParams):
+        """Eq. 25 of a decided end-point ``(end_s, end_l)`` (any shape) from state ``ego``.
+
+        The reference ``(S_r, L_r)`` is the end-point of uniform motion, ``s + v cos(yaw) T``,
+        while keeping the lane the ego is in: the lane its last decision ended in
+        (``ego.target_lane``). Continuing a lane change therefore costs no comfort; starting,
+        reversing or aborting one does (docs/paper_notes.md, eq. 25).
+        """
+        ref_s = ego.s + ego.v * sin_cos(ego.yaw)[1] * self.cfg.spec.horizon
+        ref_l = lane_centres(params.num_lanes, params.lane_width, self.cfg.max_lanes)[
+            jnp.clip(ego.target_lane, 0, params.num_lanes - 1).astype(jnp.int32)
+        ]
+        s_scale, l_scale = self.comfort_scales(ego, params)
+        return reward.comfort(end_s, end_l, ref_s, ref_l, s_scale, l_scale)
+
     def comfort_scales(self, ego: Ego, params: EnvParams) -> tuple[jax.Array, jax.Array]:
         """Station and lateral scales of eq. 25 (1 m each when not normalised)."""
         spec = self.cfg.spec
         t = spec.horizon
-        vs = ego.v * jnp.cos(ego.yaw)
+        vs = ego.v * sin_cos(ego.yaw)[1]
         s_max = vs * t + 0.5 * params.accel * t**2
         s_min = min_span(vs, t, params.decel)
         on = params.comfort_normalise > 0.5
@@ -192,16 +215,16 @@ class TrafficEnv:
         """
         cfg = self.cfg
         n, m, lanes, slots = cfg.max_vehicles, cfg.max_pedestrians, cfg.max_lanes, cfg.spawn_slots
-        keys = jax.random.split(key, 12)
+        keys = rng_split(key, 12)
         k_lane, k_v, k_slot, k_jit, k_des, k_frac, k_coop, k_park = keys[:8]
         k_ped, k_ped_s, k_ped_side, k_ped_dir = keys[8:]
         f32 = jnp.float32
-        ego_lane = jax.random.randint(k_lane, (), 0, params.num_lanes)
+        ego_lane = rng_randint(k_lane, (), 0, params.num_lanes)
         centres = lane_centres(params.num_lanes, params.lane_width, lanes)
         ego = Ego(
             s=jnp.zeros((), f32),
             l=centres[ego_lane],
-            v=jax.random.uniform(k_v, (), f32, params.ego_v_lo, params.ego_v_hi),
+            v=rng_uniform(k_v, (), params.ego_v_lo, params.ego_v_hi),
             yaw=jnp.zeros((), f32),
             a_tau=jnp.zeros((), f32),
             a_n=jnp.zeros((), f32),
@@ -209,43 +232,46 @@ class TrafficEnv:
             path_idx=ego_lane.astype(jnp.int32),
             speed_idx=jnp.asarray(cfg.spec.num_speed // 2, jnp.int32),
         )
-        # Slots: lane-major; the ego's slot, the two ahead of it and the one behind are kept free.
+        # Slots: lane-major; the ego's slot, the two ahead of it and the one behind are kept free,
         ids = jnp.arange(lanes * slots)
         lane_of, slot_of = ids // slots, ids % slots
-        blocked = (lane_of == ego_lane) & ((slot_of <= 2) | (slot_of == slots - 1))
+        # Also the slots beside and just ahead of the ego in the other lanes: a car spawned there
+        # could merge (MOBIL) right in front of an ego that cannot brake yet.
+        near = (slot_of <= 1) | (slot_of == slots - 1)
+        blocked = ((lane_of == ego_lane) & ((slot_of <= 2) | (slot_of == slots - 1))) | near
         p = ((lane_of < params.num_lanes) & ~blocked).astype(f32)
         # Uniform sampling without replacement among the allowed slots: the n largest of
         # uniform noise (blocked slots can never win).
-        noise = jnp.where(p > 0, jax.random.uniform(k_slot, p.shape), -1.0)
+        noise = jnp.where(p > 0, rng_uniform(k_slot, p.shape), -1.0)
         _, chosen = jax.lax.top_k(noise, n)
         spacing = params.ring_length / slots
         jitter = 0.5 * jnp.maximum(spacing - params.min_spawn_gap, 0.0)
-        s = slot_of[chosen] * spacing + jax.random.uniform(k_jit, (n,), f32, -jitter, jitter)
+        s = slot_of[chosen] * spacing + rng_uniform(k_jit, (n,), -jitter, jitter)
         lane = lane_of[chosen].astype(jnp.int32)
-        v_des = jax.random.uniform(k_des, (n,), f32, params.v_des_lo, params.v_des_hi)
+        v_des = rng_uniform(k_des, (n,), params.v_des_lo, params.v_des_hi)
         active = jnp.arange(n) < params.num_active
-        parked = active & (jax.random.uniform(k_park, (n,)) < params.parked_prob)
+        parked = active & (rng_uniform(k_park, (n,)) < params.parked_prob)
         v_des = jnp.where(parked, 0.0, v_des)
         others = Vehicles(
-            s=jnp.mod(s, params.ring_length),
+            s=ring_mod(s, params.ring_length),
             l=centres[lane],
-            v=v_des * jax.random.uniform(k_frac, (n,), f32, 0.7, 1.0),
+            v=v_des * rng_uniform(k_frac, (n,), 0.7, 1.0),
             yaw=jnp.zeros((n,), f32),
             v_des=v_des,
             lane=lane,
             target_lane=lane,
             length=jnp.full((n,), 4.5, f32),
             half_width=jnp.full((n,), 0.95, f32),
-            coop=jax.random.uniform(k_coop, (n,), f32, params.coop_lo, params.coop_hi),
+            coop=rng_uniform(k_coop, (n,), params.coop_lo, params.coop_hi),
             active=active,
             parked=parked,
         )
         z = jnp.zeros((m,), f32)
         edge = 0.5 * params.num_lanes * params.lane_width - 0.6
-        side = jnp.where(jax.random.uniform(k_ped_side, (m,)) < 0.5, 1.0, -1.0)
-        ped_dir = jnp.where(jax.random.uniform(k_ped_dir, (m,)) < 0.5, 1.0, -1.0)
+        side = jnp.where(rng_uniform(k_ped_side, (m,)) < 0.5, 1.0, -1.0)
+        ped_dir = jnp.where(rng_uniform(k_ped_dir, (m,)) < 0.5, 1.0, -1.0)
         # Pedestrians start at least 30 m from the ego so that no scene starts in a collision.
-        ped_s = jax.random.uniform(k_ped_s, (m,), f32, 30.0, params.ring_length - 30.0)
+        ped_s = rng_uniform(k_ped_s, (m,), 30.0, params.ring_length - 30.0)
         peds = Pedestrians(
             s=ped_s,
             l=side * edge,
@@ -254,14 +280,14 @@ class TrafficEnv:
             l_lo=z - 100.0,
             l_hi=z + 100.0,
             radius=z + 0.3,
-            active=jax.random.uniform(k_ped, (m,)) < params.ped_prob,
+            active=rng_uniform(k_ped, (m,)) < params.ped_prob,
         )
         return EnvState(ego=ego, others=others, peds=peds, t=jnp.zeros((), jnp.int32))
 
     # ----------------------------------------------------------------------------- step
     def step(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
         """One decision with auto-reset (the only place it happens)."""
-        k_step, k_reset = jax.random.split(key)
+        k_step, k_reset = rng_split(key)
         state_next, rew, terminated, info = self.step_env(k_step, state, action, params)
         truncated = (state_next.t >= self.cfg.horizon) & ~terminated
         done = terminated | truncated
@@ -313,14 +339,14 @@ class TrafficEnv:
 
         def update(carry, u):
             others, peds, crashed, key = carry
-            key, sub = jax.random.split(key)
+            key, sub = rng_split(key)
             moved = traffic_step(sub, others, pose(u * per), params, dt_traffic)
             peds_end = pedestrians_step(peds, dt_traffic)
             ds = wrap_ds(moved.s - others.s, ring)
             for q in range(1, per + 1):
                 f = q / per
                 between = moved.replace(
-                    s=jnp.mod(others.s + f * ds, ring), l=others.l + f * (moved.l - others.l)
+                    s=ring_mod(others.s + f * ds, ring), l=others.l + f * (moved.l - others.l)
                 )
                 walking = pedestrians_step(peds, q * spec.dt) if q < per else peds_end
                 me = pose(u * per + q)
@@ -335,7 +361,7 @@ class TrafficEnv:
             jnp.arange(cfg.traffic_substeps),
         )
         new_ego = pose(cfg.decision_steps)
-        new_ego = new_ego.replace(s=jnp.mod(new_ego.s, params.ring_length))
+        new_ego = new_ego.replace(s=ring_mod(new_ego.s, params.ring_length))
         new_state = EnvState(ego=new_ego, others=others, peds=peds, t=state.t + 1)
 
         # Reward (eqs. 21-25) on the scene after the decision, for the decided end-point.
@@ -344,12 +370,7 @@ class TrafficEnv:
         fr = features.front_rear(sur, own, params.ego_length)
         f = reward.safety(fr, new_ego.v, params)
         e = reward.efficiency(new_ego.v, params.v_ref)
-        ref_s = ego.s + ego.v * jnp.cos(ego.yaw) * spec.horizon
-        ref_l = lane_centres(params.num_lanes, params.lane_width, cfg.max_lanes)[
-            nearest_lane(ego.l, params.num_lanes, params.lane_width)
-        ]
-        s_scale, l_scale = self.comfort_scales(ego, params)
-        c = reward.comfort(traj.end_s, traj.end_l, ref_s, ref_l, s_scale, l_scale)
+        c = self.comfort(ego, traj.end_s, traj.end_l, params)
         terms = reward.combine(f, e, c, crashed, params, cfg.reward_split)
         info = {
             "reward": terms,

@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from jaxplan.sim.collision import sin_cos, wrap_ds
 from jaxplan.sim.traffic import occupied_lanes
 from jaxplan.sim.types import (
     Ego,
@@ -29,12 +30,11 @@ from jaxplan.sim.types import (
     lane_centres,
     lane_valid,
     nearest_lane,
-    wrap_ds,
 )
 
 TH_BINS = (-1.0, -0.5, -0.2, 0.0, 0.2, 0.5, 1.0, 1.8, 3.0)  # xi of eq. 19 [s]
 TH_WINDOW = (-1.25, 3.6)  # observed TH range: half a bin gap beyond the outer bins [s]
-V_FLOOR = 2.0  # speed floor of the TH denominator: at standstill the window is 2 m/s x TH [m/s]
+V_FLOOR = 5.0  # speed floor of the TH denominator: at standstill the window is 5 m/s x TH [m/s]
 V_SCALE = 30.0  # speeds are divided by this in the network inputs [m/s]
 GAP_SCALE = 50.0  # gaps are divided by this (and clipped to 2) [m]
 FAR = 1e4  # stand-in distance for "no object" [m]
@@ -44,7 +44,7 @@ FAR = 1e4  # stand-in distance for "no object" [m]
 class Observation:
     """Inputs of the two networks and their action masks."""
 
-    lc: jax.Array  # (max_lanes * 14 + 6,) lane-change network input
+    lc: jax.Array  # (max_lanes * 17 + 6,) lane-change network input
     lk: jax.Array  # (LK_DIM,) lane-keep network input
     path_mask: jax.Array  # (C_p,) bool: path candidates that end in an existing lane
     speed_mask: jax.Array  # (C_s,) bool
@@ -55,7 +55,7 @@ LK_DIM = 16
 
 def lc_dim(max_lanes: int) -> int:
     """Size of the lane-change input."""
-    return max_lanes * 14 + 6
+    return max_lanes * 17 + 6
 
 
 @struct.dataclass
@@ -77,9 +77,10 @@ def surroundings(
     ring = params.ring_length
     ds_v = wrap_ds(others.s - ego.s, ring)
     ds_p = wrap_ds(peds.s - ego.s, ring)
+    v_along = jnp.where(others.parked, 0.0, others.v * sin_cos(others.yaw)[1])
     return Surroundings(
         ds=jnp.concatenate([ds_v, ds_p]),
-        v=jnp.concatenate([jnp.where(others.parked, 0.0, others.v * jnp.cos(others.yaw)), peds.vs]),
+        v=jnp.concatenate([v_along, peds.vs]),
         half_len=jnp.concatenate([0.5 * others.length, peds.radius]),
         occ=jnp.concatenate(
             [
@@ -224,7 +225,15 @@ def observe(
             params.v_ref / V_SCALE,
         ]
     ).astype(jnp.float32)
-    lc = jnp.concatenate([rows.reshape(-1), ego_feat, style])
+    # Beyond the TH window: per lane, the nearest object ahead at any distance (its bumper gap,
+    # whether there is one, its speed). At low ego speed the window is only a few metres long
+    # (eq. 19 divides by the ego speed), and a stopped car 20 m ahead must still be seen.
+    lanes_eye = jnp.eye(max_lanes, dtype=bool)
+    far = jax.vmap(lambda m: front_rear(sur, m, params.ego_length))(lanes_eye)
+    ahead = jnp.stack(
+        [far.has_f.astype(jnp.float32), jnp.clip(far.gap_f / GAP_SCALE, -1.0, 2.0),
+         jnp.where(far.has_f, far.v_f / V_SCALE, 0.0)], axis=-1)
+    lc = jnp.concatenate([rows.reshape(-1), ego_feat, style, ahead.reshape(-1)])
 
     fr = front_rear(sur, own, params.ego_length)
     v_e = ego.v

@@ -30,7 +30,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxplan.sim.types import Ego, EnvParams, Pedestrians, Vehicles, nearest_lane, wrap_ds
+from jaxplan.sim.collision import atan2, materialise, ring_mod, rng_uniform, wrap_ds
+from jaxplan.sim.types import Ego, EnvParams, Pedestrians, Vehicles, nearest_lane
 
 _MIN_GAP = 0.1  # IDM gap floor [m]
 _MIN_V_DES = 1e-3  # IDM desired-speed floor, guards v / v_des [m/s]
@@ -143,49 +144,92 @@ class _Bodies(NamedTuple):
     reacts: jax.Array  # bool: accelerates (False for parked vehicles)
 
 
-class _Neighbours(NamedTuple):
-    """Nearest leader and follower of each queried vehicle, shapes ``(N,)``."""
+class _Nearest(NamedTuple):
+    """Nearest body of one search for each of the N vehicles and its properties, ``(N,)``.
 
-    lead: jax.Array  # int32 index into _Bodies (meaningless when d_lead is inf)
-    d_lead: jax.Array  # centre distance ahead [m], > 0, inf when none
-    foll: jax.Array  # int32 index into _Bodies
-    d_foll: jax.Array  # centre distance behind [m], >= 0, inf when none
+    When there is none, ``d`` is inf and the properties are body 0's (as after an ``argmin``
+    over all-inf distances); with an infinite gap they do not affect the IDM.
+    """
+
+    d: jax.Array  # centre distance ahead (> 0) or behind (>= 0) [m], inf when none
+    v: jax.Array  # its _Bodies.v [m/s]
+    v_des: jax.Array  # its IDM desired speed [m/s]
+    length: jax.Array  # its length [m]
+    reacts: jax.Array  # bool: it accelerates
 
 
-def _neighbours(
-    s: jax.Array, q_lo: jax.Array, q_hi: jax.Array, bodies: _Bodies, ring_length: jax.Array
-) -> _Neighbours:
-    """Nearest leader / follower of vehicles ``k`` among bodies occupying any lane in [q_lo, q_hi].
+def _nearest_bodies(
+    s: jax.Array, bodies: _Bodies, ring_length: jax.Array, searches: dict
+) -> dict:
+    """Nearest leader / follower of every vehicle for several lane queries at once.
+
+    Search ``name: (q_lo, q_hi, ahead)`` finds, for each vehicle ``k`` (body ``k``), the nearest
+    other present body occupying any lane in ``[q_lo[k], q_hi[k]]`` that is ahead of it
+    (``wrap_ds > 0``) or, with ``ahead=False``, behind or level with it (``wrap_ds <= 0``). Ties
+    go to the lower body index, as ``argmin`` would.
+
+    Written for XLA's CPU backend, where the ``(N, N + 1)`` argmin reductions and gathers this
+    replaces were most of the cost of a decision: the N + 1 bodies are visited in unrolled
+    loops, so that everything is elementwise on ``(N,)`` arrays, and each result is a chain
+    with one running value (XLA fuses such a chain into one vectorised loop; a chain carrying
+    several values is recomputed once per value). The wrapped station differences are
+    computed once for all searches; then per search the smallest distance, the first body
+    index attaining it and that body's properties.
 
     Args:
-        s: stations of the N querying vehicles [m], ``(N,)``; vehicle ``k`` is body ``k``.
-        q_lo: int32 lowest lane of the query interval, ``(N,)``.
-        q_hi: int32 highest lane of the query interval, ``(N,)``.
+        s: stations of the N querying vehicles [m], ``(N,)``.
         bodies: all bodies, ``(N + 1,)``.
         ring_length: ring period [m].
+        searches: ``name -> (q_lo, q_hi, ahead)`` with int32 ``(N,)`` lane bounds and a static
+            bool.
+
+    Returns:
+        ``name -> _Nearest``.
     """
-    n = s.shape[0]
-    ds = wrap_ds(bodies.s[None, :] - s[:, None], ring_length)  # (N, N + 1)
-    shares = (bodies.lo[None, :] <= q_hi[:, None]) & (q_lo[:, None] <= bodies.hi[None, :])
-    not_self = jnp.arange(n + 1)[None, :] != jnp.arange(n)[:, None]
-    cand = shares & bodies.present[None, :] & not_self
-    d_ahead = jnp.where(cand & (ds > 0.0), ds, jnp.inf)
-    d_behind = jnp.where(cand & (ds <= 0.0), -ds, jnp.inf)
-    return _Neighbours(
-        lead=jnp.argmin(d_ahead, axis=1).astype(jnp.int32),
-        d_lead=jnp.min(d_ahead, axis=1),
-        foll=jnp.argmin(d_behind, axis=1).astype(jnp.int32),
-        d_foll=jnp.min(d_behind, axis=1),
-    )
+    n, n_bodies = s.shape[0], bodies.s.shape[0]
+    me = jnp.arange(n)
+    cols = [(wrap_ds(bodies.s[j] - s, ring_length), bodies.present[j] & (me != j))
+            for j in range(n_bodies)]
+
+    def dist(j, q_lo, q_hi, ahead):
+        ds, ok = cols[j]
+        ok = ok & (ds > 0.0 if ahead else ds <= 0.0) & (bodies.lo[j] <= q_hi)
+        ok = ok & (q_lo <= bodies.hi[j])
+        return jnp.where(ok, ds if ahead else -ds, jnp.inf)
+
+    d_min = {}
+    for name, (q_lo, q_hi, ahead) in searches.items():
+        d = dist(0, q_lo, q_hi, ahead)
+        for j in range(1, n_bodies):
+            d = jnp.minimum(d, dist(j, q_lo, q_hi, ahead))
+        d_min[name] = d
+    d_min = materialise(d_min)
+    idx = {}
+    for name, (q_lo, q_hi, ahead) in searches.items():
+        i = jnp.zeros((n,), jnp.int32)  # also when there is none (all distances inf)
+        for j in range(n_bodies - 1, -1, -1):
+            i = jnp.where(dist(j, q_lo, q_hi, ahead) == d_min[name], j, i)
+        idx[name] = i
+    idx = materialise(idx)
+
+    def pick(i, field):
+        return field[i]
+
+    return {
+        name: _Nearest(
+            d=d_min[name],
+            v=pick(idx[name], bodies.v),
+            v_des=pick(idx[name], bodies.v_des),
+            length=pick(idx[name], bodies.length),
+            reacts=pick(idx[name], bodies.reacts),
+        )
+        for name in searches
+    }
 
 
-def _follow_accel(
-    v: jax.Array, v_des: jax.Array, length: jax.Array, d: jax.Array, lead: jax.Array,
-    bodies: _Bodies, params: EnvParams,
-) -> jax.Array:
-    """IDM acceleration behind body ``lead`` at centre distance ``d`` (inf: free road)."""
-    gap = d - 0.5 * (length + bodies.length[lead])
-    return idm_accel(v, v_des, gap, bodies.v[lead], params)
+def _idm_behind(v, v_des, length, d, lead_v, lead_length, params):
+    """IDM acceleration at centre distance ``d`` (inf: free road) behind a body."""
+    return idm_accel(v, v_des, d - 0.5 * (length + lead_length), lead_v, params)
 
 
 def traffic_step(
@@ -250,12 +294,22 @@ def traffic_step(
         reacts=cat(~others.parked, True),
     )
 
-    def follow(d, lead):
-        return _follow_accel(v, others.v_des, others.length, d, lead, bodies, params)
+    def follow(lead: _Nearest):
+        return _idm_behind(v, others.v_des, others.length, lead.d, lead.v, lead.length, params)
+
+    lane = others.lane
+    near = _nearest_bodies(others.s, bodies, ring, {
+        "own": (lo, hi, True),  # longitudinal: leader over all occupied lanes
+        "cur_lead": (lane, lane, True),  # MOBIL: the lane the CG is in and its neighbours
+        "cur_foll": (lane, lane, False),
+        "left_lead": (lane - 1, lane - 1, True),
+        "left_foll": (lane - 1, lane - 1, False),
+        "right_lead": (lane + 1, lane + 1, True),
+        "right_foll": (lane + 1, lane + 1, False),
+    })
 
     # Longitudinal: leader over all occupied lanes.
-    own = _neighbours(others.s, lo, hi, bodies, ring)
-    a_own = follow(own.d_lead, own.lead)
+    a_own = follow(near["own"])
 
     # Cooperative yielding to an ego that signals a change into k's lane.
     ego_ahead = wrap_ds(ego.s - others.s, ring)
@@ -270,35 +324,35 @@ def traffic_step(
     accel = jnp.where(yields, a_yield, a_own)
 
     # MOBIL lane-change decisions.
-    lane = others.lane
     centred = jnp.abs(others.l - _lane_centre(others.target_lane, params)) < _SNAP_TOL
     keeping = (others.target_lane == lane) & centred
-    consider = jax.random.uniform(key, (n,)) < params.mobil_rate * dt
+    consider = rng_uniform(key, (n,)) < params.mobil_rate * dt
     can_change = moves & keeping & consider
 
-    cur = _neighbours(others.s, lane, lane, bodies, ring)
-    a_old_self = follow(cur.d_lead, cur.lead)
-    o = cur.foll
-    o_reacts = jnp.isfinite(cur.d_foll) & bodies.reacts[o]
-    a_of = _follow_accel(bodies.v[o], bodies.v_des[o], bodies.length[o], cur.d_foll,
-                         jnp.arange(n), bodies, params)
-    a_of_new = _follow_accel(bodies.v[o], bodies.v_des[o], bodies.length[o],
-                             cur.d_foll + cur.d_lead, cur.lead, bodies, params)
+    # A follower's IDM behind the vehicle itself and behind the vehicle's leader.
+    v_self = bodies.v[:n]
+
+    def follower_change(foll: _Nearest, lead: _Nearest):
+        behind_self = _idm_behind(foll.v, foll.v_des, foll.length, foll.d, v_self,
+                                  others.length, params)
+        behind_lead = _idm_behind(foll.v, foll.v_des, foll.length, foll.d + lead.d, lead.v,
+                                  lead.length, params)
+        return behind_self, behind_lead
+
+    cur_lead, cur_foll = near["cur_lead"], near["cur_foll"]
+    a_old_self = follow(cur_lead)
+    o_reacts = jnp.isfinite(cur_foll.d) & cur_foll.reacts
+    a_of, a_of_new = follower_change(cur_foll, cur_lead)
     d_old_follower = jnp.where(o_reacts, a_of_new - a_of, 0.0)
 
-    def mobil(t):
-        new = _neighbours(others.s, t, t, bodies, ring)
-        a_new_self = follow(new.d_lead, new.lead)
-        f = new.foll
-        f_reacts = jnp.isfinite(new.d_foll) & bodies.reacts[f]
-        a_nf = _follow_accel(bodies.v[f], bodies.v_des[f], bodies.length[f],
-                             new.d_foll + new.d_lead, new.lead, bodies, params)
-        a_nf_new = _follow_accel(bodies.v[f], bodies.v_des[f], bodies.length[f], new.d_foll,
-                                 jnp.arange(n), bodies, params)
+    def mobil(t, new_lead: _Nearest, new_foll: _Nearest):
+        a_new_self = follow(new_lead)
+        f_reacts = jnp.isfinite(new_foll.d) & new_foll.reacts
+        a_nf_new, a_nf = follower_change(new_foll, new_lead)
         d_new_follower = jnp.where(f_reacts, a_nf_new - a_nf, 0.0)
         safe = ~f_reacts | (a_nf_new >= -params.mobil_b_safe)
-        gap_lead = new.d_lead - 0.5 * (others.length + bodies.length[new.lead])
-        gap_foll = new.d_foll - 0.5 * (others.length + bodies.length[f])
+        gap_lead = new_lead.d - 0.5 * (others.length + new_lead.length)
+        gap_foll = new_foll.d - 0.5 * (others.length + new_foll.length)
         clear = (gap_lead > 0.0) & (gap_foll > 0.0)
         incentive = a_new_self - a_old_self + params.mobil_politeness * (
             d_new_follower + d_old_follower
@@ -307,8 +361,8 @@ def traffic_step(
         ok = exists & safe & clear & (incentive > params.mobil_threshold)
         return ok, incentive
 
-    ok_left, inc_left = mobil(lane - 1)
-    ok_right, inc_right = mobil(lane + 1)
+    ok_left, inc_left = mobil(lane - 1, near["left_lead"], near["left_foll"])
+    ok_right, inc_right = mobil(lane + 1, near["right_lead"], near["right_foll"])
     go_left = can_change & ok_left & (~ok_right | (inc_left >= inc_right))
     go_right = can_change & ok_right & ~go_left
     target = jnp.where(go_left, lane - 1, jnp.where(go_right, lane + 1, others.target_lane))
@@ -324,15 +378,20 @@ def traffic_step(
     lat_speed = jnp.minimum(lat_speed, v * jnp.tan(_MAX_LAT_YAW))
     step_l = jnp.sign(err) * jnp.minimum(lat_speed * dt, jnp.abs(err))
     l_new = others.l + step_l
-    yaw_new = jnp.arctan2(step_l / dt, v)
+    lat_v = step_l / dt
+    yaw_new = atan2(lat_v, v)
+    # cos(atan2(lat_v, v)) for v >= 0, without the trigonometry.
+    hyp = jnp.sqrt(v * v + lat_v * lat_v)
+    cos_new = jnp.where(hyp > 0.0, v / jnp.where(hyp > 0.0, hyp, 1.0), 1.0)
     done = jnp.abs(c_tgt - l_new) < _SNAP_TOL
     l_new = jnp.where(done, c_tgt, l_new)
     yaw_new = jnp.where(done, 0.0, yaw_new)
+    cos_new = jnp.where(done, 1.0, cos_new)
 
     # Longitudinal integration without rolling backwards.
     v_new = jnp.maximum(v + accel * dt, 0.0)
-    ds = jnp.maximum(0.0, v * dt + 0.5 * accel * dt**2) * jnp.cos(yaw_new)
-    s_new = jnp.mod(others.s + ds, ring)
+    ds = jnp.maximum(0.0, v * dt + 0.5 * accel * dt**2) * cos_new
+    s_new = ring_mod(others.s + ds, ring)
 
     return others.replace(
         s=jnp.where(moves, s_new, others.s).astype(f32),
