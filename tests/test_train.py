@@ -208,8 +208,9 @@ def learned(tmp_path_factory):
 def test_lane_keep_network_beats_random(learned):
     """Mean lane-keep reward per decision, greedy vs uniformly random speed candidates.
 
-    Margin from measurement (200 updates, 256k decisions): trained 1.35 vs random 1.15 on these
-    128 scenes x 60 decisions; the test asks for half of that gap.
+    Margin from measurement (200 updates, 256k decisions): trained 1.195 vs random 1.157 on
+    these 128 scenes x 60 decisions (it was 1.35 vs 1.15 before pedestrians, parked cars and the
+    5 m/s TH floor entered the scenes); the test asks for about half of that gap.
     """
     cfg, params = learned
     key = jax.random.PRNGKey(3)
@@ -228,5 +229,5 @@ def test_lane_change_network_beats_random(learned):
     assert trained > random + LC_MARGIN, (trained, random)
 
 
-LK_MARGIN = 0.1
+LK_MARGIN = 0.02
 LC_MARGIN = 0.3
