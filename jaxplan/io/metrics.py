@@ -19,6 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from jaxplan.io.checkpoint import _fsync_dir
+
 __all__ = ["MetricsLog", "read", "to_jsonable", "truncate_after"]
 
 
@@ -60,19 +62,6 @@ def to_jsonable(x: Any) -> Any:
             return arr.tolist()
         raise TypeError(f"cannot log an array of dtype {arr.dtype}")
     raise TypeError(f"cannot log a value of type {type(x).__name__}")
-
-
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def _repair_tail(path: Path) -> None:
