@@ -1,4 +1,6 @@
-"""Default configuration: the paper's Table 1 training setup on a 3-lane ring road.
+"""Default configuration: Table 1 training on a 3-lane ring road, with the physically
+right candidates, relative lane actions and careful traffic (configs/paper.py is the literal
+reading; docs/paper_notes.md says why each default departs from it).
 
 Every field has a one-line comment with its unit. Override any field from the command line:
 ``python train.py --config=configs/default.py --config.train.num_envs=256``.
@@ -20,6 +22,11 @@ def get_config() -> ml_collections.ConfigDict:
     c.candidates.accel = 2.0  # a_e of eq. 8, acceleration of common driving [m/s^2]
     c.candidates.decel = -3.0  # d_e of eq. 8, deceleration of common driving (< 0) [m/s^2]
     c.candidates.min_path_length = 15.0  # shortest station span of a path quartic [m]
+    c.candidates.speed_profile = "start_accel"  # eq. 7 reading: start_accel or paper [-]
+    c.candidates.speed_grid = "centred"  # centred (odd C_s holds speed) or paper (eq. 9) [-]
+    c.candidates.emergency = True  # one more speed candidate braking at reward.max_decel [-]
+    c.candidates.lane_actions = "relative"  # path i = lane offset i - (C_p-1)/2, or absolute [-]
+    c.candidates.max_lat_accel = 4.0  # speed candidates above this |a_n| are masked [m/s^2]
 
     # Road and traffic (section 3.2; the environment of the training runs).
     c.env = ml_collections.ConfigDict()
@@ -39,6 +46,11 @@ def get_config() -> ml_collections.ConfigDict:
     c.env.ego_v_hi = 15.0  # initial ego speed, upper bound [m/s]
     c.env.parked_prob = 0.05  # chance that a vehicle of a random scene is parked [-]
     c.env.ped_prob = 0.25  # chance that each of the 2 pedestrian slots walks in a scene [-]
+    c.env.ped_cross_prob = 0.5  # chance that a used pedestrian slot crosses (else footway) [-]
+    c.env.hard = False  # stress-test scenes: cut-ins, jaywalkers, tight spawns [-]
+    c.env.road_curvature = True  # a_n, masks and inputs see the road's curvature [-]
+    c.env.curve_prob = 0.5  # chance that a training road has bends (else straight) [-]
+    c.env.min_radius = 40.0  # sharpest bend of a training road (radius) [m]
 
     # Reward (eqs. 21-25).
     c.reward = ml_collections.ConfigDict()
@@ -51,6 +63,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.reward.max_decel = 5.0  # d_m of eq. 22 [m/s^2]
     c.reward.stop_gap = 0.5  # G of eq. 22 [m]
     c.reward.safety_floor = -3.0  # lower bound of F (eq. 23 goes to -inf as the gap closes) [-]
+    c.reward.comfort_lat_accel = 2.0  # C also drops per |a_n| above this; 0 disables [m/s^2]
     c.reward.collision_penalty = 10.0  # subtracted on a collision or leaving the road [-]
     c.reward.split = "paper"  # per-network rewards: paper (LK F+E, LC F+C), full, lc_full [-]
 

@@ -49,7 +49,22 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "candidates.accel": (_pos, "a number > 0 (a_e, m/s^2)"),
     "candidates.decel": (lambda x: x < 0, "a number < 0 (d_e, m/s^2)"),
     "candidates.min_path_length": (_pos, "a number > 0 (metres)"),
+    "candidates.speed_profile": (
+        lambda x: x in ("paper", "start_accel"), "one of 'start_accel', 'paper'"
+    ),
+    "candidates.speed_grid": (lambda x: x in ("paper", "centred"), "one of 'centred', 'paper'"),
+    "candidates.emergency": (lambda x: isinstance(x, bool), "true or false"),
+    "candidates.lane_actions": (
+        lambda x: x in ("relative", "absolute"), "one of 'relative', 'absolute'"
+    ),
+    "candidates.max_lat_accel": (_pos, "a number > 0 (m/s^2)"),
     "env.num_lanes": (_ge(1), "an integer >= 1"),
+    "env.ped_cross_prob": (lambda x: 0 <= x <= 1, "a number in [0, 1]"),
+    "env.hard": (lambda x: isinstance(x, bool), "true or false"),
+    "env.road_curvature": (lambda x: isinstance(x, bool), "true or false"),
+    "env.curve_prob": (lambda x: 0 <= x <= 1, "a number in [0, 1]"),
+    "env.min_radius": (_pos, "a number > 0 (metres)"),
+    "reward.comfort_lat_accel": (_nonneg, "a number >= 0 (m/s^2; 0 disables)"),
     "env.min_lanes": (_ge(1), "an integer >= 1"),
     "env.parked_prob": (lambda x: 0 <= x <= 1, "a number in [0, 1]"),
     "env.ped_prob": (lambda x: 0 <= x <= 1, "a number in [0, 1]"),
@@ -124,6 +139,11 @@ CROSS_RULES: list[tuple[Callable[[ml_collections.ConfigDict], bool], str]] = [
         lambda c: c.env.decision_steps <= c.candidates.horizon_steps,
         "env.decision_steps must be <= candidates.horizon_steps (a decision executes part of "
         "one planned trajectory)",
+    ),
+    (
+        lambda c: c.candidates.lane_actions != "relative" or c.candidates.num_path % 2 == 1,
+        "candidates.num_path must be odd with candidates.lane_actions='relative' (the own lane "
+        "in the middle; Table 2's C_p = 2 on a 2-lane road is C_p = 3 with one side masked)",
     ),
     (
         lambda c: c.train.num_envs % c.train.num_seeds == 0 or c.train.num_seeds == 1,

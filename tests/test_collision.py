@@ -100,7 +100,7 @@ def _vehicles(s, l, active):
 
 def _peds(s, l, active):
     m = len(s)
-    return Pedestrians(
+    return Pedestrians.free(
         s=jnp.asarray(s, F32), l=jnp.asarray(l, F32), vs=jnp.zeros(m, F32), vl=jnp.zeros(m, F32),
         l_lo=jnp.zeros(m, F32), l_hi=jnp.zeros(m, F32), radius=jnp.full(m, 0.3, F32),
         active=jnp.asarray(active),

@@ -5,6 +5,13 @@ float64 numpy solve of the boundary conditions documented in jaxplan.planning.ca
 read back from the code under test. The jitted functions are module-level and shared, and all
 params are passed with the same dtypes (see ``P``) so that nothing retraces: the file compiles a
 handful of programs.
+
+The hand-worked numbers use the paper's literal reading (``configs/paper.py``: eq. 7's
+uniform-acceleration end speed, eq. 9's grid, absolute lane actions, no lateral comfort term),
+``ENV``; the properties that every configuration must keep (finite over 1e5 random steps, one
+trace, jit = eager, vmap = loop, determinism) run on the default environment, ``DEFAULT_ENV``,
+with pedestrians, parked cars and bends. The default model's own numbers are tested in
+``tests/test_candidates.py`` and ``tests/test_scenes.py``.
 """
 
 from __future__ import annotations
@@ -17,23 +24,31 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxplan.planning.candidates import CandidateSpec
 from jaxplan.sim import features, reward
-from jaxplan.sim.env import EnvState, TrafficEnv
+from jaxplan.sim.env import EnvConfig, EnvState, TrafficEnv
+from jaxplan.sim.scenarios import sample_roads
 from jaxplan.sim.types import Ego, EnvParams, Pedestrians, Vehicles
 
 F32 = jnp.float32
 I32 = jnp.int32
-ENV = TrafficEnv()
+PAPER_SPEC = CandidateSpec(speed_profile="paper", speed_grid="paper", emergency=False)
+ENV = TrafficEnv(EnvConfig(spec=PAPER_SPEC, lane_actions="absolute"))
+DEFAULT_ENV = TrafficEnv()
 CFG = ENV.cfg
 N, M, LANES = CFG.max_vehicles, CFG.max_pedestrians, CFG.max_lanes
-LC_DIM, LK_DIM = LANES * 17 + 6, 16
+ROW = 17  # columns of a lane row: 9 TH bins, 3 speeds, occupied, exists, 3 nearest-ahead
+LC_DIM, LK_DIM = LANES * ROW + 11, 21
 T_H = 2.0  # planning horizon T = N_p T_p = 20 x 0.1 s
 T_D = 0.5  # decision period = 5 x 0.1 s
 
 
 def P(**kw) -> EnvParams:
-    """EnvParams with every field an array of a fixed dtype (ints for the two counts)."""
-    p = EnvParams(**kw)
+    """EnvParams with every field an array of a fixed dtype (ints for the two counts).
+
+    The paper's reward: no lateral-acceleration comfort term unless asked for.
+    """
+    p = EnvParams(**{"comfort_lat_accel": 0.0, **kw})
     ints = ("num_lanes", "num_active")
     return EnvParams(
         **{
@@ -75,7 +90,7 @@ def make_vehicles(rows=(), n=N):
 
 def no_peds(m=M):
     z = jnp.zeros(m, F32)
-    return Pedestrians(s=z, l=z + 100.0, vs=z, vl=z, l_lo=z, l_hi=z, radius=z + 0.3,
+    return Pedestrians.free(s=z, l=z + 100.0, vs=z, vl=z, l_lo=z, l_hi=z, radius=z + 0.3,
                        active=jnp.zeros(m, bool))
 
 
@@ -123,7 +138,8 @@ def _features(ego, others, params):
     occ, _ = features.ego_lanes(ego, params, LANES)
     grid = features.time_headway_grid(sur, ego.v)
     speeds = features.lane_speeds(sur, ego, occ, LANES)
-    return grid, speeds, features.observe(ego, others, no_peds(), params, LANES, 3, 3)
+    state = EnvState(ego=ego, others=others, peds=no_peds(), t=jnp.zeros((), I32))
+    return grid, speeds, ENV.observe(state, params)
 
 
 def grid_and_speeds(ego, rows, params=None):
@@ -149,7 +165,7 @@ def test_fig4_table():
     # The same rows sit in the lane-change input: per lane [9 bins, speeds / 30, occ, valid].
     obs = observe(ego, rows)
     chex.assert_shape(obs.lc, (LC_DIM,))
-    per_lane = np.asarray(obs.lc[: LANES * 14]).reshape(LANES, 14)
+    per_lane = np.asarray(obs.lc[: LANES * ROW]).reshape(LANES, ROW)
     np.testing.assert_array_equal(per_lane[:, :9], grid)
     np.testing.assert_allclose(per_lane[:, 9:12] * 30.0, speeds, rtol=1e-6)
     np.testing.assert_array_equal(per_lane[:, 12], [0, 1, 0])  # ego occupies lane 1 only
@@ -211,13 +227,13 @@ def test_ego_at_standstill_is_finite():
 def test_lane_change_input_sees_beyond_the_th_window():
     """A standing ego and a parked car 25 m ahead (centre distance) in its lane: TH = 25 / 5 =
     5 s is outside the window, so the grid is empty; the per-lane "nearest ahead" block (after
-    the 14-column rows and the 6 ego/style numbers) still has it: (1, (25 - 4.5) / 50, 0)."""
+    the last three columns of each lane row) still has it: (1, (25 - 4.5) / 50, 0)."""
     ego = make_ego(v=0.0)
     rows = [dict(s=25.0, l=0.0, v=0.0, parked=True)]
     grid, _ = grid_and_speeds(ego, rows)
     assert grid.sum() == 0
     obs = observe(ego, rows)
-    ahead = np.asarray(obs.lc[LANES * 14 + 6 :]).reshape(LANES, 3)
+    ahead = np.asarray(obs.lc[: LANES * ROW]).reshape(LANES, ROW)[:, 14:]
     np.testing.assert_allclose(ahead[1], [1.0, 20.5 / 50.0, 0.0], atol=1e-5)
     np.testing.assert_allclose(ahead[[0, 2]], [[0.0, 2.0, 0.0]] * 2, atol=1e-6)  # nobody: clip 2
 
@@ -227,7 +243,7 @@ def test_two_lane_road_masks_third_lane():
     params = P(num_lanes=2)
     ego = make_ego(l=-1.75, v=10.0)
     obs = observe(ego, [dict(s=10.0, l=1.75, v=9.0, lane=0)], params)
-    per_lane = np.asarray(obs.lc[: LANES * 14]).reshape(LANES, 14)
+    per_lane = np.asarray(obs.lc[: LANES * ROW]).reshape(LANES, ROW)
     np.testing.assert_array_equal(per_lane[:, 13], [1, 1, 0])
     np.testing.assert_array_equal(per_lane[:, 12], [0, 1, 0])
     assert per_lane[0, 6] == 1  # TH 1 s in lane 0
@@ -387,8 +403,8 @@ def test_step_lane_keep_middle_speed_empty_road():
     # Next observation: ego row of lane 1, no objects, ego speed feature v / 30.
     chex.assert_shape(obs.lc, (LC_DIM,))
     chex.assert_shape(obs.lk, (LK_DIM,))
-    np.testing.assert_allclose(obs.lc[LANES * 14], v_np / 30.0, atol=1e-5)
-    assert float(obs.lc[: LANES * 14].reshape(LANES, 14)[:, :9].sum()) == 0.0
+    np.testing.assert_allclose(obs.lc[LANES * ROW], v_np / 30.0, atol=1e-5)
+    assert float(obs.lc[: LANES * ROW].reshape(LANES, ROW)[:, :9].sum()) == 0.0
 
 
 @pytest.mark.parametrize("normalise, expected", [(1.0, -1.0), (0.0, -3.5)])
@@ -483,7 +499,7 @@ def test_truncation_at_horizon():
         assert int(state.t) == (t % 100)
     # final_obs of the truncated step is the scene at t = 100 (ego alone in lane 1, 10 m/s
     # decelerating); the returned obs is the new episode's.
-    np.testing.assert_array_equal(np.asarray(info["final_obs"].lc[:42]).reshape(3, 14)[:, 12],
+    np.testing.assert_array_equal(np.asarray(info["final_obs"].lc[:51]).reshape(3, ROW)[:, 12],
                                   [0, 1, 0])
     np.testing.assert_allclose(obs.lc, OBSERVE(state, params).lc, atol=1e-6)
 
@@ -603,10 +619,12 @@ def _random_rollout(key):
             lambda_c=jax.random.uniform(k[3], (), F32),
             v_ref=jax.random.uniform(k[4], (), F32, 7.0, 20.0),
             comfort_normalise=jax.random.bernoulli(k[5]).astype(F32),
+            comfort_lat_accel=2.0, ped_prob=0.5, parked_prob=0.05,
         )
 
     params = jax.vmap(draw)(jax.random.split(kp, B_PROP))
-    obs, states = jax.vmap(ENV.reset)(jax.random.split(kr, B_PROP), params)
+    params = sample_roads(jax.random.fold_in(kp, 1), params, 0.5, 40.0)
+    obs, states = jax.vmap(DEFAULT_ENV.reset)(jax.random.split(kr, B_PROP), params)
     masked = jnp.arange(B_PROP) % 2 == 0  # half the scenes only pick existing lanes
 
     def body(carry, k):
@@ -614,8 +632,8 @@ def _random_rollout(key):
         ka, kb, kc = jax.random.split(k, 3)
         logits = jnp.where(obs.path_mask | ~masked[:, None], 0.0, -jnp.inf)
         a = jnp.stack([jax.random.categorical(ka, logits),
-                       jax.random.randint(kb, (B_PROP,), 0, 3)], axis=-1)
-        obs, states, rew, term, trunc, info = jax.vmap(ENV.step)(
+                       jax.random.randint(kb, (B_PROP,), 0, 4)], axis=-1)
+        obs, states, rew, term, trunc, info = jax.vmap(DEFAULT_ENV.step)(
             jax.random.split(kc, B_PROP), states, a, params
         )
         flo = lambda tree: jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)  # noqa: E731
@@ -649,11 +667,12 @@ def test_random_rollout_finite(rollout):
 
 def test_random_rollout_shapes_and_bounds(rollout):
     _, out, params = rollout
-    chex.assert_shape(out["obs"].lc, (T_PROP, B_PROP, LC_DIM))
+    chex.assert_shape(out["obs"].lc, (T_PROP, B_PROP, 3 * ROW + 11))  # C_p relative rows
     chex.assert_shape(out["obs"].lk, (T_PROP, B_PROP, LK_DIM))
     chex.assert_shape(out["obs"].path_mask, (T_PROP, B_PROP, 3))
+    chex.assert_shape(out["obs"].speed_mask, (T_PROP, B_PROP, 4))
     chex.assert_shape(out["rew"], (T_PROP, B_PROP))
-    grid = out["obs"].lc[..., : LANES * 14].reshape(T_PROP, B_PROP, LANES, 14)[..., :9]
+    grid = out["obs"].lc[..., : 3 * ROW].reshape(T_PROP, B_PROP, 3, ROW)[..., :9]
     assert np.isin(grid, [0.0, 1.0]).all()
     # Eq. 21: F <= 1, E <= 1, C <= 0 -> r <= 1 + lambda_e (+ rounding).
     assert (out["rew"] <= 1.0 + params.lambda_e[None, :] + 1e-5).all()
@@ -661,6 +680,11 @@ def test_random_rollout_shapes_and_bounds(rollout):
     # Both kinds of ends happen and nothing is both terminated and truncated.
     assert out["term"].any() and out["trunc"].any()
     assert not (out["term"] & out["trunc"]).any()
-    # Two-lane scenes report their third lane as missing.
+    # Relative lanes: the own lane (middle) always exists; on two-lane roads exactly one side
+    # does; on three-lane roads both do when the ego keeps the middle lane.
+    mask = out["obs"].path_mask
+    assert mask[..., 1].all()
     two = params.num_lanes == 2
-    assert (~out["obs"].path_mask[:, two, 2]).all() and out["obs"].path_mask[:, ~two].all()
+    assert (mask[:, two, 0] ^ mask[:, two, 2]).all()
+    # The hardest braking candidate is never masked.
+    assert out["obs"].speed_mask[..., 0].all()

@@ -27,6 +27,13 @@ def env_base():
     return env_from_config(cfg)
 
 
+@pytest.fixture(scope="module")
+def paper_env_base():
+    """configs/paper.py: the candidates as printed, whose numbers the by-hand tests work out."""
+    cfg = cfglib.parse_args([f"--config={ROOT / 'configs' / 'paper.py'}"])[0]
+    return env_from_config(cfg)
+
+
 def test_table3_initial_state(env_base):
     """Table 3: ids 1..5 at (5,-3.5) l3 12; (-18,0) l2 10; (32,-3.5) l3 10; (54,0) l2 13;
     (10,3.5) l1 15 -- positions as (station, lateral), lanes numbered from the left."""
@@ -67,9 +74,12 @@ def test_curved_scenario_matches_table2(env_base):
         assert scen.env.cfg.spec.dt == 0.1 and scen.env.cfg.spec.horizon_steps == 20
         assert int(jnp.sum(scen.state.others.parked)) == 2
         assert np.allclose(np.abs(scen.state.peds.vs) + np.abs(scen.state.peds.vl), 1.2)
-        # Only two lanes exist: the third path candidate is masked (Table 2's C_p = 2).
+        # Only two lanes exist and the ego starts in the right one: of the relative
+        # candidates (right, own, left) "right" is masked (Table 2's C_p = 2).
         obs = scen.env.observe(scen.state, p)
-        assert obs.path_mask.tolist() == [True, True, False]
+        assert obs.path_mask.tolist() == [False, True, True]
+        # The S-road's bends reach the model: radius 40 m arcs in the curvature table.
+        assert float(jnp.max(jnp.abs(p.road_kappa))) == pytest.approx(1 / 40, rel=1e-3)
     with pytest.raises(ValueError, match="style='sporty'"):
         sc.curved_overtaking(env, base, "sporty")
 
@@ -92,7 +102,7 @@ def _empty_scene(env, base, v=13.0, parked_at=None):
     return scen, scen.state.replace(ego=ego, others=o.replace(active=active))
 
 
-def test_rule_based_picks_the_argmax_by_hand(env_base):
+def test_rule_based_picks_the_argmax_by_hand(paper_env_base):
     """Empty road, ego in the middle lane at v = v_ref = 13 m/s, moderate style.
 
     Every candidate is safe (F = 1). By eqs. 8-9 the spans are 22, 27, 32 m (v T - 6, +-,
@@ -100,7 +110,7 @@ def test_rule_based_picks_the_argmax_by_hand(env_base):
     A = span - v T, E = 1 - |v' - 13| / 13, and C = -sqrt((A / 10)^2 + (dl / 3.5)^2). The best
     of 0.5 E + 0.5 C is worked out here in numpy; the planner must pick it.
     """
-    env, base = env_base
+    env, base = paper_env_base
     scen, state = _empty_scene(env, base)
     v, t = 13.0, 2.0
     spans = np.array([v * t - 6.0, v * t - 1.0, v * t + 4.0])
@@ -122,7 +132,7 @@ def test_rule_based_picks_the_argmax_by_hand(env_base):
     np.testing.assert_allclose(scores["comfort"], c, atol=2e-3)
 
 
-def test_rule_based_brakes_for_a_parked_car(env_base):
+def test_rule_based_brakes_for_a_parked_car(paper_env_base):
     """A parked car 40 m ahead (centre distance) in the ego's lane at 13 m/s.
 
     Keeping the speed is unsafe along the candidate (the gap closes below the safe distance of
@@ -131,7 +141,7 @@ def test_rule_based_brakes_for_a_parked_car(env_base):
     0.5 * 0.6 (A = -6 m over a 10 m span), a braking lane change 0.5 * sqrt(0.6^2 + 1) = 0.58,
     so the greedy planner brakes in lane.
     """
-    env, base = env_base
+    env, base = paper_env_base
     scen, state = _empty_scene(env, base, parked_at=40.0)
     scores = pl.candidate_scores(scen.env, state, scen.params)
     plan = pl.rule_based_planner(scen.env)
@@ -164,6 +174,8 @@ def _trace(a_tau, l, alive, crashed, gap, ttc, v):
         gap_front=np.asarray(gap, np.float32),
         ttc=np.asarray(ttc, np.float32),
         crashed=np.asarray(crashed),
+        collision_kind=np.where(np.asarray(crashed), 1, 0).astype(np.int32),
+        ego_at_fault=np.asarray(crashed),
         alive=np.asarray(alive),
         others_s=z[:, None],
         others_l=z[:, None],

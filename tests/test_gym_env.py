@@ -36,9 +36,12 @@ def test_check_env_passes(env):
 def test_spaces(env):
     lc_dim, lk_dim = env.env.obs_dims
     assert isinstance(env.action_space, gym.spaces.MultiDiscrete)
-    np.testing.assert_array_equal(env.action_space.nvec, [3, 3])
-    assert env.observation_space["lc"].shape == (lc_dim,) == (57,)
-    assert env.observation_space["lk"].shape == (lk_dim,) == (16,)
+    # C_p = 3 paths; C_s = 3 speeds plus the emergency candidate.
+    np.testing.assert_array_equal(env.action_space.nvec, [3, 4])
+    # 3 relative lane rows of 17 (9 TH bins, 3 speeds, occupied, exists, nearest ahead x 3),
+    # 4 ego numbers, 2 style weights, 4 curvatures ahead and the lateral ratio.
+    assert env.observation_space["lc"].shape == (lc_dim,) == (3 * 17 + 11,)
+    assert env.observation_space["lk"].shape == (lk_dim,) == (16 + 5,)
     assert env.observation_space["lc"].dtype == np.float32
 
 

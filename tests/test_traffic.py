@@ -377,7 +377,7 @@ def test_cooperative_yielding():
 # ------------------------------------------------------------------------- Pedestrians
 
 def test_pedestrians_step():
-    peds = Pedestrians(
+    peds = Pedestrians.free(
         s=jnp.array([10.0, 20.0, 30.0], F32), l=jnp.array([5.0, 5.9, 5.0], F32),
         vs=jnp.array([1.0, 0.0, 1.0], F32), vl=jnp.array([-0.5, 2.0, 1.0], F32),
         l_lo=jnp.array([4.0, 4.0, 4.0], F32), l_hi=jnp.array([6.0, 6.0, 6.0], F32),

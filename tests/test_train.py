@@ -79,8 +79,9 @@ def test_workdir_contents(reference_run):
         assert key in rows[0], key
     assert rows[-1]["env_steps"] == chunks * cfg.train.updates_per_chunk * 32 * 5
     assert ckpt.latest_step(wd / "checkpoints") == 2 * chunks - 1
-    # Entropy of a near-uniform initial 3-way policy is close to log 3.
-    assert abs(rows[0]["entropy"] - np.log(3)) < 0.05
+    # The first phase trains the lane-keep network over C_s = 3 speed candidates plus the
+    # emergency one: the entropy of its near-uniform initial 4-way policy is close to log 4.
+    assert abs(rows[0]["entropy"] - np.log(4)) < 0.05
 
 
 def test_kill_and_resume_matches_unkilled(reference_run, tmp_path):

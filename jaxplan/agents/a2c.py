@@ -37,14 +37,8 @@ from jaxplan.agents import networks as nets
 from jaxplan.agents.returns import n_step_returns
 from jaxplan.sim.env import EnvState, TrafficEnv
 from jaxplan.sim.features import Observation
-from jaxplan.sim.scenarios import (
-    env_from_config,
-    sample_lanes,
-    sample_styles,
-    sample_v_ref,
-    with_styles,
-)
-from jaxplan.sim.types import EnvParams, lane_centres, nearest_lane
+from jaxplan.sim.scenarios import env_from_config, sample_training_params
+from jaxplan.sim.types import EnvParams
 
 PHASES = ("lane_keep", "lane_change")
 NET_NAMES = ("lc_actor", "lc_critic", "lk_actor", "lk_critic")
@@ -117,12 +111,8 @@ def _constrain(tree, mesh: Mesh | None):
 
 
 def keep_lane_action(env: TrafficEnv, state: EnvState, params: EnvParams) -> jax.Array:
-    """The path candidate that ends nearest to the centre of the ego's current lane (int32)."""
-    ego = state.ego
-    centre = lane_centres(params.num_lanes, params.lane_width, env.cfg.max_lanes)[
-        nearest_lane(ego.l, params.num_lanes, params.lane_width)
-    ]
-    return jnp.argmin(jnp.abs(env.path_ends(params) - centre)).astype(jnp.int32)
+    """The path candidate that keeps the ego's lane (``TrafficEnv.keep_lane_action``)."""
+    return env.keep_lane_action(state, params)
 
 
 class Networks:
@@ -207,24 +197,13 @@ def make_train(
 
     v_reset = jax.vmap(env.reset, in_axes=(0, 0))
     v_step = jax.vmap(env.step, in_axes=(0, 0, 0, 0))
-    v_keep = jax.vmap(lambda s, p: keep_lane_action(env, s, p))
+    v_keep = jax.vmap(env.keep_lane_action)
 
     def init(key: jax.Array, params: dict | None = None) -> Runner:
-        k_net, k_style, k_env, k_lanes, k_vref, key = jax.random.split(key, 6)
+        k_net, k_scenes, k_env, key = jax.random.split(key, 4)
         if params is None:
             params = networks.init(k_net)
-        if config.reward.sample_styles:
-            env_params = sample_styles(
-                k_style, base_params, n_envs, config.reward.style_lo, config.reward.style_hi
-            )
-        else:
-            env_params = with_styles(
-                base_params,
-                jnp.full((n_envs,), config.reward.lambda_e),
-                jnp.full((n_envs,), config.reward.lambda_c),
-            )
-        env_params = sample_lanes(k_lanes, env_params, config.env.min_lanes, config.env.num_lanes)
-        env_params = sample_v_ref(k_vref, env_params, config.env.v_ref_lo, config.env.v_ref_hi)
+        env_params = sample_training_params(k_scenes, config, n_envs, base_params)
         obs, env_state = v_reset(jax.random.split(k_env, n_envs), env_params)
         z = jnp.zeros((n_envs,), jnp.float32)
         return Runner(
@@ -407,7 +386,7 @@ def policy_rollout(
     n = env_params.lambda_e.shape[0]
     v_reset = jax.vmap(env.reset, in_axes=(0, 0))
     v_step = jax.vmap(env.step, in_axes=(0, 0, 0, 0))
-    v_keep = jax.vmap(lambda s, p: keep_lane_action(env, s, p))
+    v_keep = jax.vmap(env.keep_lane_action)
     k0, key = jax.random.split(key)
     obs, state = v_reset(jax.random.split(k0, n), env_params)
 

@@ -3,6 +3,8 @@
 All are computed over the decisions where the scene was running (``trace.alive``).
 
 * ``collision``: 1 if the scene ended in a collision (or off the road);
+* ``collision_kind``: its kind, an index into ``sim.env.COLLISION_KINDS`` (0: none), and
+  ``ego_at_fault``: 1 if the ego caused it;
 * ``min_ttc`` [s], ``min_gap`` [m]: to the front object in the ego's lanes, capped at
   ``TTC_CAP`` = 60 s and ``GAP_CAP`` = 100 m (no threat / nobody ahead);
 * ``mean_speed`` [m/s], ``efficiency``, ``comfort``, ``safety``, ``reward``: means of eq. 24,
@@ -47,6 +49,8 @@ def scene_metrics(trace: Trace, dt: float, num_lanes, lane_width) -> dict[str, j
     jerk_ok = alive_flat[1:] & alive_flat[:-1]
     return {
         "collision": jnp.any(trace.crashed).astype(jnp.float32),
+        "collision_kind": jnp.max(trace.collision_kind).astype(jnp.float32),
+        "ego_at_fault": jnp.any(trace.ego_at_fault).astype(jnp.float32),
         "min_ttc": jnp.min(jnp.where(alive, jnp.minimum(trace.ttc, TTC_CAP), TTC_CAP)),
         "min_gap": jnp.min(jnp.where(alive, jnp.minimum(trace.gap_front, GAP_CAP), GAP_CAP)),
         "mean_speed": _mean(trace.v, alive),

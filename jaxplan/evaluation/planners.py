@@ -20,12 +20,13 @@ import jax
 import jax.numpy as jnp
 
 from jaxplan.agents.a2c import Networks
+from jaxplan.planning.candidates import station_profile
 from jaxplan.sim import features, reward
 from jaxplan.sim.collision import ego_collision, off_road
 from jaxplan.sim.env import EnvState, TrafficEnv
 from jaxplan.sim.features import Observation
-from jaxplan.sim.traffic import idm_accel
-from jaxplan.sim.types import Ego, EnvParams, lane_centres, nearest_lane
+from jaxplan.sim.traffic import bend_speed, idm_accel, safe_distance
+from jaxplan.sim.types import Ego, EnvParams, lane_centres, lateral_velocity, nearest_lane
 
 Planner = Callable[[jax.Array, Observation, EnvState, EnvParams], jax.Array]
 
@@ -49,7 +50,7 @@ def predict_others(state: EnvState, t: jax.Array, ring: jax.Array):
     others = o.replace(s=jnp.mod(o.s + ds, ring), l=o.l + dl)
     peds = p.replace(
         s=p.s + jnp.where(p.active, p.vs * t, 0.0),
-        l=jnp.clip(p.l + jnp.where(p.active, p.vl * t, 0.0), p.l_lo, p.l_hi),
+        l=jnp.clip(p.l + jnp.where(p.active, lateral_velocity(p) * t, 0.0), p.l_lo, p.l_hi),
     )
     return others, peds
 
@@ -96,10 +97,10 @@ def candidate_scores(env: TrafficEnv, state: EnvState, params: EnvParams) -> dic
     safety = jnp.min(f_k, axis=0)
     collides = jnp.any(crash_k, axis=0)
     efficiency = reward.efficiency(grid.v[..., cfg.decision_steps], params.v_ref)
-    comfort = env.comfort(ego, grid.end_s, grid.end_l, params)
+    comfort = env.comfort(ego, grid.end_s, grid.end_l, params, env.bend_accel(grid))
     total = reward.combine(safety, efficiency, comfort, collides, params, "full").total
-    valid = env.observe(state, params).path_mask
-    total = jnp.where(valid[:, None], total, -jnp.inf)
+    path_ok, speed_ok = env.action_masks(ego, params)
+    total = jnp.where(path_ok[:, None] & speed_ok[None, :], total, -jnp.inf)
     return {
         "total": total,
         "safety": safety,
@@ -116,7 +117,7 @@ def rule_based_planner(env: TrafficEnv) -> Planner:
         del key, obs
         total = candidate_scores(env, state, params)["total"]
         flat = jnp.argmax(total.reshape(-1))
-        cs = env.cfg.spec.num_speed
+        cs = env.cfg.spec.num_speed_total
         return jnp.stack([flat // cs, flat % cs]).astype(jnp.int32)
 
     return plan
@@ -125,50 +126,61 @@ def rule_based_planner(env: TrafficEnv) -> Planner:
 def idm_mobil_planner(
     env: TrafficEnv, politeness: float = 0.0, threshold: float = 0.2, b_safe: float = 3.0
 ) -> Planner:
-    """IDM + MOBIL for the ego, mapped onto the nearest candidate.
+    """IDM + MOBIL for the ego, mapped onto the candidates.
 
-    Speed: the IDM acceleration ``a`` behind the nearest object ahead in the ego's lanes (desired
-    speed ``v_ref``) gives the end station ``v T + a T^2 / 2``; the speed candidate with the
-    nearest end station is taken. Lane: MOBIL (egoistic by default, ``politeness`` 0) compares
-    the IDM acceleration in the neighbouring lanes; the change must keep the new follower's IDM
-    braking above ``-b_safe`` and both bumper gaps positive. A change in progress is kept.
+    Speed: the IDM acceleration ``a`` behind the nearest object ahead in the lanes the ego will
+    occupy (desired speed ``v_ref``, capped for the bend ahead like the others' at
+    ``others_lat_accel``; a crossing pedestrian counts in the lanes it claims) picks the
+    feasible speed candidate whose mean acceleration over the decision is nearest to ``a`` (the
+    emergency candidate when ``a`` is below every other one). Lane: MOBIL (egoistic by default,
+    ``politeness`` 0) compares the IDM acceleration in the neighbouring lanes; a change must
+    keep the new follower's IDM braking above ``-b_safe`` and leave the safe distance of eq. 22
+    to both the new leader and the new follower. A change in progress is kept.
     """
     cfg = env.cfg
     lanes = cfg.max_lanes
+    d = cfg.decision_steps
 
-    def accel_in(sur, lane_mask, ego: Ego, params):
+    def accel_in(sur, lane_mask, ego: Ego, v_des, params):
         fr = features.front_rear(sur, lane_mask, params.ego_length)
-        a_self = idm_accel(ego.v, params.v_ref, fr.gap_f, fr.v_f, params)
+        a_self = idm_accel(ego.v, v_des, fr.gap_f, fr.v_f, params)
         a_foll = idm_accel(fr.v_r, params.v_ref, fr.gap_r, ego.v, params)
-        ok = (fr.gap_f > 0) & (fr.gap_r > 0) & (~fr.has_r | (a_foll >= -b_safe))
-        return a_self, a_foll, ok, fr
+        safe_f = ~fr.has_f | (fr.gap_f >= safe_distance(ego.v, fr.v_f, params))
+        safe_r = ~fr.has_r | (fr.gap_r >= safe_distance(fr.v_r, ego.v, params))
+        ok = safe_f & safe_r & (~fr.has_r | (a_foll >= -b_safe))
+        return a_self, a_foll, ok
 
     def plan(key, obs, state, params):
-        del key, obs
+        del key
         ego = state.ego
         sur = features.surroundings(ego, state.others, state.peds, params, lanes)
-        cur = nearest_lane(ego.l, params.num_lanes, params.lane_width)
+        v_des = bend_speed(ego.s, params.v_ref, params)
+        cur = env.ref_lane(ego, params)
         onehot = lambda k: jnp.arange(lanes) == k  # noqa: E731
-        a_cur, _, _, _ = accel_in(sur, onehot(cur), ego, params)
+        occ, _ = features.ego_lanes(ego, params, lanes)
+        a_cur, _, _ = accel_in(sur, onehot(cur) | occ, ego, v_des, params)
         best, best_gain = cur, jnp.asarray(threshold, jnp.float32)
-        for d in (-1, 1):
-            t = cur + d
-            a_t, a_f, ok, _ = accel_in(sur, onehot(t), ego, params)
+        for step in (-1, 1):
+            t = cur + step
+            a_t, a_f, ok = accel_in(sur, onehot(t), ego, v_des, params)
             gain = a_t - a_cur + politeness * a_f
             exists = (t >= 0) & (t < params.num_lanes)
             take = exists & ok & (gain > best_gain)
             best = jnp.where(take, t, best)
             best_gain = jnp.where(take, gain, best_gain)
         centre = lane_centres(params.num_lanes, params.lane_width, lanes)
-        changing = jnp.abs(ego.l - centre[ego.target_lane]) > 0.1
-        target = jnp.where(changing, ego.target_lane, best)
-        path = jnp.argmin(jnp.abs(env.path_ends(params) - centre[target])).astype(jnp.int32)
+        changing = jnp.abs(ego.l - centre[cur]) > 0.1
+        target = jnp.where(changing, cur, best)
+        path = env.path_index_for_lane(ego, params, target)
         # Speed from IDM in all lanes the ego will occupy (current and target).
-        a_tgt, _, _, _ = accel_in(sur, onehot(cur) | onehot(target), ego, params)
-        t_h = cfg.spec.horizon
-        want = ego.v * jnp.cos(ego.yaw) * t_h + 0.5 * a_tgt * t_h**2
-        spans = env.speed_spans(ego, params)
-        speed = jnp.argmin(jnp.abs(spans - want)).astype(jnp.int32)
+        a_tgt, _, _ = accel_in(sur, occ | onehot(cur) | onehot(target), ego, v_des, params)
+        plans = env.speed_plans(ego, params)
+        vs = ego.v * jnp.cos(ego.yaw)
+        t_d = jnp.asarray([d * cfg.spec.dt], jnp.float32)
+        _, s_dot, _ = station_profile(vs, plans.span, plans.v_end, plans.t_stop, t_d)
+        mean_acc = (s_dot[..., 0] - vs) / t_d[0]
+        err = jnp.where(obs.speed_mask, jnp.abs(mean_acc - a_tgt), jnp.inf)
+        speed = jnp.argmin(err).astype(jnp.int32)
         return jnp.stack([path, speed])
 
     return plan

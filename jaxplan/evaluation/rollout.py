@@ -38,6 +38,8 @@ class Trace:
     gap_front: jax.Array  # (T,) bumper gap to the front object in the ego's lanes [m]
     ttc: jax.Array  # (T,) time to collision with it (inf when not closing) [s]
     crashed: jax.Array  # (T,) bool: this decision ended in a collision
+    collision_kind: jax.Array  # (T,) int32 index into sim.env.COLLISION_KINDS (0: none)
+    ego_at_fault: jax.Array  # (T,) bool: the ego caused this decision's collision
     alive: jax.Array  # (T,) bool: the scene was running at this decision
     others_s: jax.Array  # (T, N) [m]
     others_l: jax.Array  # (T, N) [m]
@@ -95,6 +97,8 @@ def rollout(
             gap_front=fr.gap_f,
             ttc=ttc,
             crashed=crashed & alive,
+            collision_kind=jnp.where(crashed & alive, info["collision_kind"], 0),
+            ego_at_fault=info["ego_at_fault"] & crashed & alive,
             alive=alive,
             others_s=st.others.s,
             others_l=st.others.l,

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -85,6 +86,15 @@ def _ego(s, l, v, lane) -> Ego:
     )
 
 
+def road_table(road: rd.Road, samples: int = 256) -> tuple[jax.Array, jax.Array]:
+    """The road's curvature as an ``EnvParams`` table: ``(road_kappa (samples,), road_ds)``."""
+    length = float(road.length)
+    ds = length / (samples - 1)
+    s = np.arange(samples) * ds
+    k = np.interp(s, np.arange(road.kappa.shape[0]) * float(road.ds), np.asarray(road.kappa))
+    return _f32(k), _f32(ds)
+
+
 def _env_like(env: TrafficEnv, max_vehicles: int, max_pedestrians: int, horizon: int):
     """The trained environment's static settings with other slot counts and horizon."""
     return TrafficEnv(
@@ -113,7 +123,10 @@ def curved_overtaking(
     road = rd.s_curve(lead_in=30.0, radius=40.0, arc=60.0, lead_out=200.0)
     n_dec = int(round(duration / env.cfg.decision_period))
     scen_env = _env_like(env, max_vehicles=2, max_pedestrians=2, horizon=n_dec)
+    kappa, kappa_ds = road_table(road)
     params = base.replace(
+        road_kappa=kappa,
+        road_ds=kappa_ds,
         lambda_e=_f32(lam_e),
         lambda_c=_f32(lam_c),
         v_ref=_f32(7.0),
@@ -128,7 +141,7 @@ def curved_overtaking(
         [(50.0, -2.2, 0.0, 0.0, True, 0.0), (125.0, 2.2, 0.0, 0.0, True, 0.0)], 2, 2, lw
     )
     ped_r = 0.3
-    peds = Pedestrians(
+    peds = Pedestrians.free(
         # Walking along the right edge (0.6 m inside it) and crossing the road, at 1.2 m/s.
         s=_f32([85.0, 185.0]),
         l=_f32([-2.9, -4.5]),
@@ -172,6 +185,7 @@ def interaction(
     n_dec = int(round(duration / env.cfg.decision_period))
     scen_env = _env_like(env, max_vehicles=4, max_pedestrians=1, horizon=n_dec)
     params = base.replace(
+        road_kappa=jnp.zeros_like(base.road_kappa),
         lambda_e=_f32(lam_e),
         lambda_c=_f32(lam_c),
         v_ref=_f32(13.0),
@@ -187,7 +201,7 @@ def interaction(
         rows.append((x, y, v, human_speed if is_human else v_exp, False, coop if is_human else 0.0))
     others = _vehicles(rows, 4, 3, 3.5)
     z = jnp.zeros((1,), jnp.float32)
-    peds = Pedestrians(
+    peds = Pedestrians.free(
         s=z, l=z + 100.0, vs=z, vl=z, l_lo=z, l_hi=z, radius=z + 0.3, active=jnp.zeros((1,), bool)
     )
     (_, (x, y), lane, v, _) = TABLE3[0]

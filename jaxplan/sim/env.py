@@ -22,11 +22,13 @@ from flax import struct
 
 from jaxplan.planning.candidates import (
     CandidateSpec,
+    SpeedPlans,
     Trajectories,
     couple,
     min_span,
     path_end_offsets,
-    speed_end_spans,
+    speed_plans,
+    station_profile,
 )
 from jaxplan.sim import features, reward
 from jaxplan.sim.collision import (
@@ -39,15 +41,21 @@ from jaxplan.sim.collision import (
     sin_cos,
     wrap_ds,
 )
-from jaxplan.sim.traffic import pedestrians_step, traffic_step
+from jaxplan.sim.traffic import crossing_clear, pedestrians_step, safe_speed, traffic_step
 from jaxplan.sim.types import (
     Ego,
     EnvParams,
     Pedestrians,
     Vehicles,
     lane_centres,
+    lane_valid,
     nearest_lane,
+    road_curvature,
 )
+
+LANE_ACTIONS = ("relative", "absolute")
+# Kinds of the first collision of a decision (info["collision_kind"]); see collision_kind().
+COLLISION_KINDS = ("none", "front", "rear", "side", "pedestrian", "parked", "offroad")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,6 +71,7 @@ class EnvConfig:
     spawn_slots: int = 24  # random reset: slots per lane on the ring [-]
     traffic_substeps: int = 1  # updates of the other traffic per decision (divides decision_steps)
     reward_split: str = "paper"  # per-network rewards, see jaxplan.sim.reward [-]
+    lane_actions: str = "relative"  # path i = lane offset i - (C_p - 1) / 2, or "absolute" [-]
 
     def __post_init__(self):
         checks = [
@@ -83,6 +92,13 @@ class EnvConfig:
                 f"an int >= 1 that divides decision_steps = {self.decision_steps}",
             ),
             ("reward_split", self.reward_split in reward.SPLITS, f"one of {reward.SPLITS}"),
+            ("lane_actions", self.lane_actions in LANE_ACTIONS, f"one of {LANE_ACTIONS}"),
+            (
+                "spec",
+                self.lane_actions != "relative" or self.spec.num_path % 2 == 1,
+                f"num_path (C_p = {self.spec.num_path}) must be odd with relative lane actions "
+                "(the own lane in the middle; a 2-lane road is C_p = 3 with a side masked)",
+            ),
         ]
         for name, ok, allowed in checks:
             if not ok:
@@ -113,80 +129,200 @@ class TrafficEnv:
     # ----------------------------------------------------------------------------- helpers
     @property
     def num_actions(self) -> tuple[int, int]:
-        """(C_p, C_s)."""
-        return self.cfg.spec.num_path, self.cfg.spec.num_speed
+        """(C_p, C_s) with the emergency speed candidate counted."""
+        return self.cfg.spec.num_path, self.cfg.spec.num_speed_total
+
+    @property
+    def relative(self) -> bool:
+        return self.cfg.lane_actions == "relative"
+
+    @property
+    def lc_rows(self) -> int:
+        """Lane rows of the lane-change input: C_p relative lanes, or every lane slot."""
+        return self.cfg.spec.num_path if self.relative else self.cfg.max_lanes
 
     @property
     def obs_dims(self) -> tuple[int, int]:
         """(lane-change input size, lane-keep input size)."""
-        return features.lc_dim(self.cfg.max_lanes), features.LK_DIM
+        return features.lc_dim(self.lc_rows), features.LK_DIM
 
     def default_params(self) -> EnvParams:
         return EnvParams()
 
-    def path_ends(self, params: EnvParams) -> jax.Array:
-        """End lateral offsets of the path candidates, (C_p,) [m]; candidate 0 is leftmost.
+    def ref_lane(self, ego: Ego, params: EnvParams) -> jax.Array:
+        """The lane relative actions count from: the one the ego keeps or changes into."""
+        return jnp.clip(ego.target_lane, 0, params.num_lanes - 1).astype(jnp.int32)
 
-        With ``C_p == max_lanes`` candidate ``i`` ends at the centre of lane ``i`` (lanes that do
-        not exist are masked in the observation): one network then serves roads with fewer
-        lanes (Table 2's C_p = 2 is the 2-lane case). Otherwise eq. 3 spreads ``C_p`` ends
-        between the outermost lane centres of the road.
+    def path_lanes(self, ego: Ego, params: EnvParams) -> tuple[jax.Array, jax.Array]:
+        """Lane each path candidate leads to and whether it exists, ``(C_p,)`` int32 / bool.
+
+        Relative: candidate ``i`` is ``i - (C_p - 1) / 2`` lanes to the left of
+        :meth:`ref_lane` (index 0 is the rightmost, the middle one keeps the lane). Absolute
+        (``C_p == max_lanes``): candidate ``i`` is lane ``i``. Otherwise (absolute, other C_p) the
+        lane nearest to each eq. 3 end offset.
         """
         cfg = self.cfg
-        if cfg.spec.num_path == cfg.max_lanes:
-            return lane_centres(params.num_lanes, params.lane_width, cfg.max_lanes)
+        cp = cfg.spec.num_path
+        if self.relative:
+            offset = jnp.arange(cp, dtype=jnp.int32) - (cp - 1) // 2
+            lanes = self.ref_lane(ego, params) - offset  # lane index grows to the right
+        elif cp == cfg.max_lanes:
+            lanes = jnp.arange(cp, dtype=jnp.int32)
+        else:
+            lanes = nearest_lane(self._eq3_ends(params), params.num_lanes, params.lane_width)
+        valid = (lanes >= 0) & (lanes < params.num_lanes)
+        return lanes, valid
+
+    def _eq3_ends(self, params: EnvParams) -> jax.Array:
         half = 0.5 * (params.num_lanes - 1.0) * params.lane_width
-        return path_end_offsets(-half, half, cfg.spec.num_path)[::-1]
+        return path_end_offsets(-half, half, self.cfg.spec.num_path)[::-1]
+
+    def path_ends(self, ego: Ego, params: EnvParams) -> jax.Array:
+        """End lateral offsets of the path candidates, (C_p,) [m].
+
+        Candidates that lead to a lane the road does not have end in the nearest lane that
+        exists (their action is masked, see :meth:`action_masks`).
+        """
+        cfg = self.cfg
+        if not self.relative and cfg.spec.num_path != cfg.max_lanes:
+            return self._eq3_ends(params)
+        lanes, _ = self.path_lanes(ego, params)
+        lanes = jnp.clip(lanes, 0, params.num_lanes - 1).astype(jnp.int32)
+        return lane_centres(params.num_lanes, params.lane_width, cfg.max_lanes)[lanes]
+
+    def path_index_for_lane(self, ego: Ego, params: EnvParams, lane: jax.Array) -> jax.Array:
+        """The path candidate that leads to ``lane`` (or nearest to it), int32."""
+        lanes, valid = self.path_lanes(ego, params)
+        err = jnp.where(valid, jnp.abs(lanes - lane), 10**6)
+        return jnp.argmin(err).astype(jnp.int32)
+
+    def keep_lane_action(self, state: EnvState, params: EnvParams) -> jax.Array:
+        """The path candidate that keeps the ego's lane (int32).
+
+        Relative actions: the middle candidate. Absolute: the candidate ending nearest to the
+        centre of the lane the ego is nearest to.
+        """
+        if self.relative:
+            return jnp.asarray((self.cfg.spec.num_path - 1) // 2, jnp.int32)
+        ego = state.ego
+        centre = lane_centres(params.num_lanes, params.lane_width, self.cfg.max_lanes)[
+            nearest_lane(ego.l, params.num_lanes, params.lane_width)
+        ]
+        return jnp.argmin(jnp.abs(self.path_ends(ego, params) - centre)).astype(jnp.int32)
+
+    def speed_plans(self, ego: Ego, params: EnvParams) -> SpeedPlans:
+        """End conditions of the speed candidates, each (C_s,) (eqs. 7-9)."""
+        vs = ego.v * sin_cos(ego.yaw)[1]
+        return speed_plans(vs, params.accel, params.decel, params.max_decel, self.cfg.spec)
 
     def speed_spans(self, ego: Ego, params: EnvParams) -> jax.Array:
         """End-station spans of the speed candidates, (C_s,) [m] (eqs. 8-9)."""
-        spec = self.cfg.spec
-        return speed_end_spans(
-            ego.v, ego.yaw, spec.horizon, params.accel, params.decel, spec.num_speed
-        )
+        return self.speed_plans(ego, params).span
 
-    def candidates(self, state: EnvState, params: EnvParams) -> Trajectories:
-        """The full ``C_p x C_s`` grid of the ego's coupled trajectories (eq. 11)."""
-        ego, spec = state.ego, self.cfg.spec
-        l_end = self.path_ends(params)
-        spans = self.speed_spans(ego, params)
+    def road_kappa(self, params: EnvParams):
+        """Station -> road curvature [1/m] of this scenario (for the candidates' a_n)."""
+        return lambda s: road_curvature(params, s)
+
+    def _couple(self, ego: Ego, l_end, plans: SpeedPlans, params: EnvParams) -> Trajectories:
         return couple(
             ego.s,
             ego.l,
             ego.v,
             ego.yaw,
-            l_end[:, None],
-            spans[None, :],
-            spec,
+            l_end,
+            plans.span,
+            self.cfg.spec,
             params.min_path_length,
+            v_end=plans.v_end,
+            t_stop=plans.t_stop,
+            road_kappa=self.road_kappa(params),
         )
+
+    def candidates(self, state: EnvState, params: EnvParams) -> Trajectories:
+        """The full ``C_p x C_s`` grid of the ego's coupled trajectories (eq. 11)."""
+        ego = state.ego
+        plans = jax.tree.map(lambda x: x[None, :], self.speed_plans(ego, params))
+        return self._couple(ego, self.path_ends(ego, params)[:, None], plans, params)
+
+    def action_masks(self, ego: Ego, params: EnvParams) -> tuple[jax.Array, jax.Array]:
+        """(path mask (C_p,), speed mask (C_s,)) bool: True where the action is allowed.
+
+        Paths: the lane exists. Speeds (feasibility): on the lane-keeping path the candidate's
+        normal acceleration from the road's curvature stays within ``max_lat_accel`` over the
+        decision; the lowest candidate (the hardest braking) is always allowed.
+        """
+        _, path_mask = self.path_lanes(ego, params)
+        cfg = self.cfg
+        d = cfg.decision_steps
+        plans = self.speed_plans(ego, params)
+        t_k = jnp.arange(1, d + 1, dtype=jnp.float32) * cfg.spec.dt
+        vs = ego.v * sin_cos(ego.yaw)[1]
+        q, s_dot, _ = station_profile(vs, plans.span, plans.v_end, plans.t_stop, t_k)
+        kappa = road_curvature(params, ego.s + q) / jnp.maximum(
+            1.0 - road_curvature(params, ego.s + q) * ego.l, 1e-3
+        )
+        a_n = jnp.max(jnp.abs(kappa) * s_dot**2, axis=-1)  # (C_s,)
+        speed_mask = (a_n <= params.max_lat_accel) | (jnp.arange(a_n.shape[0]) == 0)
+        return path_mask, speed_mask
 
     def observe(self, state: EnvState, params: EnvParams) -> features.Observation:
         cfg = self.cfg
+        ego = state.ego
+        if self.relative:
+            rows, row_valid = self.path_lanes(ego, params)
+        else:
+            rows = jnp.arange(cfg.max_lanes, dtype=jnp.int32)
+            row_valid = lane_valid(params.num_lanes, cfg.max_lanes)
+        path_mask, speed_mask = self.action_masks(ego, params)
         return features.observe(
-            state.ego,
+            ego,
             state.others,
             state.peds,
             params,
             cfg.max_lanes,
-            cfg.spec.num_path,
-            cfg.spec.num_speed,
+            rows,
+            row_valid,
+            path_mask,
+            speed_mask,
         )
 
-    def comfort(self, ego: Ego, end_s: jax.Array, end_l: jax.Array, params: EnvParams):
+    def comfort(
+        self,
+        ego: Ego,
+        end_s: jax.Array,
+        end_l: jax.Array,
+        params: EnvParams,
+        a_n_peak: jax.Array | float = 0.0,
+    ):
         """Eq. 25 of a decided end-point ``(end_s, end_l)`` (any shape) from state ``ego``.
 
         The reference ``(S_r, L_r)`` is the end-point of uniform motion, ``s + v cos(yaw) T``,
         while keeping the lane the ego is in: the lane its last decision ended in
         (``ego.target_lane``). Continuing a lane change therefore costs no comfort; starting,
-        reversing or aborting one does (docs/paper_notes.md, eq. 25).
+        reversing or aborting one does (docs/paper_notes.md, eq. 25). With
+        ``comfort_lat_accel > 0`` the bend's peak normal acceleration over the executed part,
+        ``a_n_peak`` (:meth:`bend_accel`), costs ``max(0, a_n_peak - a_c) / a_c`` on top.
         """
         ref_s = ego.s + ego.v * sin_cos(ego.yaw)[1] * self.cfg.spec.horizon
         ref_l = lane_centres(params.num_lanes, params.lane_width, self.cfg.max_lanes)[
             jnp.clip(ego.target_lane, 0, params.num_lanes - 1).astype(jnp.int32)
         ]
         s_scale, l_scale = self.comfort_scales(ego, params)
-        return reward.comfort(end_s, end_l, ref_s, ref_l, s_scale, l_scale)
+        c = reward.comfort(end_s, end_l, ref_s, ref_l, s_scale, l_scale)
+        a_c = params.comfort_lat_accel
+        lateral = jnp.maximum(jnp.abs(a_n_peak) - a_c, 0.0) / jnp.maximum(a_c, 1e-3)
+        return c - jnp.where(a_c > 0.0, lateral, 0.0)
+
+    def bend_accel(self, traj: Trajectories) -> jax.Array:
+        """Peak normal acceleration from the road's curvature over the executed part [m/s^2].
+
+        ``v^2 |kappa_r| / (1 - kappa_r l)``: what driving this speed through the bend costs,
+        without the lane change's own lateral acceleration (eq. 25 charges the lane change).
+        """
+        d = self.cfg.decision_steps + 1
+        k = traj.kappa_road[..., :d]
+        q = jnp.maximum(1.0 - k * traj.l[..., :d], 1e-3)
+        return jnp.max(traj.v[..., :d] ** 2 * jnp.abs(k) / q, axis=-1)
 
     def comfort_scales(self, ego: Ego, params: EnvParams) -> tuple[jax.Array, jax.Array]:
         """Station and lateral scales of eq. 25 (1 m each when not normalised)."""
@@ -208,35 +344,27 @@ class TrafficEnv:
     def reset_env(self, key: jax.Array, params: EnvParams) -> EnvState:
         """Random dense traffic on the ring: the ego at station 0, the others in random slots.
 
-        Each vehicle is parked (static, in its lane) with probability ``params.parked_prob``;
-        each pedestrian slot is used with probability ``params.ped_prob``: it walks along the
-        outer edge of the leftmost or rightmost lane, 0.6 m inside the road edge, at
-        ``ped_speed`` in either direction (it then occupies that lane by eq. 20).
+        Each vehicle is parked (static, in its lane) with probability ``params.parked_prob``.
+        Speeds are drawn, then capped so that every vehicle and the ego start at least the safe
+        distance of eq. 22 behind whatever is ahead in their lane, as if it stood still (outside
+        hard mode). Each pedestrian slot is used with probability ``params.ped_prob``: a
+        crossing pedestrian (``ped_cross_prob``) waits on a kerb of a random crossing; the others
+        walk along a footway 1.5 m outside the road. In hard mode the walkers walk inside the
+        outer lanes (0.6 m from the edge) and the crossing ones jaywalk.
         """
         cfg = self.cfg
         n, m, lanes, slots = cfg.max_vehicles, cfg.max_pedestrians, cfg.max_lanes, cfg.spawn_slots
-        keys = rng_split(key, 12)
+        keys = rng_split(key, 14)
         k_lane, k_v, k_slot, k_jit, k_des, k_frac, k_coop, k_park = keys[:8]
-        k_ped, k_ped_s, k_ped_side, k_ped_dir = keys[8:]
+        k_ped, k_ped_s, k_ped_side, k_ped_dir, k_ped_cross, k_ped_wait = keys[8:]
         f32 = jnp.float32
+        hard = params.hard > 0.5
         ego_lane = rng_randint(k_lane, (), 0, params.num_lanes)
         centres = lane_centres(params.num_lanes, params.lane_width, lanes)
-        ego = Ego(
-            s=jnp.zeros((), f32),
-            l=centres[ego_lane],
-            v=rng_uniform(k_v, (), params.ego_v_lo, params.ego_v_hi),
-            yaw=jnp.zeros((), f32),
-            a_tau=jnp.zeros((), f32),
-            a_n=jnp.zeros((), f32),
-            target_lane=ego_lane.astype(jnp.int32),
-            path_idx=ego_lane.astype(jnp.int32),
-            speed_idx=jnp.asarray(cfg.spec.num_speed // 2, jnp.int32),
-        )
-        # Slots: lane-major; the ego's slot, the two ahead of it and the one behind are kept free,
+        # Slots: lane-major; the ego's slot, the two ahead of it and the one behind are kept
+        # free, and the slots beside and just ahead of it in the other lanes.
         ids = jnp.arange(lanes * slots)
         lane_of, slot_of = ids // slots, ids % slots
-        # Also the slots beside and just ahead of the ego in the other lanes: a car spawned there
-        # could merge (MOBIL) right in front of an ego that cannot brake yet.
         near = (slot_of <= 1) | (slot_of == slots - 1)
         blocked = ((lane_of == ego_lane) & ((slot_of <= 2) | (slot_of == slots - 1))) | near
         p = ((lane_of < params.num_lanes) & ~blocked).astype(f32)
@@ -246,43 +374,100 @@ class TrafficEnv:
         _, chosen = jax.lax.top_k(noise, n)
         spacing = params.ring_length / slots
         jitter = 0.5 * jnp.maximum(spacing - params.min_spawn_gap, 0.0)
-        s = slot_of[chosen] * spacing + rng_uniform(k_jit, (n,), -jitter, jitter)
+        s = ring_mod(
+            slot_of[chosen] * spacing + rng_uniform(k_jit, (n,), -jitter, jitter),
+            params.ring_length,
+        )
         lane = lane_of[chosen].astype(jnp.int32)
         v_des = rng_uniform(k_des, (n,), params.v_des_lo, params.v_des_hi)
         active = jnp.arange(n) < params.num_active
         parked = active & (rng_uniform(k_park, (n,)) < params.parked_prob)
         v_des = jnp.where(parked, 0.0, v_des)
+        v = v_des * rng_uniform(k_frac, (n,), 0.7, 1.0)
+        ego_v = rng_uniform(k_v, (), params.ego_v_lo, params.ego_v_hi)
+        v, ego_v = self._safe_spawn_speeds(s, lane, v, active, ego_lane, ego_v, params)
+        ego = Ego(
+            s=jnp.zeros((), f32),
+            l=centres[ego_lane],
+            v=ego_v,
+            yaw=jnp.zeros((), f32),
+            a_tau=jnp.zeros((), f32),
+            a_n=jnp.zeros((), f32),
+            target_lane=ego_lane.astype(jnp.int32),
+            path_idx=self.keep_lane_action_index(ego_lane),
+            speed_idx=jnp.asarray(cfg.spec.uniform_index or 0, jnp.int32),
+        )
         others = Vehicles(
-            s=ring_mod(s, params.ring_length),
+            s=s,
             l=centres[lane],
-            v=v_des * rng_uniform(k_frac, (n,), 0.7, 1.0),
+            v=v,
             yaw=jnp.zeros((n,), f32),
             v_des=v_des,
             lane=lane,
             target_lane=lane,
-            length=jnp.full((n,), 4.5, f32),
-            half_width=jnp.full((n,), 0.95, f32),
+            length=jnp.full((n,), params.ego_length, f32),
+            half_width=jnp.full((n,), params.ego_half_width, f32),
             coop=rng_uniform(k_coop, (n,), params.coop_lo, params.coop_hi),
             active=active,
             parked=parked,
         )
-        z = jnp.zeros((m,), f32)
-        edge = 0.5 * params.num_lanes * params.lane_width - 0.6
-        side = jnp.where(rng_uniform(k_ped_side, (m,)) < 0.5, 1.0, -1.0)
-        ped_dir = jnp.where(rng_uniform(k_ped_dir, (m,)) < 0.5, 1.0, -1.0)
-        # Pedestrians start at least 30 m from the ego so that no scene starts in a collision.
-        ped_s = rng_uniform(k_ped_s, (m,), 30.0, params.ring_length - 30.0)
-        peds = Pedestrians(
-            s=ped_s,
-            l=side * edge,
-            vs=ped_dir * params.ped_speed,
-            vl=z,
-            l_lo=z - 100.0,
-            l_hi=z + 100.0,
-            radius=z + 0.3,
-            active=rng_uniform(k_ped, (m,)) < params.ped_prob,
+        peds = self._spawn_pedestrians(
+            (k_ped, k_ped_s, k_ped_side, k_ped_dir, k_ped_cross, k_ped_wait), m, hard, params
         )
         return EnvState(ego=ego, others=others, peds=peds, t=jnp.zeros((), jnp.int32))
+
+    def keep_lane_action_index(self, lane: jax.Array) -> jax.Array:
+        """The path index that keeps ``lane`` (relative: the middle one; absolute: the lane)."""
+        if self.relative:
+            return jnp.asarray((self.cfg.spec.num_path - 1) // 2, jnp.int32)
+        return jnp.clip(lane, 0, self.cfg.spec.num_path - 1).astype(jnp.int32)
+
+    def _safe_spawn_speeds(self, s, lane, v, active, ego_lane, ego_v, params: EnvParams):
+        """Caps each speed so the gap ahead in its lane is eq. 22's safe distance to a standstill.
+
+        The vehicles and the ego (at station 0) are lined up per lane; each moving body is
+        capped at :func:`~jaxplan.sim.traffic.safe_speed` of its bumper gap to the next body
+        ahead in its lane as if that one stood still, which holds whatever the leader's speed.
+        Hard mode keeps the drawn speeds.
+        """
+        ring = params.ring_length
+        s_all = jnp.concatenate([s, jnp.zeros((1,), jnp.float32)])
+        lane_all = jnp.concatenate([lane, jnp.reshape(ego_lane, (1,)).astype(jnp.int32)])
+        act_all = jnp.concatenate([active, jnp.ones((1,), bool)])
+        ds = wrap_ds(s_all[None, :] - s_all[:, None], ring)  # [i, j]: j ahead of i if > 0
+        same = (lane_all[:, None] == lane_all[None, :]) & act_all[None, :]
+        ahead = same & (ds > 0.0) & ~jnp.eye(s_all.shape[0], dtype=bool)
+        gap = jnp.min(jnp.where(ahead, ds, jnp.inf), axis=1) - params.ego_length
+        cap = jnp.where(jnp.isfinite(gap), safe_speed(gap, 0.0, params), jnp.inf)
+        cap = jnp.where(params.hard > 0.5, jnp.inf, cap)
+        return jnp.minimum(v, cap[:-1]), jnp.minimum(ego_v, cap[-1])
+
+    def _spawn_pedestrians(self, keys, m: int, hard, params: EnvParams) -> Pedestrians:
+        k_ped, k_s, k_side, k_dir, k_cross, k_wait = keys
+        f32 = jnp.float32
+        z = jnp.zeros((m,), f32)
+        edge = 0.5 * params.num_lanes * params.lane_width
+        side = jnp.where(rng_uniform(k_side, (m,)) < 0.5, 1.0, -1.0)
+        direction = jnp.where(rng_uniform(k_dir, (m,)) < 0.5, 1.0, -1.0)
+        crossing = rng_uniform(k_cross, (m,)) < params.ped_cross_prob
+        kerb = edge + 0.5
+        # Walkers: on the footway, or (hard) inside the outer lane; crossers: on a kerb.
+        walk_l = side * jnp.where(hard, edge - 0.6, edge + 1.5)
+        # Pedestrians start at least 30 m from the ego so that no scene starts in a collision.
+        ped_s = rng_uniform(k_s, (m,), 30.0, params.ring_length - 30.0)
+        return Pedestrians(
+            s=ped_s,
+            l=jnp.where(crossing, side * kerb, walk_l),
+            vs=jnp.where(crossing, 0.0, direction * params.ped_speed),
+            vl=jnp.where(crossing, -side * params.ped_speed, 0.0),
+            l_lo=jnp.where(crossing, -kerb, z - 100.0),
+            l_hi=jnp.where(crossing, kerb, z + 100.0),
+            radius=z + 0.3,
+            active=rng_uniform(k_ped, (m,)) < params.ped_prob,
+            crossing=crossing,
+            walking=~crossing,
+            wait=jnp.where(crossing, rng_uniform(k_wait, (m,), 0.0, params.ped_dwell), 0.0),
+        )
 
     # ----------------------------------------------------------------------------- step
     def step(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
@@ -304,17 +489,22 @@ class TrafficEnv:
         """One decision without reset: ``(state, reward, terminated, info)``.
 
         Args:
-            action: (2,) int32 ``(i, j)``: path candidate ``i`` in ``[0, C_p)`` and speed
-                candidate ``j`` in ``[0, C_s)`` (clipped into range).
+            action: (2,) int ``(i, j)``: path candidate ``i`` in ``[0, C_p)`` and speed
+                candidate ``j`` in ``[0, C_s)``. Out-of-range or masked actions are clipped into
+                range (a path to a missing lane keeps to the nearest lane that exists) and
+                flagged in ``info["invalid_action"]``.
         """
         cfg = self.cfg
         spec = cfg.spec
         ego = state.ego
-        i = jnp.clip(action[0], 0, spec.num_path - 1).astype(jnp.int32)
-        j = jnp.clip(action[1], 0, spec.num_speed - 1).astype(jnp.int32)
-        l_end = self.path_ends(params)[i]
-        span = self.speed_spans(ego, params)[j]
-        traj = couple(ego.s, ego.l, ego.v, ego.yaw, l_end, span, spec, params.min_path_length)
+        a = jnp.asarray(action)
+        i = jnp.clip(a[0], 0, spec.num_path - 1).astype(jnp.int32)
+        j = jnp.clip(a[1], 0, spec.num_speed_total - 1).astype(jnp.int32)
+        path_mask, speed_mask = self.action_masks(ego, params)
+        invalid = (a[0] != i) | (a[1] != j) | ~path_mask[i] | ~speed_mask[j]
+        l_end = self.path_ends(ego, params)[i]
+        plans = jax.tree.map(lambda x: x[j], self.speed_plans(ego, params))
+        traj = self._couple(ego, l_end, plans, params)
         target = nearest_lane(l_end, params.num_lanes, params.lane_width)
 
         def pose(k):
@@ -330,54 +520,122 @@ class TrafficEnv:
                 speed_idx=j,
             )
 
-        # The others move in ``traffic_substeps`` updates of the decision period; collisions are
-        # checked at every planning period, with the others' motion interpolated linearly
-        # within an update (exact for the pedestrians' constant velocity).
-        per = cfg.decision_steps // cfg.traffic_substeps
-        dt_traffic = per * spec.dt
-        ring = params.ring_length
-
-        def update(carry, u):
-            others, peds, crashed, key = carry
-            key, sub = rng_split(key)
-            moved = traffic_step(sub, others, pose(u * per), params, dt_traffic)
-            peds_end = pedestrians_step(peds, dt_traffic)
-            ds = wrap_ds(moved.s - others.s, ring)
-            for q in range(1, per + 1):
-                f = q / per
-                between = moved.replace(
-                    s=ring_mod(others.s + f * ds, ring), l=others.l + f * (moved.l - others.l)
-                )
-                walking = pedestrians_step(peds, q * spec.dt) if q < per else peds_end
-                me = pose(u * per + q)
-                hit, _, _ = ego_collision(me, between, walking, params)
-                out = off_road(me.l, me.yaw, params.ego_length, params.ego_half_width, params)
-                crashed = crashed | hit | out
-            return (moved, peds_end, crashed, key), None
-
-        (others, peds, crashed, _), _ = jax.lax.scan(
-            update,
-            (state.others, state.peds, jnp.zeros((), bool), key),
-            jnp.arange(cfg.traffic_substeps),
-        )
+        others, peds, crash = self._simulate(key, state, pose, params)
         new_ego = pose(cfg.decision_steps)
         new_ego = new_ego.replace(s=ring_mod(new_ego.s, params.ring_length))
         new_state = EnvState(ego=new_ego, others=others, peds=peds, t=state.t + 1)
 
         # Reward (eqs. 21-25) on the scene after the decision, for the decided end-point.
+        crashed = crash["crashed"]
         sur = features.surroundings(new_ego, others, peds, params, cfg.max_lanes)
         _, own = features.ego_lanes(new_ego, params, cfg.max_lanes)
         fr = features.front_rear(sur, own, params.ego_length)
         f = reward.safety(fr, new_ego.v, params)
         e = reward.efficiency(new_ego.v, params.v_ref)
-        c = self.comfort(ego, traj.end_s, traj.end_l, params)
+        c = self.comfort(ego, traj.end_s, traj.end_l, params, self.bend_accel(traj))
         terms = reward.combine(f, e, c, crashed, params, cfg.reward_split)
         info = {
             "reward": terms,
             "crashed": crashed,
+            "collision_kind": crash["kind"],
+            "ego_at_fault": crash["ego_fault"],
+            "invalid_action": invalid,
             "speed": new_ego.v,
             "lane_change": target != nearest_lane(ego.l, params.num_lanes, params.lane_width),
             "a_tau": new_ego.a_tau,
             "a_n": new_ego.a_n,
         }
         return new_state, terms.total, crashed, info
+
+    def _simulate(self, key, state: EnvState, pose, params: EnvParams):
+        """Moves the others and the pedestrians over one decision; checks the ego's collisions.
+
+        The others move in ``traffic_substeps`` updates of the decision period; collisions are
+        checked at every planning period, with the others' motion interpolated linearly
+        within an update (exact for the pedestrians' piecewise-constant velocity).
+
+        Returns:
+            (others, peds, {"crashed", "kind", "ego_fault"}) after the decision; ``kind`` indexes
+            :data:`COLLISION_KINDS` for the first contact.
+        """
+        cfg = self.cfg
+        spec = cfg.spec
+        per = cfg.decision_steps // cfg.traffic_substeps
+        dt_traffic = per * spec.dt
+        ring = params.ring_length
+
+        def update(carry, u):
+            others, peds, crashed, kind, fault, key = carry
+            key, sub = rng_split(key)
+            start = pose(u * per)
+            moved = traffic_step(sub, others, start, params, dt_traffic, peds)
+            clear = crossing_clear(peds, others, start, params)
+            peds_end = pedestrians_step(peds, dt_traffic, clear, params)
+            ds = wrap_ds(moved.s - others.s, ring)
+            for q in range(1, per + 1):
+                f = q / per
+                between = moved.replace(
+                    s=ring_mod(others.s + f * ds, ring), l=others.l + f * (moved.l - others.l)
+                )
+                walking = (
+                    pedestrians_step(peds, q * spec.dt, clear, params) if q < per else peds_end
+                )
+                me = pose(u * per + q)
+                hit, with_v, with_p = ego_collision(me, between, walking, params)
+                out = off_road(me.l, me.yaw, params.ego_length, params.ego_half_width, params)
+                k_now, f_now = collision_kind(me, between, with_v, with_p, out, params)
+                first = ~crashed & (hit | out)
+                kind = jnp.where(first, k_now, kind)
+                fault = jnp.where(first, f_now, fault)
+                crashed = crashed | hit | out
+            return (moved, peds_end, crashed, kind, fault, key), None
+
+        init = (
+            state.others,
+            state.peds,
+            jnp.zeros((), bool),
+            jnp.zeros((), jnp.int32),
+            jnp.zeros((), bool),
+            key,
+        )
+        (others, peds, crashed, kind, fault, _), _ = jax.lax.scan(
+            update, init, jnp.arange(cfg.traffic_substeps)
+        )
+        return others, peds, {"crashed": crashed, "kind": kind, "ego_fault": fault}
+
+
+def collision_kind(
+    ego: Ego,
+    others: Vehicles,
+    with_v: jax.Array,
+    with_p: jax.Array,
+    out: jax.Array,
+    params: EnvParams,
+) -> tuple[jax.Array, jax.Array]:
+    """Kind of a contact (index into :data:`COLLISION_KINDS`) and whether the ego caused it.
+
+    A pedestrian, then a parked car, then the first moving vehicle touched, then leaving the
+    road. With a moving vehicle the contact is *front* (the ego runs into it: ego at fault) or
+    *rear* (it runs into the ego) when the bodies overlap less along the road than across it
+    (axis-aligned penetration depths), else *side*, caused by whichever moves towards the other
+    faster across the road.
+    """
+    k = jnp.argmax(with_v)
+    ds = wrap_ds(others.s[k] - ego.s, params.ring_length)
+    dl = others.l[k] - ego.l
+    pen_s = 0.5 * (params.ego_length + others.length[k]) - jnp.abs(ds)
+    pen_l = params.ego_half_width + others.half_width[k] - jnp.abs(dl)
+    towards = jnp.where(dl >= 0.0, 1.0, -1.0)
+    ego_lat = ego.v * sin_cos(ego.yaw)[0] * towards
+    other_lat = -others.v[k] * sin_cos(others.yaw[k])[0] * towards
+    longitudinal = pen_s <= pen_l
+    kind_v = jnp.where(longitudinal, jnp.where(ds > 0.0, 1, 2), 3)
+    fault_v = jnp.where(longitudinal, ds > 0.0, ego_lat >= other_lat)
+    any_v = jnp.any(with_v)
+    parked = any_v & others.parked[k]
+    ped = jnp.any(with_p)
+    kind = jnp.where(
+        ped, 4, jnp.where(parked, 5, jnp.where(any_v, kind_v, jnp.where(out, 6, 0)))
+    ).astype(jnp.int32)
+    fault = jnp.where(ped | parked, True, jnp.where(any_v, fault_v, out))
+    return kind, fault

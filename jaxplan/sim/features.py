@@ -4,14 +4,18 @@ Everything the two networks see is derived here, in one place, from one :class:`
 view of the scene relative to the ego:
 
 * the lane-change input: per lane the Fig. 4 row (9 time-headway bins and the rear / own / front
-  speeds), whether the ego occupies the lane and whether the lane exists, plus the ego's speed,
-  offset from its lane centre, yaw and the style weights;
+  speeds), whether the ego occupies the lane and whether the lane exists, the nearest object
+  ahead at any distance, plus the ego's speed, offset from its lane centre, yaw, the style
+  weights and the road's curvature ahead. With relative lane actions the rows are the lanes
+  the path candidates lead to, ordered like them (right, own, left for C_p = 3), so one network
+  drives on any number of lanes; with absolute ones they are lanes 0 .. max_lanes - 1;
 * the lane-keep input: gap, time headway, relative speed and safe-distance margin (eq. 22) of the
   nearest front and rear object in the ego's lanes, the ego's speed against ``v_ref``, its
-  acceleration and the style weights.
+  acceleration, the style weights and the road's curvature ahead.
 
 Pedestrians and parked cars are objects like any other (a pedestrian is a disc of half length
-and half width equal to its radius, moving at its along-road speed).
+and half width equal to its radius, moving at its along-road speed); a crossing pedestrian
+occupies the lanes it still has to cross (``traffic.ped_lane_range``).
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from jaxplan.sim.collision import sin_cos, wrap_ds
-from jaxplan.sim.traffic import occupied_lanes
+from jaxplan.sim.traffic import occupied_lanes, ped_lane_range, safe_distance
 from jaxplan.sim.types import (
     Ego,
     EnvParams,
@@ -30,7 +34,10 @@ from jaxplan.sim.types import (
     lane_centres,
     lane_valid,
     nearest_lane,
+    road_curvature,
 )
+
+__all__ = ["safe_distance"]  # re-exported: eq. 22 lives in sim/traffic.py
 
 TH_BINS = (-1.0, -0.5, -0.2, 0.0, 0.2, 0.5, 1.0, 1.8, 3.0)  # xi of eq. 19 [s]
 TH_WINDOW = (-1.25, 3.6)  # observed TH range: half a bin gap beyond the outer bins [s]
@@ -38,24 +45,28 @@ V_FLOOR = 5.0  # speed floor of the TH denominator: at standstill the window is 
 V_SCALE = 30.0  # speeds are divided by this in the network inputs [m/s]
 GAP_SCALE = 50.0  # gaps are divided by this (and clipped to 2) [m]
 FAR = 1e4  # stand-in distance for "no object" [m]
+CURVE_AHEAD = (0.0, 15.0, 30.0, 50.0)  # stations ahead at which the inputs see the road [m]
+CURVE_SCALE = 40.0  # curvatures are multiplied by this (a 40 m radius reads 1) [m]
+ROW_DIM = 17  # per-lane row of the lane-change input
+EXTRA_LC = 6 + len(CURVE_AHEAD) + 1  # ego features, style, curvature ahead, lateral ratio
 
 
 @struct.dataclass
 class Observation:
     """Inputs of the two networks and their action masks."""
 
-    lc: jax.Array  # (max_lanes * 17 + 6,) lane-change network input
+    lc: jax.Array  # (rows * 17 + 11,) lane-change network input
     lk: jax.Array  # (LK_DIM,) lane-keep network input
     path_mask: jax.Array  # (C_p,) bool: path candidates that end in an existing lane
-    speed_mask: jax.Array  # (C_s,) bool
+    speed_mask: jax.Array  # (C_s,) bool: feasible speed candidates (lateral acceleration)
 
 
-LK_DIM = 16
+LK_DIM = 16 + len(CURVE_AHEAD) + 1
 
 
-def lc_dim(max_lanes: int) -> int:
-    """Size of the lane-change input."""
-    return max_lanes * 17 + 6
+def lc_dim(rows: int) -> int:
+    """Size of the lane-change input with ``rows`` lane rows."""
+    return rows * ROW_DIM + EXTRA_LC
 
 
 @struct.dataclass
@@ -85,12 +96,31 @@ def surroundings(
         occ=jnp.concatenate(
             [
                 occupied_lanes(others.l, others.half_width, params, max_lanes),
-                occupied_lanes(peds.l, peds.radius, params, max_lanes),
+                _claimed(peds, params, max_lanes),
             ]
         ),
         present=jnp.concatenate([others.active, peds.active]),
         moving=jnp.concatenate([others.active & ~others.parked, jnp.zeros_like(peds.active)]),
     )
+
+
+def _claimed(peds: Pedestrians, params: EnvParams, max_lanes: int) -> jax.Array:
+    """(M, max_lanes) bool: the lanes each pedestrian occupies or claims (ped_lane_range)."""
+    lo, hi = ped_lane_range(peds, params)
+    k = jnp.arange(max_lanes)
+    return (k >= lo[:, None]) & (k <= hi[:, None])
+
+
+def curvature_ahead(ego: Ego, params: EnvParams) -> jax.Array:
+    """Road curvature at ``CURVE_AHEAD`` stations ahead of the ego and the lateral ratio.
+
+    Returns ``(len(CURVE_AHEAD) + 1,)``: ``CURVE_SCALE kappa(s + d)`` clipped to [-2, 2], and
+    ``v^2 max |kappa| / max_lat_accel`` clipped to [0, 3] (above 1 the ego is too fast for the
+    bend ahead).
+    """
+    k = road_curvature(params, ego.s + jnp.asarray(CURVE_AHEAD, jnp.float32))
+    ratio = ego.v**2 * jnp.max(jnp.abs(k)) / jnp.maximum(params.max_lat_accel, 1e-3)
+    return jnp.concatenate([jnp.clip(CURVE_SCALE * k, -2.0, 2.0), jnp.clip(ratio, 0.0, 3.0)[None]])
 
 
 def time_headway(sur: Surroundings, ego_v: jax.Array) -> jax.Array:
@@ -149,16 +179,6 @@ def lane_speeds(sur: Surroundings, ego: Ego, ego_occ: jax.Array, max_lanes: int)
     return jnp.stack([v_r, v_o, v_f], axis=-1)
 
 
-def safe_distance(v_follow: jax.Array, v_lead: jax.Array, params: EnvParams) -> jax.Array:
-    """Eq. 22: ``v_f t_r + v_f^2 / (2 d_m) - v_l^2 / (2 d_m) + G``, at least ``G`` [m]."""
-    d = (
-        v_follow * params.reaction_time
-        + (v_follow**2 - v_lead**2) / (2.0 * params.max_decel)
-        + params.stop_gap
-    )
-    return jnp.maximum(d, params.stop_gap)
-
-
 @struct.dataclass
 class FrontRear:
     """Nearest front and rear object in the ego's lanes (bumper gaps)."""
@@ -200,23 +220,48 @@ def observe(
     peds: Pedestrians,
     params: EnvParams,
     max_lanes: int,
-    num_path: int,
-    num_speed: int,
+    row_lanes: jax.Array,
+    row_valid: jax.Array,
+    path_mask: jax.Array,
+    speed_mask: jax.Array,
 ) -> Observation:
-    """Both network inputs from one scene."""
+    """Both network inputs from one scene.
+
+    Args:
+        max_lanes: lane slots of the scene (static).
+        row_lanes: (R,) int32 lanes of the lane-change input's rows (any order).
+        row_valid: (R,) bool: which rows are lanes of the road (others are zeros).
+        path_mask, speed_mask: the action masks to pass on.
+    """
     sur = surroundings(ego, others, peds, params, max_lanes)
     occ, own = ego_lanes(ego, params, max_lanes)
     valid = lane_valid(params.num_lanes, max_lanes)
     grid = time_headway_grid(sur, ego.v)  # (lanes, 9)
     speeds = lane_speeds(sur, ego, occ, max_lanes) / V_SCALE  # (lanes, 3)
-    rows = jnp.concatenate(
-        [grid, speeds, occ[:, None].astype(jnp.float32), valid[:, None].astype(jnp.float32)],
+    # Beyond the TH window: per lane, the nearest object ahead at any distance (its bumper gap,
+    # whether there is one, its speed). At low ego speed the window is only a few metres long
+    # (eq. 19 divides by the ego speed), and a stopped car 20 m ahead must still be seen.
+    lanes_eye = jnp.eye(max_lanes, dtype=bool)
+    far = jax.vmap(lambda m: front_rear(sur, m, params.ego_length))(lanes_eye)
+    ahead = jnp.stack(
+        [
+            far.has_f.astype(jnp.float32),
+            jnp.clip(far.gap_f / GAP_SCALE, -1.0, 2.0),
+            jnp.where(far.has_f, far.v_f / V_SCALE, 0.0),
+        ],
         axis=-1,
     )
+    rows = jnp.concatenate(
+        [grid, speeds, occ[:, None].astype(jnp.float32), valid[:, None].astype(jnp.float32), ahead],
+        axis=-1,
+    )  # (max_lanes, ROW_DIM)
+    picked = rows[jnp.clip(row_lanes, 0, max_lanes - 1)]
+    picked = jnp.where(row_valid[:, None], picked, 0.0)
     centre = lane_centres(params.num_lanes, params.lane_width, max_lanes)[
         nearest_lane(ego.l, params.num_lanes, params.lane_width)
     ]
     style = jnp.stack([params.lambda_e, params.lambda_c]).astype(jnp.float32)
+    curve = curvature_ahead(ego, params)
     ego_feat = jnp.stack(
         [
             ego.v / V_SCALE,
@@ -225,15 +270,7 @@ def observe(
             params.v_ref / V_SCALE,
         ]
     ).astype(jnp.float32)
-    # Beyond the TH window: per lane, the nearest object ahead at any distance (its bumper gap,
-    # whether there is one, its speed). At low ego speed the window is only a few metres long
-    # (eq. 19 divides by the ego speed), and a stopped car 20 m ahead must still be seen.
-    lanes_eye = jnp.eye(max_lanes, dtype=bool)
-    far = jax.vmap(lambda m: front_rear(sur, m, params.ego_length))(lanes_eye)
-    ahead = jnp.stack(
-        [far.has_f.astype(jnp.float32), jnp.clip(far.gap_f / GAP_SCALE, -1.0, 2.0),
-         jnp.where(far.has_f, far.v_f / V_SCALE, 0.0)], axis=-1)
-    lc = jnp.concatenate([rows.reshape(-1), ego_feat, style, ahead.reshape(-1)])
+    lc = jnp.concatenate([picked.reshape(-1), ego_feat, style, curve]).astype(jnp.float32)
 
     fr = front_rear(sur, own, params.ego_length)
     v_e = ego.v
@@ -241,28 +278,29 @@ def observe(
     margin_f = fr.gap_f - safe_distance(v_e, fr.v_f, params)
     margin_r = fr.gap_r - safe_distance(fr.v_r, v_e, params)
     clipg = lambda g: jnp.clip(g / GAP_SCALE, -1.0, 2.0)  # noqa: E731
-    lk = jnp.stack(
+    lk = jnp.concatenate(
         [
-            fr.has_f.astype(jnp.float32),
-            clipg(fr.gap_f),
-            jnp.clip(th_f, -1.0, 5.0) / 5.0,
-            jnp.where(fr.has_f, (fr.v_f - v_e) / V_SCALE, 0.0),
-            jnp.clip(margin_f / 20.0, -2.0, 2.0),
-            fr.has_r.astype(jnp.float32),
-            clipg(fr.gap_r),
-            jnp.where(fr.has_r, (fr.v_r - v_e) / V_SCALE, 0.0),
-            jnp.clip(margin_r / 20.0, -2.0, 2.0),
-            v_e / V_SCALE,
-            (v_e - params.v_ref) / params.v_ref,
-            params.v_ref / V_SCALE,
-            ego.a_tau / 3.0,
-            jnp.any(occ & ~(jnp.arange(max_lanes) == ego.target_lane)).astype(jnp.float32),
-            params.lambda_e,
-            params.lambda_c,
+            jnp.stack(
+                [
+                    fr.has_f.astype(jnp.float32),
+                    clipg(fr.gap_f),
+                    jnp.clip(th_f, -1.0, 5.0) / 5.0,
+                    jnp.where(fr.has_f, (fr.v_f - v_e) / V_SCALE, 0.0),
+                    jnp.clip(margin_f / 20.0, -2.0, 2.0),
+                    fr.has_r.astype(jnp.float32),
+                    clipg(fr.gap_r),
+                    jnp.where(fr.has_r, (fr.v_r - v_e) / V_SCALE, 0.0),
+                    jnp.clip(margin_r / 20.0, -2.0, 2.0),
+                    v_e / V_SCALE,
+                    (v_e - params.v_ref) / params.v_ref,
+                    params.v_ref / V_SCALE,
+                    ego.a_tau / 3.0,
+                    jnp.any(occ & ~(jnp.arange(max_lanes) == ego.target_lane)).astype(jnp.float32),
+                    params.lambda_e,
+                    params.lambda_c,
+                ]
+            ),
+            curve,
         ]
     ).astype(jnp.float32)
-    if num_path == max_lanes:
-        path_mask = valid
-    else:
-        path_mask = jnp.ones((num_path,), bool)
-    return Observation(lc=lc, lk=lk, path_mask=path_mask, speed_mask=jnp.ones((num_speed,), bool))
+    return Observation(lc=lc, lk=lk, path_mask=path_mask, speed_mask=speed_mask)

@@ -1,7 +1,9 @@
-"""Scenarios as data: the environment and its parameters built from a config.
+"""Scenarios as data: the environment, its parameters and the training distribution.
 
 The paper's evaluation scenarios (section 4) live in :mod:`jaxplan.evaluation.scenarios`; this
-module holds what training needs: the random dense-traffic ring of the config.
+module holds what training needs: the random dense-traffic ring of the config
+(:func:`env_from_config`) and the distribution of scenes the networks are trained on
+(:func:`sample_training_params`: styles, lane counts, reference speeds and roads with bends).
 """
 
 from __future__ import annotations
@@ -12,14 +14,20 @@ import ml_collections
 
 from jaxplan.planning.candidates import CandidateSpec
 from jaxplan.sim.env import EnvConfig, TrafficEnv
-from jaxplan.sim.types import EnvParams
+from jaxplan.sim.types import ROAD_SAMPLES, EnvParams
 
 
 def env_from_config(cfg: ml_collections.ConfigDict) -> tuple[TrafficEnv, EnvParams]:
     """The training environment (static part) and its default parameters from a config."""
     c, e, r = cfg.candidates, cfg.env, cfg.reward
     spec = CandidateSpec(
-        num_path=c.num_path, num_speed=c.num_speed, horizon_steps=c.horizon_steps, dt=c.dt
+        num_path=c.num_path,
+        num_speed=c.num_speed,
+        horizon_steps=c.horizon_steps,
+        dt=c.dt,
+        speed_profile=c.speed_profile,
+        speed_grid=c.speed_grid,
+        emergency=bool(c.emergency),
     )
     horizon = int(round(e.horizon / (e.decision_steps * c.dt)))
     env_cfg = EnvConfig(
@@ -29,6 +37,7 @@ def env_from_config(cfg: ml_collections.ConfigDict) -> tuple[TrafficEnv, EnvPara
         max_lanes=e.num_lanes,
         max_vehicles=max(e.num_vehicles, 1),
         reward_split=r.split,
+        lane_actions=c.lane_actions,
     )
     params = EnvParams(
         lambda_e=r.lambda_e,
@@ -45,6 +54,11 @@ def env_from_config(cfg: ml_collections.ConfigDict) -> tuple[TrafficEnv, EnvPara
         stop_gap=r.stop_gap,
         safety_floor=r.safety_floor,
         collision_penalty=r.collision_penalty,
+        comfort_lat_accel=r.comfort_lat_accel,
+        max_lat_accel=c.max_lat_accel,
+        road_ds=e.ring_length / ROAD_SAMPLES,
+        road_curvature=float(e.road_curvature),
+        hard=float(e.hard),
         num_active=e.num_vehicles,
         v_des_lo=e.v_des_lo,
         v_des_hi=e.v_des_hi,
@@ -52,15 +66,39 @@ def env_from_config(cfg: ml_collections.ConfigDict) -> tuple[TrafficEnv, EnvPara
         ego_v_hi=e.ego_v_hi,
         parked_prob=e.parked_prob,
         ped_prob=e.ped_prob,
+        ped_cross_prob=e.ped_cross_prob,
     )
     params = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), params)
     return TrafficEnv(env_cfg), params
 
 
+def sample_training_params(
+    key: jax.Array, cfg: ml_collections.ConfigDict, n: int, base: EnvParams | None = None
+) -> EnvParams:
+    """The ``n`` scenes' params that training draws (one per parallel scenario, ``(n, ...)``).
+
+    From the config's base params: the style weights from ``U[style_lo, style_hi]`` each (or the
+    config's fixed pair with ``reward.sample_styles = False``), the lane count from
+    ``[env.min_lanes, env.num_lanes]``, ``v_ref`` from ``U[v_ref_lo, v_ref_hi]`` and a road with
+    bends with probability ``env.curve_prob`` (:func:`sample_roads`).
+    """
+    if base is None:
+        _, base = env_from_config(cfg)
+    k_style, k_lanes, k_vref, k_road = jax.random.split(key, 4)
+    r, e = cfg.reward, cfg.env
+    if r.sample_styles:
+        params = sample_styles(k_style, base, n, r.style_lo, r.style_hi)
+    else:
+        params = with_styles(base, jnp.full((n,), r.lambda_e), jnp.full((n,), r.lambda_c))
+    params = sample_lanes(k_lanes, params, e.min_lanes, e.num_lanes)
+    params = sample_v_ref(k_vref, params, e.v_ref_lo, e.v_ref_hi)
+    return sample_roads(k_road, params, e.curve_prob, e.min_radius)
+
+
 def with_styles(params: EnvParams, lambda_e: jax.Array, lambda_c: jax.Array) -> EnvParams:
     """``params`` broadcast to the shape of the style weights, one scenario per weight pair."""
     shape = jnp.shape(lambda_e)
-    batched = jax.tree.map(lambda x: jnp.broadcast_to(x, shape), params)
+    batched = jax.tree.map(lambda x: jnp.broadcast_to(x, shape + jnp.shape(x)), params)
     return batched.replace(
         lambda_e=jnp.asarray(lambda_e, jnp.float32), lambda_c=jnp.asarray(lambda_c, jnp.float32)
     )
@@ -85,3 +123,27 @@ def sample_lanes(key: jax.Array, params: EnvParams, lo: int, hi: int) -> EnvPara
     n = params.lambda_e.shape[0]
     lanes = jax.random.randint(key, (n,), lo, hi + 1).astype(jnp.float32)
     return params.replace(num_lanes=lanes)
+
+
+def sample_roads(key: jax.Array, params: EnvParams, curve_prob: float, min_radius: float):
+    """Batched ``params`` with a random road curvature profile per scenario.
+
+    With probability ``curve_prob`` the ring has bends: ``kappa(s) = A sin(2 pi n s / ring +
+    phi)`` with ``A ~ U[0, 1 / min_radius]``, ``n`` in {1, ..., 4} and a random phase, so the
+    sharpest bend has radius ``min_radius``; else it is straight. The table covers the ring
+    (``road_ds = ring / K``), so it is periodic.
+    """
+    n = params.lambda_e.shape[0]
+    k_on, k_amp, k_n, k_phi = jax.random.split(key, 4)
+    k = params.road_kappa.shape[-1]
+    on = jax.random.uniform(k_on, (n,)) < curve_prob
+    amp = jnp.where(on, jax.random.uniform(k_amp, (n,)) / min_radius, 0.0)
+    waves = jax.random.randint(k_n, (n,), 1, 5).astype(jnp.float32)
+    phase = jax.random.uniform(k_phi, (n,), maxval=2.0 * jnp.pi)
+    ring = jnp.broadcast_to(params.ring_length, (n,))
+    ds = ring / k
+    s = jnp.arange(k, dtype=jnp.float32)[None, :] * ds[:, None]
+    kappa = amp[:, None] * jnp.sin(
+        2.0 * jnp.pi * waves[:, None] * s / ring[:, None] + phase[:, None]
+    )
+    return params.replace(road_kappa=kappa.astype(jnp.float32), road_ds=ds)

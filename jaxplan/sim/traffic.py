@@ -17,6 +17,15 @@ Modelling choices the paper leaves open (also listed in ``docs/paper_notes.md``)
 * Cooperative yielding blends towards ``min(a_without_ego, a_ego_as_leader)`` so that yielding
   never brakes less than the real leader requires.
 * MOBIL uses the full politeness term (new and old follower). Lane changes are never aborted.
+  A vehicle does not change into a lane the ego occupies or is changing into unless the gap
+  stays at least the safe distance of eq. 22 (the ego, braking at d_m after t_r, can then
+  always avoid it): the traffic respects the braking the ego can actually do. With
+  ``params.hard = 1`` this rule is off (cut-ins for stress tests).
+* Pedestrians are obstacles for the IDM like any other body: a pedestrian on the road occupies
+  its lanes by eq. 20, and a crossing pedestrian also claims the lanes still ahead of it on its
+  way to the far kerb, so traffic yields to it before it reaches their lane (off with ``hard``).
+* In a bend the others' desired speed is capped at ``sqrt(others_lat_accel / |kappa|)`` over
+  the next 40 m of road.
 * The lateral motion of a lane change follows the cosine (half-sine lateral speed) profile of
   duration ``params.lane_change_time``, written as an autonomous law of the remaining offset so
   that no extra state is needed; the lateral speed is capped at ``v * tan(0.3 rad)`` so that a
@@ -31,7 +40,15 @@ import jax
 import jax.numpy as jnp
 
 from jaxplan.sim.collision import atan2, materialise, ring_mod, rng_uniform, wrap_ds
-from jaxplan.sim.types import Ego, EnvParams, Pedestrians, Vehicles, nearest_lane
+from jaxplan.sim.types import (
+    Ego,
+    EnvParams,
+    Pedestrians,
+    Vehicles,
+    lateral_velocity,
+    nearest_lane,
+    road_curvature,
+)
 
 _MIN_GAP = 0.1  # IDM gap floor [m]
 _MIN_V_DES = 1e-3  # IDM desired-speed floor, guards v / v_des [m/s]
@@ -68,6 +85,73 @@ def idm_accel(
     free = (v / jnp.maximum(v_des, _MIN_V_DES)) ** 4
     a = params.idm_a * (1.0 - free - (s_star / gap) ** 2)
     return jnp.clip(a, -params.idm_b_max, params.idm_a).astype(jnp.float32)
+
+
+def safe_distance(v_follow: jax.Array, v_lead: jax.Array, params: EnvParams) -> jax.Array:
+    """Eq. 22: ``v_f t_r + v_f^2 / (2 d_m) - v_l^2 / (2 d_m) + G``, at least ``G`` [m]."""
+    d = (
+        v_follow * params.reaction_time
+        + (v_follow**2 - v_lead**2) / (2.0 * params.max_decel)
+        + params.stop_gap
+    )
+    return jnp.maximum(d, params.stop_gap)
+
+
+def safe_speed(gap: jax.Array, v_lead: jax.Array, params: EnvParams) -> jax.Array:
+    """The largest follower speed whose safe distance (eq. 22) behind ``v_lead`` is <= ``gap``."""
+    d_m, t_r = params.max_decel, params.reaction_time
+    room = jnp.maximum(gap - params.stop_gap, 0.0) + v_lead**2 / (2.0 * d_m)
+    return d_m * (jnp.sqrt(t_r**2 + 2.0 * room / d_m) - t_r)
+
+
+def bend_speed(s: jax.Array, v_des: jax.Array, params: EnvParams) -> jax.Array:
+    """Desired speed capped for the bend over the next 40 m: ``sqrt(a_lat / |kappa|)`` [m/s]."""
+    k = jnp.maximum(
+        jnp.maximum(jnp.abs(road_curvature(params, s)), jnp.abs(road_curvature(params, s + 20.0))),
+        jnp.abs(road_curvature(params, s + 40.0)),
+    )
+    cap = jnp.sqrt(params.others_lat_accel / jnp.maximum(k, 1e-6))
+    return jnp.minimum(v_des, cap)
+
+
+def ped_lane_range(peds: Pedestrians, params: EnvParams) -> tuple[jax.Array, jax.Array]:
+    """Lanes each pedestrian claims, ``(lo, hi)`` int32 (``lo > hi``: none).
+
+    The lanes its disc occupies by eq. 20; a crossing pedestrian on its way also claims every
+    lane between it and the far kerb (outside hard mode), so traffic yields before it arrives.
+    """
+    lo, hi = occupied_lane_range(peds.l, peds.radius, params)
+    last = jnp.asarray(params.num_lanes - 1.0, jnp.float32).astype(jnp.int32)
+    ahead = peds.crossing & peds.walking & (params.hard < 0.5)
+    on_road = lo <= hi
+    to_left = lateral_velocity(peds) > 0.0  # towards lane 0
+    # A pedestrian still on the kerb side of the road edge claims from the first lane it meets.
+    first = jnp.where(to_left, last, 0)
+    lo_c = jnp.where(to_left, 0, jnp.where(on_road, lo, first))
+    hi_c = jnp.where(to_left, jnp.where(on_road, hi, first), last)
+    return jnp.where(ahead, lo_c, lo), jnp.where(ahead, hi_c, hi)
+
+
+def crossing_clear(
+    peds: Pedestrians, others: Vehicles, ego: Ego, params: EnvParams
+) -> jax.Array:
+    """Whether each pedestrian may step off the kerb now (gap acceptance), ``(M,)`` bool.
+
+    Every moving vehicle and the ego that has not passed the crossing must be able to stop
+    before it comfortably: its bumper distance to the crossing is at least
+    ``v t_r + v^2 / (2 b) + 2 m`` with ``b = idm_b`` (so IDM traffic and an ego braking at
+    ``d_e`` stop in time). In hard mode the pedestrians jaywalk: always True.
+    """
+    s = jnp.concatenate([others.s, jnp.reshape(ego.s, (1,))])
+    v = jnp.concatenate([jnp.where(others.parked, 0.0, others.v), jnp.reshape(ego.v, (1,))])
+    half = 0.5 * jnp.concatenate([others.length, jnp.reshape(params.ego_length, (1,))])
+    moving = jnp.concatenate([others.active & ~others.parked, jnp.ones((1,), bool)])
+    d = wrap_ds(peds.s[:, None] - s[None, :], params.ring_length) - half[None, :]
+    d = d - peds.radius[:, None]
+    need = v * params.reaction_time + v**2 / (2.0 * params.idm_b) + 2.0
+    passed = d < -2.0 * half[None, :] - 1.0
+    ok = ~moving[None, :] | passed | (d >= need[None, :])
+    return jnp.all(ok, axis=1) | (params.hard > 0.5)
 
 
 def occupied_lanes(
@@ -132,7 +216,7 @@ def _lane_centre(lane: jax.Array, params: EnvParams) -> jax.Array:
 
 
 class _Bodies(NamedTuple):
-    """Other vehicles plus the ego (last index), shapes ``(N + 1,)``."""
+    """Other vehicles, the ego (index N) and the pedestrians (N + 1 ...), ``(N + 1 + M,)``."""
 
     s: jax.Array  # station [m]
     v: jax.Array  # speed it is followed with [m/s] (0 for parked vehicles)
@@ -141,7 +225,7 @@ class _Bodies(NamedTuple):
     lo: jax.Array  # int32 lowest occupied lane
     hi: jax.Array  # int32 highest occupied lane
     present: jax.Array  # bool: can be a leader / follower
-    reacts: jax.Array  # bool: accelerates (False for parked vehicles)
+    reacts: jax.Array  # bool: accelerates (False for parked vehicles and pedestrians)
 
 
 class _Nearest(NamedTuple):
@@ -233,7 +317,12 @@ def _idm_behind(v, v_des, length, d, lead_v, lead_length, params):
 
 
 def traffic_step(
-    key: jax.Array, others: Vehicles, ego: Ego, params: EnvParams, dt: float
+    key: jax.Array,
+    others: Vehicles,
+    ego: Ego,
+    params: EnvParams,
+    dt: float,
+    peds: Pedestrians | None = None,
 ) -> Vehicles:
     """Advances the other vehicles by ``dt`` seconds (IDM + MOBIL + cooperative yielding).
 
@@ -268,6 +357,7 @@ def traffic_step(
         ego: the ego (scalars); it is not moved here.
         params: scenario parameters.
         dt: time step [s].
+        peds: pedestrians (obstacles in the lanes they claim, :func:`ped_lane_range`).
 
     Returns:
         The vehicles after ``dt``.
@@ -280,22 +370,30 @@ def traffic_step(
     lo, hi = occupied_lane_range(others.l, others.half_width, params)
     ego_lo, ego_hi = occupied_lane_range(ego.l, params.ego_half_width, params)
 
-    def cat(x, x_ego):
-        return jnp.concatenate([jnp.asarray(x), jnp.reshape(jnp.asarray(x_ego, x.dtype), (1,))])
+    if peds is None:
+        peds = Pedestrians.free(*(jnp.zeros((0,), f32) for _ in range(7)), jnp.zeros((0,), bool))
+    p_lo, p_hi = ped_lane_range(peds, params)
 
+    def cat(x, x_ego, x_ped):
+        parts = [jnp.asarray(x), jnp.reshape(jnp.asarray(x_ego, x.dtype), (1,)),
+                 jnp.asarray(x_ped, x.dtype)]
+        return jnp.concatenate(parts)
+
+    m = peds.s.shape[0]
     bodies = _Bodies(
-        s=cat(others.s.astype(f32), ego.s),
-        v=cat(jnp.where(others.parked, 0.0, v), ego.v),
-        v_des=cat(others.v_des.astype(f32), params.v_ref),
-        length=cat(others.length.astype(f32), params.ego_length),
-        lo=cat(lo, ego_lo),
-        hi=cat(hi, ego_hi),
-        present=cat(others.active, True),
-        reacts=cat(~others.parked, True),
+        s=cat(others.s.astype(f32), ego.s, ring_mod(peds.s, ring)),
+        v=cat(jnp.where(others.parked, 0.0, v), ego.v, peds.vs),
+        v_des=cat(others.v_des.astype(f32), params.v_ref, jnp.zeros((m,), f32)),
+        length=cat(others.length.astype(f32), params.ego_length, 2.0 * peds.radius),
+        lo=cat(lo, ego_lo, p_lo),
+        hi=cat(hi, ego_hi, p_hi),
+        present=cat(others.active, True, peds.active & (p_lo <= p_hi)),
+        reacts=cat(~others.parked, True, jnp.zeros((m,), bool)),
     )
+    v_des = bend_speed(others.s, others.v_des.astype(f32), params)
 
     def follow(lead: _Nearest):
-        return _idm_behind(v, others.v_des, others.length, lead.d, lead.v, lead.length, params)
+        return _idm_behind(v, v_des, others.length, lead.d, lead.v, lead.length, params)
 
     lane = others.lane
     near = _nearest_bodies(others.s, bodies, ring, {
@@ -318,7 +416,7 @@ def traffic_step(
         (lo <= tgt) & (tgt <= hi) & (ego_ahead > 0.0) & (ego_ahead <= _YIELD_RANGE)
         & ~((ego_lo <= tgt) & (tgt <= ego_hi))
     )
-    a_ego = idm_accel(v, others.v_des, ego_ahead - 0.5 * (others.length + params.ego_length),
+    a_ego = idm_accel(v, v_des, ego_ahead - 0.5 * (others.length + params.ego_length),
                       ego.v, params)
     a_yield = (1.0 - others.coop) * a_own + others.coop * jnp.minimum(a_own, a_ego)
     accel = jnp.where(yields, a_yield, a_own)
@@ -345,6 +443,21 @@ def traffic_step(
     a_of, a_of_new = follower_change(cur_foll, cur_lead)
     d_old_follower = jnp.where(o_reacts, a_of_new - a_of, 0.0)
 
+    # The ego as a neighbour of the new lane: the change must leave it (or the changer) the
+    # safe distance of eq. 22, unless hard mode.
+    ego_d = wrap_ds(others.s - ego.s, ring)  # > 0: the vehicle is ahead of the ego
+    ego_gap = jnp.abs(ego_d) - 0.5 * (others.length + params.ego_length)
+    need = jnp.where(
+        ego_d > 0.0,
+        safe_distance(ego.v, v, params),  # the ego would follow the vehicle
+        safe_distance(v, ego.v, params),  # the vehicle would follow the ego
+    )
+    ego_far = (ego_gap >= need) | (params.hard > 0.5)
+
+    def respects_ego(t):
+        in_ego_lane = ((ego_lo <= t) & (t <= ego_hi)) | (t == ego.target_lane)
+        return ~in_ego_lane | ego_far
+
     def mobil(t, new_lead: _Nearest, new_foll: _Nearest):
         a_new_self = follow(new_lead)
         f_reacts = jnp.isfinite(new_foll.d) & new_foll.reacts
@@ -358,8 +471,9 @@ def traffic_step(
             d_new_follower + d_old_follower
         )
         exists = (t >= 0) & (t < params.num_lanes)
-        ok = exists & safe & clear & (incentive > params.mobil_threshold)
+        ok = exists & safe & clear & (incentive > params.mobil_threshold) & respects_ego(t)
         return ok, incentive
+
 
     ok_left, inc_left = mobil(lane - 1, near["left_lead"], near["left_foll"])
     ok_right, inc_right = mobil(lane + 1, near["right_lead"], near["right_foll"])
@@ -404,31 +518,51 @@ def traffic_step(
     )
 
 
-def pedestrians_step(peds: Pedestrians, dt: float) -> Pedestrians:
-    """Moves pedestrians at constant velocity, bouncing laterally between ``l_lo`` and ``l_hi``.
+def pedestrians_step(
+    peds: Pedestrians, dt: float, clear: jax.Array | None = None, params: EnvParams | None = None
+) -> Pedestrians:
+    """Moves the pedestrians by ``dt`` seconds.
 
-    ``s += vs dt`` and ``l += vl dt``. A pedestrian that would pass ``l_hi`` moving left (or
-    ``l_lo`` moving right) during the step is reflected at that bound (``l' = 2 l_hi - l'``) and
-    its lateral velocity reverses. The station is not wrapped (the ring length is not known
-    here); consumers take station differences with ``wrap_ds``. Inactive pedestrians do not move.
+    Free walkers (``crossing`` False) move at constant velocity: ``s += vs dt``, ``l += vl dt``;
+    one that would pass ``l_hi`` moving left (or ``l_lo`` moving right) is reflected at that bound
+    and its lateral velocity reverses. A crossing pedestrian waiting on a kerb counts its wait
+    down and steps off when the wait is over and ``clear`` (:func:`crossing_clear`) says so; on
+    the road it walks at ``vl`` until it reaches the far kerb, where it stops, turns round and
+    waits ``params.ped_dwell`` seconds. The station is not wrapped; consumers take station
+    differences with ``wrap_ds``. Inactive pedestrians do not move.
 
     Args:
         peds: pedestrians, shapes ``(M,)``.
         dt: time step [s].
+        clear: ``(M,)`` bool gap acceptance (None: always clear).
+        params: for ``ped_dwell`` (None: 6 s).
 
     Returns:
         The pedestrians after ``dt``.
     """
+    dwell = 6.0 if params is None else params.ped_dwell
+    clear = jnp.ones(peds.s.shape, bool) if clear is None else clear
+    start = peds.crossing & ~peds.walking & (peds.wait <= dt) & clear
+    walking = peds.walking | start
+    vl = jnp.where(walking, peds.vl, 0.0)
     s_new = peds.s + peds.vs * dt
-    l_new = peds.l + peds.vl * dt
-    over = (l_new > peds.l_hi) & (peds.vl > 0.0)
-    under = (l_new < peds.l_lo) & (peds.vl < 0.0)
-    l_new = jnp.where(over & (peds.l <= peds.l_hi), 2.0 * peds.l_hi - l_new, l_new)
-    l_new = jnp.where(under & (peds.l >= peds.l_lo), 2.0 * peds.l_lo - l_new, l_new)
+    l_new = peds.l + vl * dt
+    over = (l_new > peds.l_hi) & (vl > 0.0)
+    under = (l_new < peds.l_lo) & (vl < 0.0)
+    arrive = peds.crossing & (over | under)
+    bounce_hi = over & (peds.l <= peds.l_hi) & ~peds.crossing
+    bounce_lo = under & (peds.l >= peds.l_lo) & ~peds.crossing
+    l_new = jnp.where(bounce_hi, 2.0 * peds.l_hi - l_new, l_new)
+    l_new = jnp.where(bounce_lo, 2.0 * peds.l_lo - l_new, l_new)
+    l_new = jnp.where(arrive, jnp.where(over, peds.l_hi, peds.l_lo), l_new)
     vl_new = jnp.where(over | under, -peds.vl, peds.vl)
+    wait = jnp.where(arrive, dwell, jnp.maximum(peds.wait - dt, 0.0))
+    walking = walking & ~arrive
     act = peds.active
     return peds.replace(
         s=jnp.where(act, s_new, peds.s),
         l=jnp.where(act, l_new, peds.l),
         vl=jnp.where(act, vl_new, peds.vl),
+        walking=jnp.where(act, walking, peds.walking),
+        wait=jnp.where(act, wait, peds.wait),
     )

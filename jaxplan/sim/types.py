@@ -20,6 +20,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+ROAD_SAMPLES = 64  # default length of the road-curvature table of EnvParams [-]
+
 
 @struct.dataclass
 class Vehicles:
@@ -41,16 +43,45 @@ class Vehicles:
 
 @struct.dataclass
 class Pedestrians:
-    """Pedestrians, modelled as discs walking at constant speed. Shapes ``(M,)``."""
+    """Pedestrians, modelled as discs. Shapes ``(M,)``.
+
+    A pedestrian either walks freely at ``(vs, vl)``, bouncing laterally between ``l_lo`` and
+    ``l_hi`` (``crossing`` False: footway walkers, the scripted pedestrians of section 4.1), or
+    is a *crossing* pedestrian (``crossing`` True): it waits on the kerb (``l_lo`` or ``l_hi``,
+    off the road), steps onto the road when its wait is over and the approaching traffic can
+    stop for it (``sim/traffic.py: crossing_clear``), walks across at ``vl``, and waits on the
+    other kerb before crossing back.
+    """
 
     s: jax.Array  # (M,) station [m]
     l: jax.Array  # (M,) lateral offset [m]
     vs: jax.Array  # (M,) velocity along the road [m/s]
-    vl: jax.Array  # (M,) velocity across the road [m/s]
-    l_lo: jax.Array  # (M,) lower lateral turn-around point [m]
+    vl: jax.Array  # (M,) velocity across the road while walking [m/s]
+    l_lo: jax.Array  # (M,) lower lateral turn-around point (kerb of a crossing) [m]
     l_hi: jax.Array  # (M,) upper lateral turn-around point [m]
     radius: jax.Array  # (M,) body radius [m]
     active: jax.Array  # (M,) bool
+    crossing: jax.Array  # (M,) bool: waits on the kerbs and crosses (see above)
+    walking: jax.Array  # (M,) bool: moving now (always True unless crossing)
+    wait: jax.Array  # (M,) seconds left to wait on the kerb before crossing [s]
+
+    @classmethod
+    def free(cls, s, l, vs, vl, l_lo, l_hi, radius, active) -> Pedestrians:
+        """Free walkers (no kerb waits): constant velocity, lateral bounces at ``l_lo, l_hi``."""
+        s = jnp.asarray(s, jnp.float32)
+        return cls(
+            s=s,
+            l=jnp.asarray(l, jnp.float32),
+            vs=jnp.asarray(vs, jnp.float32),
+            vl=jnp.asarray(vl, jnp.float32),
+            l_lo=jnp.asarray(l_lo, jnp.float32),
+            l_hi=jnp.asarray(l_hi, jnp.float32),
+            radius=jnp.asarray(radius, jnp.float32),
+            active=jnp.asarray(active, bool),
+            crossing=jnp.zeros(s.shape, bool),
+            walking=jnp.ones(s.shape, bool),
+            wait=jnp.zeros(s.shape, jnp.float32),
+        )
 
 
 @struct.dataclass
@@ -66,6 +97,11 @@ class Ego:
     target_lane: jax.Array  # int32 lane the chosen path candidate ends in (intention)
     path_idx: jax.Array  # int32 last chosen path candidate i
     speed_idx: jax.Array  # int32 last chosen speed candidate j
+
+
+def lateral_velocity(peds: Pedestrians) -> jax.Array:
+    """Lateral velocity of each pedestrian now (0 while a crossing pedestrian waits) [m/s]."""
+    return jnp.where(peds.walking, peds.vl, 0.0)
 
 
 def wrap_ds(ds: jax.Array, ring_length: jax.Array) -> jax.Array:
@@ -122,6 +158,16 @@ class EnvParams:
     collision_penalty: jax.Array = 10.0  # subtracted from the reward on a collision [-]
     offroad_margin: jax.Array = 0.0  # body may overhang the outer lane edge by this [m]
     comfort_normalise: jax.Array = 1.0  # 1: eq. 25 per candidate span and lane width; 0: metres
+    comfort_lat_accel: jax.Array = 2.0  # C also drops per |a_n| above this (0: off) [m/s^2]
+    max_lat_accel: jax.Array = 4.0  # speed candidates above this |a_n| are masked [m/s^2]
+    # Road curvature: kappa(s) sampled every road_ds metres from s = 0 (periodic when the table
+    # covers the ring, else held at its last value); zeros: the straight ring of training.
+    road_kappa: jax.Array = struct.field(
+        default_factory=lambda: jnp.zeros((ROAD_SAMPLES,), jnp.float32)
+    )  # (K,) [1/m]
+    road_ds: jax.Array = 400.0 / ROAD_SAMPLES  # spacing of road_kappa [m]
+    road_curvature: jax.Array = 1.0  # 1: a_n, masks and inputs see the road's curvature; 0: off
+    hard: jax.Array = 0.0  # 1: stress-test scenes (cut-ins, jaywalkers, tight spawns) [-]
     # Other traffic (IDM, MOBIL).
     num_active: jax.Array = 12  # vehicles in use (<= EnvConfig.max_vehicles) [-]
     v_des_lo: jax.Array = 8.0  # desired speed, lower bound of the uniform draw [m/s]
@@ -138,6 +184,7 @@ class EnvParams:
     lane_change_time: jax.Array = 4.0  # duration of a lateral lane change of the others [s]
     coop_lo: jax.Array = 0.0  # cooperativeness, lower bound of the uniform draw [-]
     coop_hi: jax.Array = 1.0  # cooperativeness, upper bound [-]
+    others_lat_accel: jax.Array = 2.0  # the others slow for bends to this |a_n| [m/s^2]
     # Ego at reset (random generator).
     ego_v_lo: jax.Array = 5.0  # initial ego speed, lower bound [m/s]
     ego_v_hi: jax.Array = 15.0  # initial ego speed, upper bound [m/s]
@@ -145,5 +192,25 @@ class EnvParams:
     parked_prob: jax.Array = 0.0  # random reset: chance that a vehicle is parked [-]
     ped_prob: jax.Array = 0.0  # random reset: chance that a pedestrian slot is used [-]
     ped_speed: jax.Array = 1.2  # walking speed of pedestrians (section 4.1) [m/s]
+    ped_cross_prob: jax.Array = 0.5  # random reset: chance that a used slot crosses the road [-]
+    ped_dwell: jax.Array = 6.0  # a crossing pedestrian waits up to this long on a kerb [s]
     ego_length: jax.Array = 4.5  # ego body length [m]
     ego_half_width: jax.Array = 0.95  # ego half width, the paper's b (Table 2) [m]
+
+
+def road_curvature(params: EnvParams, s: jax.Array) -> jax.Array:
+    """Curvature of the road centreline at stations ``s`` [1/m] (linear in the table).
+
+    The table ``params.road_kappa`` (K samples every ``road_ds`` metres) is periodic when it
+    covers the ring (``K road_ds >= ring_length``), else held at its ends.
+    """
+    table = params.road_kappa
+    k = table.shape[-1]
+    u = jnp.asarray(s, jnp.float32) / params.road_ds
+    periodic = k * params.road_ds >= params.ring_length * (1.0 - 1e-4)
+    u = jnp.where(periodic, u - k * jnp.floor(u / k), jnp.clip(u, 0.0, k - 1.0))
+    i0 = jnp.clip(jnp.floor(u).astype(jnp.int32), 0, k - 1)
+    i1 = jnp.where(periodic, jnp.where(i0 + 1 >= k, 0, i0 + 1), jnp.minimum(i0 + 1, k - 1))
+    f = u - i0
+    kappa = table[i0] * (1.0 - f) + table[i1] * f
+    return kappa * params.road_curvature
