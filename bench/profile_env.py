@@ -66,7 +66,7 @@ def parts(env, batch: int, key):
     def act(k):
         kp, ks = jax.random.split(k)
         return jnp.stack([jax.random.randint(kp, (batch,), 0, cfg.spec.num_path),
-                          jax.random.randint(ks, (batch,), 0, cfg.spec.num_speed)], axis=-1)
+                          jax.random.randint(ks, (batch,), 0, cfg.spec.num_speed_total)], axis=-1)
 
     for k in jax.random.split(k_roll, 30):  # a mixed scene: some lane changes under way
         ka, ks = jax.random.split(k)
@@ -76,7 +76,7 @@ def parts(env, batch: int, key):
     dt = cfg.decision_steps * cfg.spec.dt
 
     def traffic(k, s, a, p):
-        return traffic_step(k, s.others, s.ego, p, dt)
+        return traffic_step(k, s.others, s.ego, p, dt, s.peds)
 
     def collision(k, s, a, p):
         hit, _, _ = ego_collision(s.ego, s.others, s.peds, p)
@@ -85,9 +85,10 @@ def parts(env, batch: int, key):
 
     def trajectory(k, s, a, p):
         e = s.ego
-        l_end = env.path_ends(p)[a[0]]
-        span = env.speed_spans(e, p)[a[1]]
-        return couple(e.s, e.l, e.v, e.yaw, l_end, span, cfg.spec, p.min_path_length)
+        l_end = env.path_ends(e, p)[a[0]]
+        plans = jax.tree.map(lambda x: x[a[1]], env.speed_plans(e, p))
+        return couple(e.s, e.l, e.v, e.yaw, l_end, plans.span, cfg.spec, p.min_path_length,
+                      v_end=plans.v_end, t_stop=plans.t_stop, road_kappa=env.road_kappa(p))
 
     def rew(k, s, a, p):
         sur = features.surroundings(s.ego, s.others, s.peds, p, cfg.max_lanes)

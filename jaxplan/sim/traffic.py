@@ -226,6 +226,7 @@ class _Bodies(NamedTuple):
     hi: jax.Array  # int32 highest occupied lane
     present: jax.Array  # bool: can be a leader / follower
     reacts: jax.Array  # bool: accelerates (False for parked vehicles and pedestrians)
+    is_ego: jax.Array  # bool: the ego
 
 
 class _Nearest(NamedTuple):
@@ -240,6 +241,7 @@ class _Nearest(NamedTuple):
     v_des: jax.Array  # its IDM desired speed [m/s]
     length: jax.Array  # its length [m]
     reacts: jax.Array  # bool: it accelerates
+    is_ego: jax.Array  # bool: it is the ego
 
 
 def _nearest_bodies(
@@ -306,6 +308,7 @@ def _nearest_bodies(
             v_des=pick(idx[name], bodies.v_des),
             length=pick(idx[name], bodies.length),
             reacts=pick(idx[name], bodies.reacts),
+            is_ego=pick(idx[name], bodies.is_ego),
         )
         for name in searches
     }
@@ -389,6 +392,7 @@ def traffic_step(
         hi=cat(hi, ego_hi, p_hi),
         present=cat(others.active, True, peds.active & (p_lo <= p_hi)),
         reacts=cat(~others.parked, True, jnp.zeros((m,), bool)),
+        is_ego=cat(jnp.zeros((n,), bool), True, jnp.zeros((m,), bool)),
     )
     v_des = bend_speed(others.s, others.v_des.astype(f32), params)
 
@@ -463,7 +467,9 @@ def traffic_step(
         f_reacts = jnp.isfinite(new_foll.d) & new_foll.reacts
         a_nf_new, a_nf = follower_change(new_foll, new_lead)
         d_new_follower = jnp.where(f_reacts, a_nf_new - a_nf, 0.0)
-        safe = ~f_reacts | (a_nf_new >= -params.mobil_b_safe)
+        # Hard mode cuts in front of the ego whatever braking it would need.
+        cut_in = new_foll.is_ego & (params.hard > 0.5)
+        safe = ~f_reacts | (a_nf_new >= -params.mobil_b_safe) | cut_in
         gap_lead = new_lead.d - 0.5 * (others.length + new_lead.length)
         gap_foll = new_foll.d - 0.5 * (others.length + new_foll.length)
         clear = (gap_lead > 0.0) & (gap_foll > 0.0)
