@@ -42,6 +42,10 @@ def _ge(n):
 
 
 RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "seed": (
+        lambda x: isinstance(x, int) and not isinstance(x, bool) and 0 <= x <= 2**32 - 1,
+        "an integer in [0, 2**32 - 1]",
+    ),
     "candidates.num_path": (_ge(1), "an integer >= 1 (C_p)"),
     "candidates.num_speed": (_ge(1), "an integer >= 1 (C_s)"),
     "candidates.horizon_steps": (_ge(2), "an integer >= 2 (N_p)"),
@@ -128,6 +132,11 @@ CROSS_RULES: list[tuple[Callable[[ml_collections.ConfigDict], bool], str]] = [
     (
         lambda c: c.train.num_envs % c.train.num_seeds == 0 or c.train.num_seeds == 1,
         "train.num_envs must be divisible by train.num_seeds",
+    ),
+    (
+        lambda c: c.seed + c.train.num_seeds - 1 <= 2**32 - 1,
+        "seed + train.num_seeds - 1 must be <= 2**32 - 1 (seed s of a multi-seed run is "
+        "seed + s, and PRNG seeds are 32-bit)",
     ),
 ]
 
@@ -228,6 +237,34 @@ def _parse_value(key: str, text: str, current: Any) -> Any:
     )
 
 
+def _ratio(a: str, b: str) -> float:
+    return difflib.SequenceMatcher(None, a, b).ratio()
+
+
+def suggest_key(key: str, known: Sequence[str]) -> str | None:
+    """The known dotted key that ``key`` is most likely a typo of, or ``None``.
+
+    Leaf names are compared with leaf names (``SequenceMatcher`` ratio), never whole dotted
+    keys, whose shared section prefix makes unrelated leaves look alike. In order of preference:
+    a close leaf (ratio >= 0.8) in the same section or in a section that is a close typo of it,
+    then the same or a nearly identical leaf (ratio >= 0.9) in another section. No suggestion
+    is better than a wrong one.
+    """
+    section, _, leaf = key.rpartition(".")
+    best, best_score = None, 0.0
+    for cand in known:
+        c_section, _, c_leaf = cand.rpartition(".")
+        typo = bool(section and c_section) and _ratio(section, c_section) >= 0.8
+        same = c_section == section or typo
+        score = _ratio(leaf, c_leaf)
+        if score < (0.8 if same else 0.9):
+            continue
+        score += 1.0 if same else 0.0  # a same-section match beats any other
+        if score > best_score:
+            best, best_score = cand, score
+    return best
+
+
 def apply_overrides(
     cfg: ml_collections.ConfigDict, overrides: dict[str, str]
 ) -> ml_collections.ConfigDict:
@@ -240,8 +277,8 @@ def apply_overrides(
     flat = _flatten(cfg)
     for key, text in overrides.items():
         if key not in flat:
-            close = difflib.get_close_matches(key, list(flat), n=1, cutoff=0.5)
-            hint = f"; did you mean --config.{close[0]}?" if close else ""
+            close = suggest_key(key, list(flat))
+            hint = f"; did you mean --config.{close}?" if close else ""
             raise ConfigError(f"unknown config key --config.{key}{hint}")
         value = _parse_value(key, text, flat[key])
         node = cfg
@@ -266,10 +303,16 @@ def parse_args(
     overrides: dict[str, str] = {}
     rest: dict[str, str] = {}
     workdir = default_workdir
+    seen: dict[str, str] = {}
     for arg in argv:
         if not arg.startswith("--"):
             raise ConfigError(f"unexpected argument {arg!r}: options look like --name=value")
         name, eq, value = arg[2:].partition("=")
+        if name in seen:
+            raise ConfigError(
+                f"--{name} is given twice ({seen[name]!r} and {arg!r}): give each option once"
+            )
+        seen[name] = arg
         if name == "config":
             if not eq:
                 raise ConfigError("--config needs a file: --config=configs/default.py")
@@ -294,6 +337,26 @@ def parse_args(
 def to_json(cfg: ml_collections.ConfigDict) -> str:
     """A canonical JSON text of the config (sorted keys), used for hashing and the workdir."""
     return json.dumps(cfg.to_dict(), sort_keys=True, indent=2, default=list)
+
+
+def read_json(path: str | pathlib.Path) -> ml_collections.ConfigDict:
+    """Reads a workdir's ``config.json`` (see :func:`to_json`).
+
+    Raises:
+        ConfigError: the file cannot be read or is not a JSON object, naming the file.
+    """
+    path = pathlib.Path(path)
+    try:
+        obj = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ConfigError(
+            f"{path} is damaged: not valid JSON ({e.msg} at line {e.lineno} column {e.colno})"
+        ) from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{path} cannot be read: {e}") from None
+    if not isinstance(obj, dict):
+        raise ConfigError(f"{path} is damaged: not a JSON object of config sections")
+    return from_json(json.dumps(obj))
 
 
 def from_json(text: str) -> ml_collections.ConfigDict:

@@ -4,6 +4,8 @@ import pytest
 
 from jaxplan import config as cfglib
 
+CONFIGS = cfglib.DEFAULT_CONFIG.parent
+
 
 def parse(*args):
     return cfglib.parse_args(list(args))[0]
@@ -98,3 +100,52 @@ def test_workdir_and_rest_and_json_round_trip():
     assert workdir == "runs/x" and rest == {"only": "sweep"}
     back = cfglib.from_json(cfglib.to_json(cfg))
     assert back.to_dict() == cfg.to_dict()
+
+
+@pytest.mark.parametrize(
+    "key, close",
+    [
+        ("train.actor_l", "train.actor_lr"),
+        ("candidates.num_speeds", "candidates.num_speed"),
+        ("train.hiden", "train.hidden"),
+        ("trian.gamma", "train.gamma"),  # a typo in the section
+        ("env.gamma", "train.gamma"),  # the right leaf in another section
+        ("env.foo", None),
+        ("train.lr", None),  # actor_lr or critic_lr: no guess
+        ("zzz", None),
+    ],
+)
+def test_did_you_mean_only_close_keys(key, close):
+    with pytest.raises(cfglib.ConfigError) as e:
+        parse(f"--config.{key}=1")
+    msg = str(e.value)
+    assert msg.startswith(f"unknown config key --config.{key}")
+    if close is None:
+        assert "did you mean" not in msg
+    else:
+        assert msg.endswith(f"did you mean --config.{close}?")
+
+
+@pytest.mark.parametrize(
+    "args, name",
+    [
+        (["--config.train.num_envs=64", "--config.train.num_envs=32"], "--config.train.num_envs"),
+        (["--config.train.num_envs=64", "--config.train.num_envs=64"], "--config.train.num_envs"),
+        (["--workdir=a", "--workdir=b"], "--workdir"),
+        ([f"--config={CONFIGS / 'smoke.py'}", f"--config={CONFIGS / 'default.py'}"], "--config"),
+    ],
+)
+def test_duplicated_options(args, name):
+    with pytest.raises(cfglib.ConfigError) as e:
+        parse(*args)
+    assert str(e.value).startswith(f"{name} is given twice")
+
+
+def test_seed_is_32_bit():
+    assert parse(f"--config.seed={2**32 - 1}").seed == 2**32 - 1
+    for bad in (-1, 2**32, 2**64):
+        with pytest.raises(cfglib.ConfigError, match=rf"config.seed={bad} .*\[0, 2\*\*32 - 1\]"):
+            parse(f"--config.seed={bad}")
+    # Seed s of a multi-seed run is seed + s: the last one must fit too.
+    with pytest.raises(cfglib.ConfigError, match="seed \\+ train.num_seeds - 1"):
+        parse(f"--config.seed={2**32 - 1}", "--config.train.num_seeds=2")
