@@ -266,3 +266,17 @@ def test_metrics_truncate_after(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.jsonl"]  # no temp files left
     metrics.truncate_after(tmp_path / "absent.jsonl", "step", 3)
     assert not (tmp_path / "absent.jsonl").exists()
+
+
+def test_metrics_rewrite_and_checkpoint_meta(tmp_path, tree):
+    path = tmp_path / "m.jsonl"
+    metrics.rewrite(path, [{"step": 1, "x": float("nan")}, {"step": 2, "x": np.float32(2.0)}])
+    assert metrics.read(path) == [{"step": 1, "x": None}, {"step": 2, "x": 2.0}]
+    assert [p.name for p in tmp_path.iterdir()] == ["m.jsonl"]  # no temporary file left
+    root = tmp_path / "ck"
+    for step in (3, 1):
+        ckpt.save(root, step, tree, CFG, extra={"row": {"step": step}}, keep=None)
+    assert ckpt.all_steps(root) == [1, 3]
+    assert ckpt.read_meta(root, 3)["row"] == {"step": 3}
+    with pytest.raises(ckpt.CheckpointError, match="meta.json is missing"):
+        ckpt.read_meta(root, 2)

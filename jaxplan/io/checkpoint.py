@@ -15,7 +15,7 @@ dtype name, raw bytes), so loading it cannot run code: nothing here ever touches
 A save writes everything into a temporary sibling directory, fsyncs the files and the directory,
 then ``os.replace``-s it into place, so a ``step_*`` directory is either complete or absent.
 Older checkpoints are pruned only after the new one is in place. A single writer per
-``ckpt_root`` is assumed.
+``ckpt_root`` is assumed (``train.py`` holds the workdir lock, see ``jaxplan.io.workdir``).
 """
 
 from __future__ import annotations
@@ -40,7 +40,9 @@ __all__ = [
     "FORMAT",
     "CheckpointError",
     "config_hash",
+    "all_steps",
     "latest_step",
+    "read_meta",
     "restore",
     "save",
     "step_dir",
@@ -152,6 +154,20 @@ def latest_step(ckpt_root: str | os.PathLike) -> int | None:
     """
     steps = _list_steps(Path(ckpt_root))
     return steps[-1] if steps else None
+
+
+def all_steps(ckpt_root: str | os.PathLike) -> list[int]:
+    """Every checkpointed step under ``ckpt_root``, oldest first."""
+    return _list_steps(Path(ckpt_root))
+
+
+def read_meta(ckpt_root: str | os.PathLike, step: int) -> dict[str, Any]:
+    """The checked ``meta.json`` of the checkpoint of ``step`` (the state is not read).
+
+    Raises:
+        CheckpointError: it is missing, unreadable or not of this format.
+    """
+    return _read_meta(step_dir(ckpt_root, step))
 
 
 def save(

@@ -21,7 +21,7 @@ import numpy as np
 
 from jaxplan.io.checkpoint import _fsync_dir
 
-__all__ = ["MetricsLog", "read", "to_jsonable", "truncate_after"]
+__all__ = ["MetricsLog", "read", "rewrite", "to_jsonable", "truncate_after"]
 
 
 def to_jsonable(x: Any) -> Any:
@@ -179,11 +179,23 @@ def truncate_after(path: str | os.PathLike, step_key: str, step: int | float) ->
         and not isinstance(r.get(step_key), bool)
         and r[step_key] <= step
     ]
+    rewrite(path, kept)
+
+
+def rewrite(path: str | os.PathLike, rows: list[Mapping[str, Any]]) -> None:
+    """Atomically replaces a metrics file by ``rows`` (tmp file + fsync + ``os.replace``).
+
+    Args:
+        path: the ``.jsonl`` file (created if missing).
+        rows: the rows, in file order (see :func:`to_jsonable` for accepted values).
+    """
+    path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
     try:
         with open(tmp, "w", encoding="utf-8") as f:
-            for r in kept:
-                f.write(json.dumps(r, allow_nan=False, separators=(",", ":")) + "\n")
+            for r in rows:
+                line = json.dumps(to_jsonable(dict(r)), allow_nan=False, separators=(",", ":"))
+                f.write(line + "\n")
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
