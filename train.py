@@ -25,12 +25,17 @@ def main(argv: list[str]) -> int:
             )
         from jaxplan import experiment
 
-        kill = int(rest["kill_after_chunks"]) if "kill_after_chunks" in rest else None
+        kill = rest.get("kill_after_chunks")
+        if kill is not None and not kill.isdigit():
+            raise cfglib.ConfigError(f"--kill_after_chunks={kill!r}: must be an integer >= 0")
         summary = experiment.train(
-            cfg, workdir, progress="no_progress" not in rest, kill_after_chunks=kill
+            cfg,
+            workdir,
+            progress="no_progress" not in rest,
+            kill_after_chunks=None if kill is None else int(kill),
         )
-    except (cfglib.ConfigError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
+    except (ValueError, OSError) as e:  # ConfigError, WorkdirError, CheckpointError, ...
+        print(f"error: {e}".replace("\n", " "), file=sys.stderr)
         return 2
     for phase, s in summary["phases"].items():
         print(

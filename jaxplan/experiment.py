@@ -4,17 +4,27 @@ Workdir layout (``train.py --workdir=DIR``)::
 
     DIR/config.json          the effective config (a resumed run must match it)
     DIR/metrics.jsonl        one JSON object per chunk (see ``_row``)
-    DIR/checkpoints/step_N/  the runner state after global chunk N (msgpack + meta.json)
+    DIR/checkpoints/step_N/  the runner state after global chunk N (msgpack + meta.json, whose
+                             "metrics_row" is chunk N's row of metrics.jsonl)
     DIR/params.msgpack       the final networks (all four), written at the end
-    DIR/fig6_learning_curves.png
+    DIR/summary.json, DIR/fig6_learning_curves.png
+    DIR/.lock                held (flock) while a run writes here; holds the writer's pid
+
+Before anything is written, every check is made: the filesystem (see ``jaxplan.io.workdir``),
+the lock, ``config.json`` against the config, the latest checkpoint's config hash, and the
+checkpoint itself is restored and verified. A refused run leaves the workdir as it was.
 
 Resume: if ``DIR/checkpoints`` has a checkpoint, training continues after it; ``metrics.jsonl`` is
-cut back to the checkpoint so a resumed run's log equals an unkilled one's. A workdir written by
-another config, or a damaged checkpoint, is an error, never a silent restart.
+cut back to the checkpoint, and rows it lacks up to it (a torn last line, a kill between the
+checkpoint and its row) are put back from the checkpoints' ``meta.json``, so a resumed run's log
+equals an unkilled one's. A workdir written by another config, or a damaged checkpoint, is an
+error, never a silent restart. A chunk whose metrics or network parameters are not finite
+stops the run (:class:`TrainingDiverged`) before that chunk is saved.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import pathlib
@@ -26,47 +36,111 @@ import jax
 import jax.numpy as jnp
 import ml_collections
 import numpy as np
-from flax import serialization
+from flax import serialization, traverse_util
 
 from jaxplan import config as cfglib
 from jaxplan.agents import a2c
 from jaxplan.io import checkpoint as ckpt
-from jaxplan.io.metrics import MetricsLog, read, truncate_after
+from jaxplan.io import workdir as wdio
+from jaxplan.io.metrics import MetricsLog, read, rewrite, to_jsonable
+from jaxplan.io.workdir import WorkdirError
+
+__all__ = ["TIMING_KEYS", "TrainingDiverged", "WorkdirError", "load_params", "save_params", "train"]
 
 TIMING_KEYS = ("wall_s", "env_steps_per_s", "chunk_s")  # differ between otherwise equal runs
+# Per-episode means of a chunk: NaN (not a divergence) when no episode ended in it
+# (``a2c.make_train``'s update_chunk).
+EPISODE_MEANS = (
+    "mean_episode_return",
+    "mean_episode_total",
+    "mean_episode_len",
+    "crash_per_episode",
+)
+# Entries of DIR and what they must be.
+_LAYOUT = (
+    ("config.json", "file"),
+    ("metrics.jsonl", "file"),
+    ("checkpoints", "dir"),
+    ("params.msgpack", "file"),
+    ("summary.json", "file"),
+    ("fig6_learning_curves.png", "file"),
+    (wdio.LOCK_FILE, "file"),
+)
 
 
-class WorkdirError(ValueError):
-    """The workdir cannot be used with this config."""
+class TrainingDiverged(ValueError):
+    """A chunk produced non-finite metrics or network parameters; it was not saved."""
 
 
-def prepare_workdir(cfg: ml_collections.ConfigDict, workdir: str | os.PathLike) -> pathlib.Path:
-    """Creates the workdir or checks that an existing one was made by the same config."""
+# ---------------------------------------------------------------------------------------------
+# Checks made before anything is written
+# ---------------------------------------------------------------------------------------------
+def _check_layout(wd: pathlib.Path) -> None:
+    wdio.check_dir(wd, "--workdir")
+    for name, kind in _LAYOUT:
+        path = wd / name
+        wdio.check_kind(path, kind)
+        if path.is_file() and not os.access(path, os.W_OK):
+            raise WorkdirError(f"{path} is not writable")
+    if (wd / "checkpoints").is_dir():
+        wdio.check_dir(wd / "checkpoints", "checkpoint folder")
+
+
+def _check_config_json(path: pathlib.Path, text: str) -> None:
+    """The workdir's config.json, if any, must be this config."""
+    if not path.exists():
+        return
+    try:
+        old = cfglib.to_json(cfglib.read_json(path))
+    except cfglib.ConfigError as e:
+        raise WorkdirError(
+            f"{e}; restore it, or delete it to adopt this config (the checkpoints' config hash "
+            "is still checked)"
+        ) from None
+    if ckpt.config_hash(old) == ckpt.config_hash(text):
+        return
+    old_flat = cfglib._flatten(cfglib.from_json(old))
+    new_flat = cfglib._flatten(cfglib.from_json(text))
+    diff = [k for k in sorted(set(old_flat) | set(new_flat)) if old_flat.get(k) != new_flat.get(k)]
+    raise WorkdirError(
+        f"workdir {path.parent} was made by a different config (differs in "
+        f"{', '.join(diff[:5])}); use a new --workdir or the same config"
+    )
+
+
+def check_workdir(cfg: ml_collections.ConfigDict, workdir: str | os.PathLike) -> int | None:
+    """Checks, without writing anything, that ``cfg`` may run in ``workdir``.
+
+    Returns:
+        The latest checkpointed global chunk, or ``None`` for a fresh run.
+
+    Raises:
+        WorkdirError: a filesystem problem, or the workdir (its ``config.json`` or its latest
+            checkpoint) was made by another config.
+        CheckpointError: the latest checkpoint's ``meta.json`` is damaged.
+        ValueError: ``metrics.jsonl`` is damaged before its last line.
+    """
     wd = pathlib.Path(workdir)
-    wd.mkdir(parents=True, exist_ok=True)
+    _check_layout(wd)
     text = cfglib.to_json(cfg)
-    path = wd / "config.json"
-    if path.exists():
-        old = path.read_text()
-        if ckpt.config_hash(old) != ckpt.config_hash(text):
-            old_flat = cfglib._flatten(cfglib.from_json(old))
-            new_flat = cfglib._flatten(cfglib.from_json(text))
-            diff = [
-                k
-                for k in sorted(set(old_flat) | set(new_flat))
-                if old_flat.get(k) != new_flat.get(k)
-            ]
+    _check_config_json(wd / "config.json", text)
+    read(wd / "metrics.jsonl")  # a line damaged before the last one is an error naming it
+    last = ckpt.latest_step(wd / "checkpoints")
+    if last is not None:
+        meta = ckpt.read_meta(wd / "checkpoints", last)
+        chash = ckpt.config_hash(text)
+        if meta["config_hash"] != chash:
             raise WorkdirError(
-                f"workdir {wd} was made by a different config (differs in "
-                f"{', '.join(diff[:5])}); use a new --workdir or the same config"
+                f"checkpoint {ckpt.step_dir(wd / 'checkpoints', last)} was written by a different "
+                f"config (hash {meta['config_hash']} != {chash}); use a new --workdir or the "
+                "original config"
             )
-    else:
-        tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    return wd
+    return last
 
 
+# ---------------------------------------------------------------------------------------------
+# Small helpers
+# ---------------------------------------------------------------------------------------------
 def _phase_key(seed: int, phase_idx: int) -> jax.Array:
     return jax.random.fold_in(jax.random.PRNGKey(seed), phase_idx)
 
@@ -87,14 +161,48 @@ def _seed_keys(cfg: ml_collections.ConfigDict, phase_idx: int) -> jax.Array:
     return jnp.stack([_phase_key(cfg.seed + s, phase_idx) for s in range(cfg.train.num_seeds)])
 
 
+def _vinit(init_fn, seeds: int):
+    """``init_fn`` over the (seeds, 2) keys: vmapped for several seeds."""
+    if seeds == 1:
+        return lambda k, p=None: init_fn(k[0], p)
+    return lambda k, p=None: jax.vmap(init_fn, in_axes=(0, None if p is None else 0))(k, p)
+
+
+@jax.jit
+def _all_finite(tree) -> jax.Array:
+    """One on-device reduction: are all leaves of ``tree`` finite?"""
+    return jnp.all(jnp.stack([jnp.isfinite(x).all() for x in jax.tree.leaves(tree)]))
+
+
+def _global_chunk(row: dict) -> int | None:
+    g = row.get("global_chunk")
+    return g if isinstance(g, int) and not isinstance(g, bool) else None
+
+
 def save_params(path: pathlib.Path, params: dict) -> None:
     """The four networks' params as one msgpack file (atomic write)."""
     data = serialization.msgpack_serialize(
         jax.tree.map(np.asarray, serialization.to_state_dict(params))
     )
-    tmp = path.with_suffix(".tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    wdio.atomic_write(path, data)
+
+
+def _check_params_fit(path: pathlib.Path, target: dict, state: Any) -> None:
+    """One-line error for the first leaf of ``state`` that is missing or of another shape."""
+    want = traverse_util.flatten_dict(serialization.to_state_dict(target), sep="/")
+    got = traverse_util.flatten_dict(state, sep="/") if isinstance(state, dict) else {}
+    for name, w in want.items():
+        if name not in got:
+            raise ckpt.CheckpointError(f"{path} holds other networks: it has no {name}")
+        if np.shape(got[name]) != np.shape(w):
+            raise ckpt.CheckpointError(
+                f"{path} holds networks of another size: {name} has shape "
+                f"{tuple(np.shape(got[name]))}, this config expects {tuple(np.shape(w))} "
+                "(trained with another config.train.hidden?)"
+            )
+    extra = sorted(set(got) - set(want))
+    if extra:
+        raise ckpt.CheckpointError(f"{path} holds other networks: it has {extra[0]}")
 
 
 def load_params(path: str | os.PathLike, target: dict) -> dict:
@@ -104,9 +212,268 @@ def load_params(path: str | os.PathLike, target: dict) -> dict:
         raise FileNotFoundError(f"no trained networks at {path}: run train.py on this workdir")
     try:
         state = serialization.msgpack_restore(path.read_bytes())
+    except Exception as e:  # noqa: BLE001 - reported as one line
+        raise ckpt.CheckpointError(f"{path} is damaged: {e}".replace("\n", " ")) from e
+    _check_params_fit(path, target, state)
+    try:
         return serialization.from_state_dict(target, state)
     except Exception as e:  # noqa: BLE001 - reported as one line
-        raise ckpt.CheckpointError(f"{path} is damaged or from another config: {e}") from e
+        raise ckpt.CheckpointError(f"{path} does not fit these networks: {e}") from e
+
+
+# ---------------------------------------------------------------------------------------------
+# The run
+# ---------------------------------------------------------------------------------------------
+@dataclasses.dataclass
+class _Plan:
+    """Everything a run needs, worked out (and checked) before anything is written."""
+
+    cfg: ml_collections.ConfigDict
+    wd: pathlib.Path
+    chash: str
+    mesh: Any
+    builders: list  # (init, chunk, train) of each phase, from a2c.make_train
+    offsets: np.ndarray  # (num_phases + 1,) first global chunk of each phase, then the total
+    last: int | None  # latest checkpointed global chunk
+    restored: Any  # runner state of checkpoint `last`, or None
+
+    @property
+    def ckpt_root(self) -> pathlib.Path:
+        return self.wd / "checkpoints"
+
+    @property
+    def log_path(self) -> pathlib.Path:
+        return self.wd / "metrics.jsonl"
+
+    @property
+    def start_chunk(self) -> int:
+        return 0 if self.last is None else self.last + 1
+
+
+@dataclasses.dataclass
+class _Loop:
+    """Host state of the chunk loop of one invocation."""
+
+    log: MetricsLog
+    bar: Any  # tqdm or None
+    wall0: float  # wall time of the run before this invocation [s]
+    t_start: float  # perf_counter at the start of this invocation [s]
+    kill_after_chunks: int | None
+    done: int = 0  # chunks checkpointed by this invocation
+
+
+def _plan(cfg: ml_collections.ConfigDict, workdir, num_devices: int | None) -> _Plan:
+    """Checks the workdir, builds the phases and restores the latest checkpoint (no writes)."""
+    wd = pathlib.Path(workdir)
+    last = check_workdir(cfg, wd)
+    wdio.check_unlocked(wd)  # a run in progress: say so, not that its checkpoints look odd
+    tc = cfg.train
+    devices = jax.devices()[: num_devices or None]
+    n_dev = len(devices)
+    if tc.num_envs % n_dev:
+        raise cfglib.ConfigError(
+            f"config.train.num_envs={tc.num_envs} must be divisible by the {n_dev} devices "
+            f"(jax.devices()) it is sharded over"
+        )
+    # Several seeds are vmapped on one device; one seed shards its scenarios over all devices.
+    mesh = a2c.make_mesh(devices) if (n_dev > 1 and tc.num_seeds == 1) else None
+    builders = [a2c.make_train(cfg, p, mesh) for p in tc.phases]
+    offsets = np.concatenate([[0], np.cumsum([b[0].num_chunks for b in builders])]).astype(int)
+    chash = ckpt.config_hash(cfglib.to_json(cfg))
+    plan = _Plan(cfg, wd, chash, mesh, builders, offsets, last, None)
+    if last is not None:
+        phase_of = int(np.searchsorted(offsets, last, side="right") - 1)
+        init_fn = builders[phase_of][0]
+        target = jax.eval_shape(_vinit(init_fn, tc.num_seeds), _seed_keys(cfg, phase_of))
+        restored, _ = ckpt.restore(plan.ckpt_root, {"runner": target}, chash, step=last)
+        plan.restored = restored["runner"]
+    return plan
+
+
+def _write_start(plan: _Plan) -> None:
+    """Under the lock: config.json, and the metrics log made to match the checkpoints."""
+    path = plan.wd / "config.json"
+    if not path.exists():
+        wdio.atomic_write(path, cfglib.to_json(plan.cfg))
+    last = -1 if plan.last is None else plan.last
+    rows = [
+        r
+        for r in read(plan.log_path)
+        if (_global_chunk(r) is not None) and r["global_chunk"] <= last
+    ]
+    have = {r["global_chunk"] for r in rows}
+    for step in ckpt.all_steps(plan.ckpt_root):
+        if step <= last and step not in have:
+            try:
+                row = ckpt.read_meta(plan.ckpt_root, step).get("metrics_row")
+            except ckpt.CheckpointError:
+                row = None  # an older damaged checkpoint: its row stays missing
+            if isinstance(row, dict):
+                rows.append(row)
+    rows.sort(key=lambda r: r["global_chunk"])
+    if rows or plan.log_path.exists():
+        rewrite(plan.log_path, rows)
+
+
+def _progress_bar(plan: _Plan):
+    from tqdm import tqdm
+
+    seeds = plan.cfg.train.num_seeds
+    steps_of = [b[0].chunk_env_steps * seeds for b in plan.builders]
+    total = int(plan.offsets[-1])
+    phase_of_chunk = np.searchsorted(plan.offsets, np.arange(total), side="right") - 1
+    return tqdm(
+        total=int(sum(steps_of[p] for p in phase_of_chunk)),
+        initial=int(sum(steps_of[p] for p in phase_of_chunk[: plan.start_chunk])),
+        unit="step",
+        unit_scale=True,
+        desc="train",
+        dynamic_ncols=True,
+    )
+
+
+def _check_finite(plan: _Plan, p_idx: int, g: int, m: dict, params_ok: bool) -> None:
+    """Raises :class:`TrainingDiverged` if chunk ``g``'s metrics or params are not finite."""
+    episodes = np.asarray(m.get("episodes", 1.0))
+    what = None
+    for k, v in m.items():
+        v = np.asarray(v, np.float64)
+        ok = np.isfinite(v)
+        if k in EPISODE_MEANS:
+            ok |= np.isnan(v) & (episodes == 0)
+        if not ok.all():
+            what = f"metric {k} is {v[~ok].flat[0]:g}"
+            break
+    if what is None and params_ok:
+        return
+    what = what or "the network parameters are not finite"
+    kept = ckpt.latest_step(plan.ckpt_root)
+    kept = (
+        f"the last good checkpoint, {ckpt.step_dir(plan.ckpt_root, kept)}, is kept"
+        if kept is not None
+        else "no checkpoint was written before it"
+    )
+    raise TrainingDiverged(
+        f"training diverged in phase {plan.cfg.train.phases[p_idx]!r} at global chunk {g}: "
+        f"{what}; this chunk is not saved and {kept} (try lower train.actor_lr / "
+        "train.critic_lr, or train.max_grad_norm > 0)"
+    )
+
+
+def _row(plan: _Plan, p_idx: int, g: int, m: dict, dt: float, loop: _Loop) -> dict:
+    """Chunk ``g``'s row of metrics.jsonl."""
+    init_fn = plan.builders[p_idx][0]
+    c_idx = g - int(plan.offsets[p_idx])
+    return {
+        "network": plan.cfg.train.phases[p_idx],
+        "phase": p_idx,
+        "chunk": c_idx,
+        "global_chunk": g,
+        "env_steps": (c_idx + 1) * init_fn.chunk_env_steps,
+        "chunk_s": dt,
+        "env_steps_per_s": init_fn.chunk_env_steps * plan.cfg.train.num_seeds / dt,
+        "wall_s": loop.wall0 + time.perf_counter() - loop.t_start,
+        **m,
+    }
+
+
+def _run_phase(plan: _Plan, p_idx: int, runner: Any, loop: _Loop) -> Any:
+    """Runs the remaining chunks of phase ``p_idx``; returns the final runner state."""
+    tc = plan.cfg.train
+    init_fn, chunk_fn, _ = plan.builders[p_idx]
+    first, end = int(plan.offsets[p_idx]), int(plan.offsets[p_idx + 1])
+    step_fn = jax.jit(chunk_fn if tc.num_seeds == 1 else jax.vmap(chunk_fn), donate_argnums=0)
+    for g in range(max(plan.start_chunk, first), end):
+        t0 = time.perf_counter()
+        runner, m = step_fn(runner)
+        m, params_ok = jax.device_get((m, _all_finite(runner.params)))
+        _check_finite(plan, p_idx, g, m, bool(params_ok))
+        m = _to_host(m) if tc.num_seeds == 1 else _seed_mean(m)
+        row = _row(plan, p_idx, g, m, time.perf_counter() - t0, loop)
+        extra = {"phase": tc.phases[p_idx], "chunk": g - first, "metrics_row": to_jsonable(row)}
+        ckpt.save(
+            plan.ckpt_root, g, {"runner": runner}, plan.chash, extra=extra, keep=tc.keep_checkpoints
+        )
+        loop.log.append(row)  # after the checkpoint: a lost row is put back from its meta.json
+        loop.done += 1
+        if loop.bar is not None:
+            loop.bar.update(init_fn.chunk_env_steps * tc.num_seeds)
+            loop.bar.set_postfix(
+                steps_s=f"{row['env_steps_per_s']:.0f}",
+                ret=f"{m['reward']:.3f}",
+                crash=f"{m['collision_rate']:.4f}",
+            )
+        if loop.kill_after_chunks is not None and loop.done >= loop.kill_after_chunks:
+            os.kill(os.getpid(), signal.SIGKILL)
+    return runner
+
+
+def _run_phases(plan: _Plan, progress: bool, kill_after_chunks: int | None):
+    """Every remaining chunk of every phase; returns the final params."""
+    prior = read(plan.log_path)
+    loop = _Loop(
+        log=MetricsLog(plan.log_path),
+        bar=_progress_bar(plan) if progress else None,
+        wall0=prior[-1]["wall_s"] if prior else 0.0,
+        t_start=time.perf_counter(),
+        kill_after_chunks=kill_after_chunks,
+    )
+    params = None if plan.restored is None else plan.restored.params
+    try:
+        for p_idx, phase in enumerate(plan.cfg.train.phases):
+            init_fn = plan.builders[p_idx][0]
+            first, end = int(plan.offsets[p_idx]), int(plan.offsets[p_idx + 1])
+            if plan.start_chunk >= end:
+                continue  # phase already complete; its params were restored
+            if plan.restored is not None and first <= plan.last < end:
+                runner = plan.restored
+            else:
+                keys = _seed_keys(plan.cfg, p_idx)
+                runner = jax.jit(_vinit(init_fn, plan.cfg.train.num_seeds))(keys, params)
+            runner = a2c.shard_runner(runner, plan.mesh)
+            if loop.bar is not None:
+                loop.bar.set_description(phase)
+            runner = _run_phase(plan, p_idx, runner, loop)
+            params = runner.params
+            plan.restored = None
+    finally:
+        if loop.bar is not None:
+            loop.bar.close()
+    return params
+
+
+def _summary(rows: list[dict], phases, total_chunks: int) -> dict[str, Any]:
+    summary: dict[str, Any] = {"phases": {}}
+    keys = ("reward", "collision_rate", "mean_episode_return", "env_steps")
+    keys += ("safety", "efficiency", "comfort")
+    for phase in phases:
+        last_rows = [r for r in rows if r["network"] == phase]
+        if last_rows:
+            summary["phases"][phase] = {k: last_rows[-1][k] for k in keys}
+    summary["wall_s"] = rows[-1]["wall_s"] if rows else 0.0
+    summary["total_chunks"] = total_chunks
+    return summary
+
+
+def _finish(plan: _Plan, params: Any) -> dict[str, Any]:
+    """params.msgpack, summary.json and the learning-curve figure."""
+    if params is None:  # everything was complete already
+        raise WorkdirError(f"workdir {plan.wd} has no runs to continue and no params")
+    params = jax.tree.map(jnp.asarray, jax.device_get(params))
+    if plan.cfg.train.num_seeds > 1:
+        params = jax.tree.map(lambda x: x[0], params)  # the first seed's networks are the result
+    save_params(plan.wd / "params.msgpack", params)
+    rows = read(plan.log_path)
+    summary = _summary(rows, plan.cfg.train.phases, int(plan.offsets[-1]))
+    wdio.atomic_write(plan.wd / "summary.json", json.dumps(summary, indent=2) + "\n")
+    try:
+        from jaxplan.viz.curves import learning_curves
+
+        fig = learning_curves(rows)
+        fig.savefig(plan.wd / "fig6_learning_curves.png", dpi=110)
+    except Exception as e:  # noqa: BLE001 - a figure must not lose a finished run
+        print(f"warning: learning-curve figure failed: {e}")
+    return summary
 
 
 def train(
@@ -128,151 +495,18 @@ def train(
 
     Returns:
         Summary: final metrics per phase, total env steps and wall time.
+
+    Raises:
+        WorkdirError, CheckpointError, ConfigError: before anything is written.
+        TrainingDiverged: a chunk's metrics or params are not finite (that chunk is not saved).
     """
-    wd = prepare_workdir(cfg, workdir)
-    chash = ckpt.config_hash(cfglib.to_json(cfg))
-    ckpt_root = wd / "checkpoints"
-    log_path = wd / "metrics.jsonl"
-    tc = cfg.train
-    devices = jax.devices()[: num_devices or None]
-    n_dev = len(devices)
-    if tc.num_envs % n_dev:
-        raise cfglib.ConfigError(
-            f"config.train.num_envs={tc.num_envs} must be divisible by the {n_dev} devices "
-            f"(jax.devices()) it is sharded over"
-        )
-    seeds = tc.num_seeds
-    # Several seeds are vmapped on one device; one seed shards its scenarios over all devices.
-    mesh = a2c.make_mesh(devices) if (n_dev > 1 and seeds == 1) else None
-
-    def vinit(init_fn):
-        if seeds == 1:
-            return lambda k, p=None: init_fn(k[0], p)
-        return lambda k, p=None: jax.vmap(init_fn, in_axes=(0, None if p is None else 0))(k, p)
-
-    phases = list(tc.phases)
-    builders = [a2c.make_train(cfg, p, mesh) for p in phases]
-    chunks_per_phase = [b[0].num_chunks for b in builders]
-    offsets = np.concatenate([[0], np.cumsum(chunks_per_phase)]).astype(int)
-    total_chunks = int(offsets[-1])
-
-    # Resume point.
-    last = ckpt.latest_step(ckpt_root)
-    start_chunk = 0 if last is None else last + 1
-    restored, params = None, None
-    if last is not None:
-        phase_of = int(np.searchsorted(offsets, last, side="right") - 1)
-        init_fn = builders[phase_of][0]
-        target = jax.eval_shape(vinit(init_fn), _seed_keys(cfg, phase_of))
-        restored, _ = ckpt.restore(ckpt_root, {"runner": target}, chash, step=last)
-        restored = restored["runner"]
-        params = restored.params
-        truncate_after(log_path, "global_chunk", last)
-    log = MetricsLog(log_path)
-    prior = read(log_path)
-    wall0 = prior[-1]["wall_s"] if prior else 0.0
-    t_start = time.perf_counter()
-
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        steps_of = [b[0].chunk_env_steps * seeds for b in builders]
-        phase_of_chunk = np.searchsorted(offsets, np.arange(total_chunks), side="right") - 1
-        bar = tqdm(
-            total=int(sum(steps_of[p] for p in phase_of_chunk)),
-            initial=int(sum(steps_of[p] for p in phase_of_chunk[:start_chunk])),
-            unit="step",
-            unit_scale=True,
-            desc="train",
-            dynamic_ncols=True,
-        )
-
-    done_this_run = 0
-    summary: dict[str, Any] = {"phases": {}}
-    for p_idx, phase in enumerate(phases):
-        init_fn, chunk_fn, _ = builders[p_idx]
-        first, end = int(offsets[p_idx]), int(offsets[p_idx + 1])
-        if start_chunk >= end:
-            continue  # phase already complete; its params were restored
-        if restored is not None and first <= last < end:
-            runner = restored
-        else:
-            runner = jax.jit(vinit(init_fn))(_seed_keys(cfg, p_idx), params)
-        runner = a2c.shard_runner(runner, mesh)
-        step_fn = jax.jit(chunk_fn if seeds == 1 else jax.vmap(chunk_fn), donate_argnums=0)
-        if bar is not None:
-            bar.set_description(phase)
-        for g in range(max(start_chunk, first), end):
-            t0 = time.perf_counter()
-            runner, m = step_fn(runner)
-            m = _to_host(m) if seeds == 1 else _seed_mean(m)
-            dt = time.perf_counter() - t0
-            c_idx = g - first
-            row = {
-                "network": phase,
-                "phase": p_idx,
-                "chunk": c_idx,
-                "global_chunk": g,
-                "env_steps": (c_idx + 1) * init_fn.chunk_env_steps,
-                "chunk_s": dt,
-                "env_steps_per_s": init_fn.chunk_env_steps * seeds / dt,
-                "wall_s": wall0 + time.perf_counter() - t_start,
-                **m,
-            }
-            log.append(row)
-            ckpt.save(
-                ckpt_root,
-                g,
-                {"runner": runner},
-                chash,
-                extra={"phase": phase, "chunk": c_idx},
-                keep=tc.keep_checkpoints,
+    plan = _plan(cfg, workdir, num_devices)
+    with wdio.WorkdirLock(plan.wd):
+        if check_workdir(cfg, plan.wd) != plan.last:
+            raise WorkdirError(
+                f"workdir {plan.wd} changed while this run was starting (another run wrote "
+                "to it); start again"
             )
-            done_this_run += 1
-            if bar is not None:
-                bar.update(init_fn.chunk_env_steps * seeds)
-                bar.set_postfix(
-                    steps_s=f"{row['env_steps_per_s']:.0f}",
-                    ret=f"{m['reward']:.3f}",
-                    crash=f"{m['collision_rate']:.4f}",
-                )
-            if kill_after_chunks is not None and done_this_run >= kill_after_chunks:
-                os.kill(os.getpid(), signal.SIGKILL)
-        params = runner.params
-        restored = None
-    if bar is not None:
-        bar.close()
-    if params is None:  # everything was complete already
-        raise WorkdirError(f"workdir {wd} has no runs to continue and no params")
-    params = jax.tree.map(jnp.asarray, jax.device_get(params))
-    if seeds > 1:
-        params = jax.tree.map(lambda x: x[0], params)  # the first seed's networks are the result
-    save_params(wd / "params.msgpack", params)
-    rows = read(log_path)
-    for phase in phases:
-        last_rows = [r for r in rows if r["network"] == phase]
-        if last_rows:
-            summary["phases"][phase] = {
-                k: last_rows[-1][k]
-                for k in (
-                    "reward",
-                    "collision_rate",
-                    "mean_episode_return",
-                    "env_steps",
-                    "safety",
-                    "efficiency",
-                    "comfort",
-                )
-            }
-    summary["wall_s"] = rows[-1]["wall_s"] if rows else 0.0
-    summary["total_chunks"] = total_chunks
-    (wd / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    try:
-        from jaxplan.viz.curves import learning_curves
-
-        fig = learning_curves(rows)
-        fig.savefig(wd / "fig6_learning_curves.png", dpi=110)
-    except Exception as e:  # noqa: BLE001 - a figure must not lose a finished run
-        print(f"warning: learning-curve figure failed: {e}")
-    return summary
+        _write_start(plan)
+        params = _run_phases(plan, progress, kill_after_chunks)
+        return _finish(plan, params)
