@@ -15,35 +15,52 @@ USAGE = (
 )
 
 
+OPTIONS = ("workdir", "only", "num_scenes", "sweep_scenes", "no_gif", "seed")
+# Integer options: (smallest, largest) allowed value and how the message says it.
+INTS = {
+    "num_scenes": (1, None, "an integer >= 1"),
+    "sweep_scenes": (1, None, "an integer >= 1"),
+    "seed": (0, 2**32 - 1, "an integer in [0, 2**32 - 1]"),
+}
+
+
+def _ints(opts: dict[str, str]) -> dict[str, int]:
+    out = {}
+    for k, (lo, hi, allowed) in INTS.items():
+        if k not in opts:
+            continue
+        try:
+            v = int(opts[k])
+        except ValueError:
+            v = None
+        if v is None or v < lo or (hi is not None and v > hi):
+            raise ValueError(f"--{k}={opts[k]!r} is invalid: must be {allowed}")
+        out[k] = v
+    return out
+
+
 def main(argv: list[str]) -> int:
     opts = {}
     for arg in argv:
         name, eq, value = arg.lstrip("-").partition("=")
-        if not arg.startswith("--") or name not in (
-            "workdir",
-            "only",
-            "num_scenes",
-            "sweep_scenes",
-            "no_gif",
-            "seed",
-        ):
+        if not arg.startswith("--") or name not in OPTIONS:
             print(f"error: unexpected argument {arg!r}\n{USAGE}", file=sys.stderr)
             return 2
+        if name in opts:
+            print(f"error: --{name} is given twice: give each option once", file=sys.stderr)
+            return 2
         opts[name] = value if eq else "true"
-    if "workdir" not in opts:
+    if not opts.get("workdir"):
         print(f"error: --workdir is required\n{USAGE}", file=sys.stderr)
         return 2
     from jaxplan.evaluation import run
 
     only = tuple(opts["only"].split(",")) if "only" in opts else run.EXPERIMENTS
     try:
-        ints = {k: int(opts[k]) for k in ("num_scenes", "sweep_scenes", "seed") if k in opts}
-        for k, v in ints.items():
-            if v < 1 and k != "seed":
-                raise ValueError(f"--{k}={v} is invalid: must be an integer >= 1")
+        ints = _ints(opts)
         res = run.evaluate(opts["workdir"], only=only, gif="no_gif" not in opts, **ints)
-    except (FileNotFoundError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
+    except (ValueError, OSError) as e:  # ConfigError, WorkdirError, FileNotFoundError, ...
+        print(f"error: {e}".replace("\n", " "), file=sys.stderr)
         return 2
     print(f"wrote {opts['workdir']}/eval/: {', '.join(res['files'])}")
     return 0

@@ -2,13 +2,16 @@
 
 Everything heavy is one jitted call per experiment (rollouts ``vmap``-ed over scenes, styles
 and planners' scenes); this module only wires them, times decisions, and writes
-``DIR/eval/``: ``metrics.json``, ``metrics.md`` and the figures.
+``DIR/eval/``: ``metrics.json``, ``metrics.md`` and the figures. It checks that ``DIR/eval`` can be
+written before running anything, and holds the workdir lock (``jaxplan.io.workdir``) while it
+writes; ``metrics.json`` is replaced atomically, and a damaged one is reported and started afresh.
 """
 
 from __future__ import annotations
 
 import json
 import pathlib
+import sys
 import time
 from typing import Any
 
@@ -23,6 +26,7 @@ from jaxplan.evaluation import metrics as mt
 from jaxplan.evaluation import planners as pl
 from jaxplan.evaluation import scenarios as sc
 from jaxplan.evaluation.rollout import Trace, rollout
+from jaxplan.io.workdir import WorkdirLock, atomic_write, check_dir, check_kind, check_unlocked
 from jaxplan.sim.env import TrafficEnv
 from jaxplan.sim.scenarios import env_from_config, with_styles
 from jaxplan.sim.types import EnvParams
@@ -37,12 +41,15 @@ def load_workdir(workdir: str | pathlib.Path):
     cfg_path = wd / "config.json"
     if not cfg_path.is_file():
         raise FileNotFoundError(f"{wd} is not a train.py workdir (no config.json)")
-    saved = cfglib._flatten(cfglib.from_json(cfg_path.read_text()))
+    saved = cfglib._flatten(cfglib.read_json(cfg_path))
     cfg = cfglib.load()  # keys added since the run was trained keep their defaults
-    cfglib.apply_overrides(
-        cfg, {k: repr(v) if not isinstance(v, str) else v for k, v in saved.items()}
-    )
-    cfg = cfglib.validate(cfg)
+    try:
+        cfglib.apply_overrides(
+            cfg, {k: repr(v) if not isinstance(v, str) else v for k, v in saved.items()}
+        )
+        cfg = cfglib.validate(cfg)
+    except cfglib.ConfigError as e:
+        raise cfglib.ConfigError(f"{cfg_path}: {e}") from None
     env, base = env_from_config(cfg)
     nets = Networks(env, cfg.train.hidden)
     params = experiment.load_params(wd / "params.msgpack", nets.init(jax.random.PRNGKey(0)))
@@ -242,14 +249,48 @@ def evaluate(
     wd = pathlib.Path(workdir)
     cfg, env, base, nets, params = load_workdir(wd)
     out_dir = wd / "eval"
-    out_dir.mkdir(parents=True, exist_ok=True)
-    key = jax.random.PRNGKey(seed)
+    _check_out_dir(out_dir)
+    with WorkdirLock(wd):
+        out_dir.mkdir(exist_ok=True)
+        results, figs = _run_experiments(
+            out_dir, env, base, nets, params, only, num_scenes, sweep_scenes, seed
+        )
+        _write_outputs(out_dir, wd, figs, results, gif, "figures" in only)
+    return results
+
+
+def _check_out_dir(out_dir: pathlib.Path) -> None:
+    """Checks, without writing, that ``DIR/eval`` can be created or written."""
+    check_dir(out_dir.parent, "workdir")
+    check_dir(out_dir, "eval output folder")
+    check_unlocked(out_dir.parent)
+    for name in ("metrics.json", "metrics.md"):
+        check_kind(out_dir / name, "file")
+
+
+def _load_results(mpath: pathlib.Path) -> dict[str, Any]:
+    """The results of earlier evaluations (kept for experiments not rerun), or a fresh one."""
     results: dict[str, Any] = {"metrics": {}, "files": []}
+    if not mpath.exists():
+        return results
+    try:
+        old = json.loads(mpath.read_text())
+        if not isinstance(old, dict):
+            raise ValueError("not a JSON object")
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        reason = str(e).split("\n")[0]
+        print(f"warning: {mpath} is damaged ({reason}); starting a fresh one", file=sys.stderr)
+        return results
+    old.setdefault("metrics", {})
+    old.setdefault("files", [])
+    return old
+
+
+def _run_experiments(out_dir, env, base, nets, params, only, num_scenes, sweep_scenes, seed):
+    """Runs the selected experiments and writes metrics.json; returns (results, figures' data)."""
+    key = jax.random.PRNGKey(seed)
     mpath = out_dir / "metrics.json"
-    if mpath.exists():
-        results = json.loads(mpath.read_text())
-        results.setdefault("metrics", {})
-        results.setdefault("files", [])
+    results = _load_results(mpath)
     figs: dict[str, Any] = {}
 
     if "interaction" in only:
@@ -301,9 +342,8 @@ def evaluate(
         results["sweep"] = {k: np.asarray(v).tolist() for k, v in sw.items()}
         figs["sweep"] = sw
 
-    mpath.write_text(json.dumps(results, indent=2) + "\n")
-    _write_outputs(out_dir, wd, figs, results, gif, "figures" in only)
-    return results
+    atomic_write(mpath, json.dumps(results, indent=2) + "\n")
+    return results, figs
 
 
 def _write_outputs(out_dir, wd, figs, results, gif, all_figures):
@@ -325,7 +365,7 @@ def _write_outputs(out_dir, wd, figs, results, gif, all_figures):
     table = {}
     for scen_name, per in results["metrics"].items():
         table[scen_name] = per
-    (out_dir / "metrics.md").write_text(vf.metrics_table(table) + "\n")
+    atomic_write(out_dir / "metrics.md", vf.metrics_table(table) + "\n")
     if "metrics.md" not in results["files"]:
         results["files"].append("metrics.md")
     if all_figures:
@@ -366,4 +406,4 @@ def _write_outputs(out_dir, wd, figs, results, gif, all_figures):
             "pareto_styles.png",
         )
     results["files"] = sorted(set(results["files"]))
-    (out_dir / "metrics.json").write_text(json.dumps(results, indent=2) + "\n")
+    atomic_write(out_dir / "metrics.json", json.dumps(results, indent=2) + "\n")
