@@ -337,6 +337,46 @@ def test_eval_filesystem_errors_before_running(case, copy, capsys, monkeypatch):
     assert snapshot(copy) == before
 
 
+READ_ONLY_SCRIPT = """
+set -u
+mount -t tmpfs none "$1"
+mkdir "$1/run"
+cp -r "$2" "$1/trained"
+mount -o remount,ro "$1"
+for wd in "$1/run" "$1/new/run"; do
+  "$3" train.py "${@:4}" --workdir="$wd"; echo "rc=$?"
+done
+"$3" eval.py --workdir="$1/trained" --only=figures; echo "rc=$?"
+"""
+
+
+@pytest.mark.skipif(not AS_ROOT, reason="the chmod tests above cover a non-root user")
+def test_read_only_filesystem_as_root(ref, tmp_path):
+    """Root ignores chmod; a read-only mount (in a private mount namespace) stops it too."""
+    mnt = tmp_path / "ro"
+    mnt.mkdir()
+    res = subprocess.run(
+        ["unshare", "-m", "bash", "-c", READ_ONLY_SCRIPT, "-", mnt, ref, sys.executable]
+        + with_tiny("--no_progress"),
+        capture_output=True,
+        cwd=ROOT,
+        env=_subprocess_env(tmp_path),
+        timeout=300,
+    )
+    if res.returncode != 0 or b"rc=" not in res.stdout:
+        pytest.skip(f"no private read-only mount here: {res.stderr.decode()[-300:]}")
+    errors = [ln for ln in res.stderr.decode().splitlines() if ln.startswith("error: ")]
+    assert res.stdout.decode().split() == ["rc=2"] * 3, res.stderr.decode()[-2000:]
+    expected = [
+        [f"{mnt}/run", "not writable"],
+        [f"{mnt}/new/run", "cannot be created", f"{mnt} is not writable"],
+        [f"{mnt}/trained/eval", "cannot be created", f"{mnt}/trained is not writable"],
+    ]
+    assert len(errors) == len(expected), res.stderr.decode()[-2000:]
+    for err, words in zip(errors, expected, strict=True):
+        one_line_error(err, *words)
+
+
 # 5. Seeds ------------------------------------------------------------------------------------
 def test_seed_beyond_32_bits_is_refused_before_the_workdir_is_made(tmp_path, capsys):
     wd = tmp_path / "run"

@@ -261,7 +261,6 @@ def evaluate(
 
 def _check_out_dir(out_dir: pathlib.Path) -> None:
     """Checks, without writing, that ``DIR/eval`` can be created or written."""
-    check_dir(out_dir.parent, "workdir")
     check_dir(out_dir, "eval output folder")
     check_unlocked(out_dir.parent)
     for name in ("metrics.json", "metrics.md"):
