@@ -296,12 +296,12 @@ def _write_start(plan: _Plan) -> None:
     if not path.exists():
         wdio.atomic_write(path, cfglib.to_json(plan.cfg))
     last = -1 if plan.last is None else plan.last
-    rows = [
-        r
-        for r in read(plan.log_path)
-        if (_global_chunk(r) is not None) and r["global_chunk"] <= last
-    ]
-    have = {r["global_chunk"] for r in rows}
+    rows, have = [], set()
+    for r in read(plan.log_path):
+        g = _global_chunk(r)
+        if g is not None and g <= last and g not in have:  # a duplicated row is dropped
+            rows.append(r)
+            have.add(g)
     for step in ckpt.all_steps(plan.ckpt_root):
         if step <= last and step not in have:
             try:
