@@ -45,8 +45,12 @@ def parse_args(argv=None):
     ap.add_argument("--batches", default="1,256,4096,16384", help="comma-separated batch sizes")
     ap.add_argument("--steps", type=int, default=100, help="decisions per timed scan")
     ap.add_argument("--repeats", type=int, default=3, help="timed runs after the warm-up")
-    ap.add_argument("--devices", type=int, default=0,
-                    help="force N host (CPU) devices via XLA_FLAGS (0: leave as is)")
+    ap.add_argument(
+        "--devices",
+        type=int,
+        default=0,
+        help="force N host (CPU) devices via XLA_FLAGS (0: leave as is)",
+    )
     ap.add_argument("--highway_steps", type=int, default=200, help="highway-fast-v0 steps")
     ap.add_argument("--json", action="store_true", help="print only the final JSON line")
     args = ap.parse_args(argv)
@@ -60,8 +64,11 @@ def set_host_devices(n: int) -> None:
     """Must run before ``import jax``."""
     if "jax" in sys.modules:
         raise RuntimeError("--devices must be applied before JAX is imported")
-    flags = [f for f in os.environ.get("XLA_FLAGS", "").split()
-             if not f.startswith("--xla_force_host_platform_device_count")]
+    flags = [
+        f
+        for f in os.environ.get("XLA_FLAGS", "").split()
+        if not f.startswith("--xla_force_host_platform_device_count")
+    ]
     flags.append(f"--xla_force_host_platform_device_count={n}")
     os.environ["XLA_FLAGS"] = " ".join(flags)
 
@@ -166,32 +173,43 @@ def main(argv=None) -> dict:
     import jax
 
     say = (lambda *a, **k: None) if args.json else print
-    say(f"jax {jax.__version__}, backend {jax.default_backend()}, "
-        f"{len(jax.devices())} device(s): {jax.devices()[0].device_kind}")
-    say(f"{'batch':>7} {'devices':>7} {'env_steps_per_s':>16} {'vehicle_seconds_per_s':>22} "
-        f"{'wall_s':>8} {'compile_s':>9}")
+    say(
+        f"jax {jax.__version__}, backend {jax.default_backend()}, "
+        f"{len(jax.devices())} device(s): {jax.devices()[0].device_kind}"
+    )
+    say(
+        f"{'batch':>7} {'devices':>7} {'env_steps_per_s':>16} {'vehicle_seconds_per_s':>22} "
+        f"{'wall_s':>8} {'compile_s':>9}"
+    )
     rows = []
     for batch in args.batches:
         r = bench_jaxplan(batch, args.steps, args.repeats)
         rows.append(r)
-        say(f"{r['batch']:>7} {r['devices']:>7} {r['env_steps_per_s']:>16.4g} "
-            f"{r['vehicle_seconds_per_s']:>22.4g} {r['wall_s']:>8.3f} {r['compile_s']:>9.2f}")
+        say(
+            f"{r['batch']:>7} {r['devices']:>7} {r['env_steps_per_s']:>16.4g} "
+            f"{r['vehicle_seconds_per_s']:>22.4g} {r['wall_s']:>8.3f} {r['compile_s']:>9.2f}"
+        )
     pick = next((r for r in rows if r["batch"] == 4096), max(rows, key=lambda r: r["batch"]))
     if not args.json:
         hw = bench_highway(args.highway_steps)
         if hw is None:
-            print("highway-fast-v0: skipped (highway_env is not installed; "
-                  "pip install 'jaxplan[bench]')")
+            print(
+                "highway-fast-v0: skipped (highway_env is not installed; "
+                "pip install 'jaxplan[bench]')"
+            )
         else:
-            print(f"highway-fast-v0: {hw['env_steps_per_s']:.4g} env_steps_per_s, "
-                  f"{hw['vehicle_seconds_per_s']:.4g} vehicle_seconds_per_s "
-                  f"({hw['vehicles']} vehicles, {args.highway_steps} random steps)")
-            print(f"ratio jaxplan B={pick['batch']} / highway-fast-v0: "
-                  f"{pick['env_steps_per_s'] / hw['env_steps_per_s']:.4g}x env_steps_per_s, "
-                  f"{pick['vehicle_seconds_per_s'] / hw['vehicle_seconds_per_s']:.4g}x "
-                  f"vehicle_seconds_per_s")
-    summary = {k: pick[k] for k in ("batch", "env_steps_per_s", "vehicle_seconds_per_s",
-                                     "devices")}
+            print(
+                f"highway-fast-v0: {hw['env_steps_per_s']:.4g} env_steps_per_s, "
+                f"{hw['vehicle_seconds_per_s']:.4g} vehicle_seconds_per_s "
+                f"({hw['vehicles']} vehicles, {args.highway_steps} random steps)"
+            )
+            print(
+                f"ratio jaxplan B={pick['batch']} / highway-fast-v0: "
+                f"{pick['env_steps_per_s'] / hw['env_steps_per_s']:.4g}x env_steps_per_s, "
+                f"{pick['vehicle_seconds_per_s'] / hw['vehicle_seconds_per_s']:.4g}x "
+                f"vehicle_seconds_per_s"
+            )
+    summary = {k: pick[k] for k in ("batch", "env_steps_per_s", "vehicle_seconds_per_s", "devices")}
     print(json.dumps(summary))
     return summary
 

@@ -24,8 +24,12 @@ def parse_args(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--batch", type=int, default=4096, help="scenarios per call")
     ap.add_argument("--repeats", type=int, default=7, help="timed calls per part")
-    ap.add_argument("--devices", type=int, default=0,
-                    help="force N host (CPU) devices via XLA_FLAGS (0: leave as is)")
+    ap.add_argument(
+        "--devices",
+        type=int,
+        default=0,
+        help="force N host (CPU) devices via XLA_FLAGS (0: leave as is)",
+    )
     return ap.parse_args(argv)
 
 
@@ -65,8 +69,13 @@ def parts(env, batch: int, key):
 
     def act(k):
         kp, ks = jax.random.split(k)
-        return jnp.stack([jax.random.randint(kp, (batch,), 0, cfg.spec.num_path),
-                          jax.random.randint(ks, (batch,), 0, cfg.spec.num_speed_total)], axis=-1)
+        return jnp.stack(
+            [
+                jax.random.randint(kp, (batch,), 0, cfg.spec.num_path),
+                jax.random.randint(ks, (batch,), 0, cfg.spec.num_speed_total),
+            ],
+            axis=-1,
+        )
 
     for k in jax.random.split(k_roll, 30):  # a mixed scene: some lane changes under way
         ka, ks = jax.random.split(k)
@@ -87,8 +96,19 @@ def parts(env, batch: int, key):
         e = s.ego
         l_end = env.path_ends(e, p)[a[0]]
         plans = jax.tree.map(lambda x: x[a[1]], env.speed_plans(e, p))
-        return couple(e.s, e.l, e.v, e.yaw, l_end, plans.span, cfg.spec, p.min_path_length,
-                      v_end=plans.v_end, t_stop=plans.t_stop, road_kappa=env.road_kappa(p))
+        return couple(
+            e.s,
+            e.l,
+            e.v,
+            e.yaw,
+            l_end,
+            plans.span,
+            cfg.spec,
+            p.min_path_length,
+            v_end=plans.v_end,
+            t_stop=plans.t_stop,
+            road_kappa=env.road_kappa(p),
+        )
 
     def rew(k, s, a, p):
         sur = features.surroundings(s.ego, s.others, s.peds, p, cfg.max_lanes)
@@ -113,8 +133,11 @@ def parts(env, batch: int, key):
         ("observe", v(lambda k, s, a, p: env.observe(s, p)), 2),
         ("traffic_step", v(traffic), cfg.traffic_substeps),
         ("ego_collision + off_road", v(collision), cfg.decision_steps),
-        ("pedestrians_step", v(lambda k, s, a, p: pedestrians_step(s.peds, dt)),
-         cfg.traffic_substeps * per),
+        (
+            "pedestrians_step",
+            v(lambda k, s, a, p: pedestrians_step(s.peds, dt)),
+            cfg.traffic_substeps * per,
+        ),
         ("couple (one trajectory)", v(trajectory), 1),
         ("reward safety (features)", v(rew), 1),
     ]
@@ -126,17 +149,23 @@ def main(argv=None):
     if args.devices:
         if "jax" in sys.modules:
             raise RuntimeError("--devices must be applied before JAX is imported")
-        flags = [f for f in os.environ.get("XLA_FLAGS", "").split()
-                 if not f.startswith("--xla_force_host_platform_device_count")]
+        flags = [
+            f
+            for f in os.environ.get("XLA_FLAGS", "").split()
+            if not f.startswith("--xla_force_host_platform_device_count")
+        ]
         os.environ["XLA_FLAGS"] = " ".join(
-            flags + [f"--xla_force_host_platform_device_count={args.devices}"])
+            flags + [f"--xla_force_host_platform_device_count={args.devices}"]
+        )
     import jax
 
     from jaxplan.sim.env import TrafficEnv
 
     env = TrafficEnv()
-    print(f"jax {jax.__version__}, {jax.default_backend()}, B = {args.batch}, "
-          f"median of {args.repeats}; load average {os.getloadavg()[0]:.2f}")
+    print(
+        f"jax {jax.__version__}, {jax.default_backend()}, B = {args.batch}, "
+        f"median of {args.repeats}; load average {os.getloadavg()[0]:.2f}"
+    )
     table = []
     for name, fn, fargs, calls in parts(env, args.batch, jax.random.key(0)):
         ms = timeit(fn, *fargs, repeats=args.repeats)
@@ -149,8 +178,10 @@ def main(argv=None):
         c = 1 if name.startswith("step, 20") else calls
         tot = ms * c
         print(f"{name:<28} {ms:>8.3f} {c:>6g} {tot:>8.3f} {100 * tot / step_ms:>5.0f}%")
-    print(f"step: {args.batch / step_ms * 1e3:.3g} env steps/s alone, "
-          f"{args.batch / table[1][1] * 1e3:.3g} in a scan")
+    print(
+        f"step: {args.batch / step_ms * 1e3:.3g} env steps/s alone, "
+        f"{args.batch / table[1][1] * 1e3:.3g} in a scan"
+    )
 
 
 if __name__ == "__main__":

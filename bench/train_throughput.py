@@ -46,8 +46,14 @@ def main(argv: list[str]) -> int:
         experiment.train(cfg, wd, progress=not only_json)
         wall = time.perf_counter() - t0
         rows = read(os.path.join(wd, "metrics.jsonl"))
-    out = {"devices": len(jax.devices()), "num_envs": cfg.train.num_envs, "wall_s": wall,
-           "seconds_to_plateau": {}, "env_steps_to_plateau": {}, "final_reward": {}}
+    out = {
+        "devices": len(jax.devices()),
+        "num_envs": cfg.train.num_envs,
+        "wall_s": wall,
+        "seconds_to_plateau": {},
+        "env_steps_to_plateau": {},
+        "final_reward": {},
+    }
     total_steps = 0
     steady = []
     for net in cfg.train.phases:
@@ -63,13 +69,17 @@ def main(argv: list[str]) -> int:
         out["env_steps_to_plateau"][net] = rs[idx]["env_steps"]
         out["final_reward"][net] = plateau
         if not only_json:
-            print(f"{net}: reward {y[0]:.3f} -> plateau {plateau:.3f}; 95% at chunk {idx} "
-                  f"({rs[idx]['env_steps']} decisions, {rs[idx]['wall_s']:.1f} s after start)")
+            print(
+                f"{net}: reward {y[0]:.3f} -> plateau {plateau:.3f}; 95% at chunk {idx} "
+                f"({rs[idx]['env_steps']} decisions, {rs[idx]['wall_s']:.1f} s after start)"
+            )
     out["env_steps_per_s"] = total_steps / wall
     out["steady_env_steps_per_s"] = float(np.median(steady)) if steady else None
     if not only_json:
-        print(f"{total_steps} decisions in {wall:.1f} s (compile included): "
-              f"{out['env_steps_per_s']:.0f} steps/s; steady {out['steady_env_steps_per_s']:.0f}")
+        print(
+            f"{total_steps} decisions in {wall:.1f} s (compile included): "
+            f"{out['env_steps_per_s']:.0f} steps/s; steady {out['steady_env_steps_per_s']:.0f}"
+        )
     print(json.dumps(out))
     return 0
 

@@ -54,12 +54,14 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "candidates.decel": (lambda x: x < 0, "a number < 0 (d_e, m/s^2)"),
     "candidates.min_path_length": (_pos, "a number > 0 (metres)"),
     "candidates.speed_profile": (
-        lambda x: x in ("paper", "start_accel"), "one of 'start_accel', 'paper'"
+        lambda x: x in ("paper", "start_accel"),
+        "one of 'start_accel', 'paper'",
     ),
     "candidates.speed_grid": (lambda x: x in ("paper", "centred"), "one of 'centred', 'paper'"),
     "candidates.emergency": (lambda x: isinstance(x, bool), "true or false"),
     "candidates.lane_actions": (
-        lambda x: x in ("relative", "absolute"), "one of 'relative', 'absolute'"
+        lambda x: x in ("relative", "absolute"),
+        "one of 'relative', 'absolute'",
     ),
     "candidates.max_lat_accel": (_pos, "a number > 0 (m/s^2)"),
     "env.num_lanes": (_ge(1), "an integer >= 1"),
@@ -94,7 +96,8 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "reward.safety_floor": (lambda x: x < 1, "a number < 1"),
     "reward.collision_penalty": (_nonneg, "a number >= 0"),
     "reward.split": (
-        lambda x: x in ("paper", "full", "lc_full"), "one of 'paper', 'full', 'lc_full'"
+        lambda x: x in ("paper", "full", "lc_full"),
+        "one of 'paper', 'full', 'lc_full'",
     ),
     "train.num_envs": (_ge(1), "an integer >= 1"),
     "train.num_steps": (_ge(1), "an integer >= 1 (N_d)"),

@@ -60,9 +60,14 @@ def P(**kw) -> EnvParams:
 
 def make_ego(s=0.0, l=0.0, v=10.0, lane=1):
     return Ego(
-        s=jnp.asarray(s, F32), l=jnp.asarray(l, F32), v=jnp.asarray(v, F32),
-        yaw=jnp.zeros((), F32), a_tau=jnp.zeros((), F32), a_n=jnp.zeros((), F32),
-        target_lane=jnp.asarray(lane, I32), path_idx=jnp.asarray(lane, I32),
+        s=jnp.asarray(s, F32),
+        l=jnp.asarray(l, F32),
+        v=jnp.asarray(v, F32),
+        yaw=jnp.zeros((), F32),
+        a_tau=jnp.zeros((), F32),
+        a_n=jnp.zeros((), F32),
+        target_lane=jnp.asarray(lane, I32),
+        path_idx=jnp.asarray(lane, I32),
         speed_idx=jnp.asarray(1, I32),
     )
 
@@ -80,18 +85,26 @@ def make_vehicles(rows=(), n=N):
     l = col("l", 100.0, F32)
     lane = jnp.asarray([r.get("lane", int(round(1 - r["l"] / 3.5))) for r in rows] + [0] * pad, I32)
     return Vehicles(
-        s=col("s", 200.0, F32), l=l, v=col("v", 0.0, F32), yaw=jnp.zeros(n, F32),
-        v_des=col("v_des", 10.0, F32), lane=lane, target_lane=lane,
-        length=jnp.full(n, 4.5, F32), half_width=jnp.full(n, 0.95, F32),
-        coop=jnp.zeros(n, F32), active=jnp.asarray([True] * len(rows) + [False] * pad),
+        s=col("s", 200.0, F32),
+        l=l,
+        v=col("v", 0.0, F32),
+        yaw=jnp.zeros(n, F32),
+        v_des=col("v_des", 10.0, F32),
+        lane=lane,
+        target_lane=lane,
+        length=jnp.full(n, 4.5, F32),
+        half_width=jnp.full(n, 0.95, F32),
+        coop=jnp.zeros(n, F32),
+        active=jnp.asarray([True] * len(rows) + [False] * pad),
         parked=col("parked", False, bool),
     )
 
 
 def no_peds(m=M):
     z = jnp.zeros(m, F32)
-    return Pedestrians.free(s=z, l=z + 100.0, vs=z, vl=z, l_lo=z, l_hi=z, radius=z + 0.3,
-                       active=jnp.zeros(m, bool))
+    return Pedestrians.free(
+        s=z, l=z + 100.0, vs=z, vl=z, l_lo=z, l_hi=z, radius=z + 0.3, active=jnp.zeros(m, bool)
+    )
 
 
 def make_state(ego, rows=(), t=0):
@@ -284,23 +297,35 @@ def test_grid_and_speeds_match_numpy_on_random_scenes():
         ego_s, ego_v = rng.uniform(0, 400), rng.choice([0.0, rng.uniform(0, 25)])
         ego_l = rng.uniform(-half_road + 1, half_road - 1)
         rows = [
-            dict(s=float(rng.uniform(0, 400) if rng.random() < 0.3 else
-                         (ego_s + rng.uniform(-40, 80)) % 400),
-                 l=float(rng.uniform(-half_road, half_road)), v=float(rng.uniform(0, 20)),
-                 parked=bool(rng.random() < 0.2), lane=0)
+            dict(
+                s=float(
+                    rng.uniform(0, 400)
+                    if rng.random() < 0.3
+                    else (ego_s + rng.uniform(-40, 80)) % 400
+                ),
+                l=float(rng.uniform(-half_road, half_road)),
+                v=float(rng.uniform(0, 20)),
+                parked=bool(rng.random() < 0.2),
+                lane=0,
+            )
             for _ in range(N)
         ]
         vehicles = make_vehicles(rows).replace(active=jnp.asarray(rng.random(N) < 0.8))
         ego = make_ego(s=ego_s, l=ego_l, v=ego_v)
         grid, speeds, _ = _features(ego, vehicles, P(num_lanes=num_lanes))
         ref_grid, ref_speeds = _np_grid_speeds(
-            ego_s, ego_l, ego_v, *(np.asarray(x, np.float64) for x in
-                                   (vehicles.s, vehicles.l, vehicles.v)),
-            np.asarray(vehicles.parked), np.asarray(vehicles.active), num_lanes,
+            ego_s,
+            ego_l,
+            ego_v,
+            *(np.asarray(x, np.float64) for x in (vehicles.s, vehicles.l, vehicles.v)),
+            np.asarray(vehicles.parked),
+            np.asarray(vehicles.active),
+            num_lanes,
         )
         np.testing.assert_array_equal(np.asarray(grid), ref_grid, err_msg=f"trial {trial}")
-        np.testing.assert_allclose(np.asarray(speeds), ref_speeds, rtol=1e-6,
-                                   err_msg=f"trial {trial}")
+        np.testing.assert_allclose(
+            np.asarray(speeds), ref_speeds, rtol=1e-6, err_msg=f"trial {trial}"
+        )
 
 
 # ------------------------------------------------------------------------ eqs. 22-25
@@ -315,8 +340,14 @@ def test_safe_distance_eq22():
 
 @pytest.mark.parametrize(
     "gap, expected",
-    [(21.0, 1.0), (10.5, 1.0), (7.0, 2.0 - 1.5**2), (0.0, -3.0), (-2.0, -3.0),
-     (10.5 / np.sqrt(2.0), 0.0)],  # d_sf / gap = sqrt 2 -> 2 - 2 = 0
+    [
+        (21.0, 1.0),
+        (10.5, 1.0),
+        (7.0, 2.0 - 1.5**2),
+        (0.0, -3.0),
+        (-2.0, -3.0),
+        (10.5 / np.sqrt(2.0), 0.0),
+    ],  # d_sf / gap = sqrt 2 -> 2 - 2 = 0
 )
 def test_safety_score_eq23(gap, expected):
     f = reward.safety_score(jnp.float32(gap), jnp.float32(10.5), jnp.float32(-3.0))
@@ -327,21 +358,30 @@ def test_safety_worse_of_front_and_rear():
     # Ego 10 m/s. Front: leader at 10 m/s, gap 30 >= 10.5 -> 1. Rear: follower at 15 m/s, gap
     # 20: d_sf = 15 + (225 - 100) / 10 + 0.5 = 28 -> 2 - (28 / 20)^2 = 0.04. min -> 0.04.
     fr = features.FrontRear(
-        gap_f=jnp.float32(30.0), v_f=jnp.float32(10.0), has_f=jnp.bool_(True),
-        gap_r=jnp.float32(20.0), v_r=jnp.float32(15.0), has_r=jnp.bool_(True),
+        gap_f=jnp.float32(30.0),
+        v_f=jnp.float32(10.0),
+        has_f=jnp.bool_(True),
+        gap_r=jnp.float32(20.0),
+        v_r=jnp.float32(15.0),
+        has_r=jnp.bool_(True),
     )
     np.testing.assert_allclose(reward.safety(fr, jnp.float32(10.0), P()), 0.04, atol=1e-5)
     # Without the rear vehicle: 1. Without either (FAR gaps): 1.
     np.testing.assert_allclose(reward.safety(fr.replace(has_r=jnp.bool_(False)), 10.0, P()), 1.0)
-    none = fr.replace(gap_f=jnp.float32(1e4), gap_r=jnp.float32(1e4), has_f=jnp.bool_(False),
-                      has_r=jnp.bool_(False))
+    none = fr.replace(
+        gap_f=jnp.float32(1e4),
+        gap_r=jnp.float32(1e4),
+        has_f=jnp.bool_(False),
+        has_r=jnp.bool_(False),
+    )
     np.testing.assert_allclose(reward.safety(none, 10.0, P()), 1.0)
 
 
 @pytest.mark.parametrize("v, expected", [(13.0, 1.0), (0.0, 0.0), (19.5, 0.5), (6.5, 0.5)])
 def test_efficiency_eq24(v, expected):
-    np.testing.assert_allclose(reward.efficiency(jnp.float32(v), jnp.float32(13.0)), expected,
-                               atol=1e-6)
+    np.testing.assert_allclose(
+        reward.efficiency(jnp.float32(v), jnp.float32(13.0)), expected, atol=1e-6
+    )
 
 
 def test_comfort_eq25():
@@ -359,14 +399,16 @@ def test_combine_eq21_splits_and_penalty():
     # total = 0.5 + 0.3 * 0.75 + 0.8 * (-1) = -0.075; lane-keep 0.5 + 0.225 = 0.725;
     # lane-change 0.5 - 0.8 = -0.3 (the paper's split).
     t = reward.combine(f, e, c, jnp.bool_(False), p, "paper")
-    np.testing.assert_allclose([t.total, t.lane_keep, t.lane_change], [-0.075, 0.725, -0.3],
-                               atol=1e-6)
+    np.testing.assert_allclose(
+        [t.total, t.lane_keep, t.lane_change], [-0.075, 0.725, -0.3], atol=1e-6
+    )
     t = reward.combine(f, e, c, jnp.bool_(False), p, "full")
     np.testing.assert_allclose([t.total, t.lane_keep, t.lane_change], [-0.075] * 3, atol=1e-6)
     # A crash subtracts 10 from all three.
     t = reward.combine(f, e, c, jnp.bool_(True), p, "paper")
-    np.testing.assert_allclose([t.total, t.lane_keep, t.lane_change], [-10.075, -9.275, -10.3],
-                               atol=1e-5)
+    np.testing.assert_allclose(
+        [t.total, t.lane_keep, t.lane_change], [-10.075, -9.275, -10.3], atol=1e-5
+    )
     with pytest.raises(ValueError, match="reward split"):
         reward.combine(f, e, c, jnp.bool_(False), p, "lk_only")
 
@@ -424,8 +466,9 @@ def test_step_lane_change_uniform_speed_comfort(normalise, expected):
     np.testing.assert_allclose(st.ego.l, 0.916015625, atol=1e-4)
     np.testing.assert_allclose(st.ego.yaw, np.arctan(3.5 * 1.6875 / 20.0), atol=1e-4)
     terms = info["reward"]
-    np.testing.assert_allclose(rew, terms.safety + 0.5 * terms.efficiency + 0.5 * expected,
-                               atol=1e-5)
+    np.testing.assert_allclose(
+        rew, terms.safety + 0.5 * terms.efficiency + 0.5 * expected, atol=1e-5
+    )
 
 
 def test_comfort_reference_is_the_lane_being_kept():
@@ -499,8 +542,9 @@ def test_truncation_at_horizon():
         assert int(state.t) == (t % 100)
     # final_obs of the truncated step is the scene at t = 100 (ego alone in lane 1, 10 m/s
     # decelerating); the returned obs is the new episode's.
-    np.testing.assert_array_equal(np.asarray(info["final_obs"].lc[:51]).reshape(3, ROW)[:, 12],
-                                  [0, 1, 0])
+    np.testing.assert_array_equal(
+        np.asarray(info["final_obs"].lc[:51]).reshape(3, ROW)[:, 12], [0, 1, 0]
+    )
     np.testing.assert_allclose(obs.lc, OBSERVE(state, params).lc, atol=1e-6)
 
 
@@ -520,14 +564,20 @@ def test_step_traces_once():
 # ------------------------------------------------------------------------ jit / vmap / keys
 def _batch(b, key):
     keys = jax.random.split(key, b)
-    params = jax.vmap(lambda k: P(num_active=jax.random.randint(k, (), 0, 13),
-                                  v_ref=jax.random.uniform(k, (), F32, 7.0, 20.0)))(keys)
+    params = jax.vmap(
+        lambda k: P(
+            num_active=jax.random.randint(k, (), 0, 13),
+            v_ref=jax.random.uniform(k, (), F32, 7.0, 20.0),
+        )
+    )(keys)
     return keys, params
 
 
 def test_jit_matches_eager():
-    state = make_state(make_ego(v=12.0, l=3.5, lane=0),
-                       [dict(s=30.0, l=3.5, v=9.0), dict(s=-20.0, l=0.0, v=14.0, v_des=16.0)])
+    state = make_state(
+        make_ego(v=12.0, l=3.5, lane=0),
+        [dict(s=30.0, l=3.5, v=9.0), dict(s=-20.0, l=0.0, v=14.0, v_des=16.0)],
+    )
     args = (jax.random.key(5), state, act(1, 2), P())
     out_jit = STEP(*args)
     out_eager = ENV.step(*args)
@@ -542,8 +592,9 @@ def test_vmap_matches_loop():
     batched = STEP_V(step_keys, states, actions, params)
     for b in range(4):
         take = lambda x, b=b: x[b]  # noqa: E731
-        single = STEP(step_keys[b], jax.tree.map(take, states), actions[b],
-                      jax.tree.map(take, params))
+        single = STEP(
+            step_keys[b], jax.tree.map(take, states), actions[b], jax.tree.map(take, params)
+        )
         chex.assert_trees_all_close(jax.tree.map(take, batched), single, rtol=1e-5, atol=1e-5)
 
 
@@ -619,7 +670,9 @@ def _random_rollout(key):
             lambda_c=jax.random.uniform(k[3], (), F32),
             v_ref=jax.random.uniform(k[4], (), F32, 7.0, 20.0),
             comfort_normalise=jax.random.bernoulli(k[5]).astype(F32),
-            comfort_lat_accel=2.0, ped_prob=0.5, parked_prob=0.05,
+            comfort_lat_accel=2.0,
+            ped_prob=0.5,
+            parked_prob=0.05,
         )
 
     params = jax.vmap(draw)(jax.random.split(kp, B_PROP))
@@ -631,16 +684,27 @@ def _random_rollout(key):
         obs, states = carry
         ka, kb, kc = jax.random.split(k, 3)
         logits = jnp.where(obs.path_mask | ~masked[:, None], 0.0, -jnp.inf)
-        a = jnp.stack([jax.random.categorical(ka, logits),
-                       jax.random.randint(kb, (B_PROP,), 0, 4)], axis=-1)
+        a = jnp.stack(
+            [jax.random.categorical(ka, logits), jax.random.randint(kb, (B_PROP,), 0, 4)], axis=-1
+        )
         obs, states, rew, term, trunc, info = jax.vmap(DEFAULT_ENV.step)(
             jax.random.split(kc, B_PROP), states, a, params
         )
-        flo = lambda tree: jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)  # noqa: E731
-                                      if jnp.issubdtype(x.dtype, jnp.floating)]).all()
+        flo = lambda tree: jnp.stack(
+            [
+                jnp.all(jnp.isfinite(x))
+                for x in jax.tree.leaves(tree)  # noqa: E731
+                if jnp.issubdtype(x.dtype, jnp.floating)
+            ]
+        ).all()
         out = dict(
-            obs=obs, rew=rew, terms=info["reward"], term=term, trunc=trunc,
-            state_finite=flo(states), final_obs_finite=flo(info["final_obs"]),
+            obs=obs,
+            rew=rew,
+            terms=info["reward"],
+            term=term,
+            trunc=trunc,
+            state_finite=flo(states),
+            final_obs_finite=flo(info["final_obs"]),
             min_v=jnp.minimum(states.ego.v.min(), states.others.v.min()),
             ego_v=states.ego.v,
         )

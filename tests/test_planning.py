@@ -16,7 +16,12 @@ from jaxplan.planning.candidates import CandidateSpec, candidate_grid
 from jaxplan.planning.rollout import control_sequence, kinematic_rollout
 
 SPEC = CandidateSpec(
-    num_path=3, num_speed=3, horizon_steps=20, dt=0.1, speed_profile="paper", speed_grid="paper",
+    num_path=3,
+    num_speed=3,
+    horizon_steps=20,
+    dt=0.1,
+    speed_profile="paper",
+    speed_grid="paper",
     emergency=False,
 )
 DEFAULT_SPEC = CandidateSpec(num_path=3, num_speed=3, horizon_steps=20, dt=0.1)
@@ -99,8 +104,9 @@ def test_end_points_inside_road_and_on_the_grid(states, grid):
     t = SPEC.horizon
     vs = v * np.cos(yaw)
     s_max = vs * t + 0.5 * A_E * t**2
-    s_min = np.maximum.reduce([vs * t + 0.5 * D_E * t**2, 0.5 * vs * t + D_E * t**2 / 12,
-                               0.25 * vs * t])
+    s_min = np.maximum.reduce(
+        [vs * t + 0.5 * D_E * t**2, 0.5 * vs * t + D_E * t**2 / 12, 0.25 * vs * t]
+    )
     spans = s_min[:, None] + np.array([0.0, 0.5, 1.0]) * (s_max - s_min)[:, None]
     np.testing.assert_allclose(
         grid.end_s - s[:, None, None], np.broadcast_to(spans[:, None, :], (N, 3, 3)), atol=2e-3

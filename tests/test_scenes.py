@@ -37,9 +37,17 @@ def params(**kw) -> EnvParams:
 
 def ego(s=0.0, l=0.0, v=10.0, lane=1, yaw=0.0):
     z = jnp.zeros((), F32)
-    return Ego(s=z + s, l=z + l, v=z + v, yaw=z + yaw, a_tau=z, a_n=z,
-               target_lane=jnp.asarray(lane, I32), path_idx=jnp.asarray(KEEP, I32),
-               speed_idx=jnp.asarray(UNIFORM, I32))
+    return Ego(
+        s=z + s,
+        l=z + l,
+        v=z + v,
+        yaw=z + yaw,
+        a_tau=z,
+        a_n=z,
+        target_lane=jnp.asarray(lane, I32),
+        path_idx=jnp.asarray(KEEP, I32),
+        speed_idx=jnp.asarray(UNIFORM, I32),
+    )
 
 
 def vehicles(rows, n=4, num_lanes=3):
@@ -55,9 +63,16 @@ def vehicles(rows, n=4, num_lanes=3):
         [int(round(0.5 * (num_lanes - 1) - r["l"] / 3.5)) for r in rows] + [0] * pad, I32
     )
     return Vehicles(
-        s=col("s", 5000.0), l=l, v=col("v", 0.0), yaw=jnp.zeros(n, F32),
-        v_des=col("v_des", 10.0), lane=lane, target_lane=lane, length=jnp.full(n, 4.5, F32),
-        half_width=jnp.full(n, 0.95, F32), coop=col("coop", 0.0),
+        s=col("s", 5000.0),
+        l=l,
+        v=col("v", 0.0),
+        yaw=jnp.zeros(n, F32),
+        v_des=col("v_des", 10.0),
+        lane=lane,
+        target_lane=lane,
+        length=jnp.full(n, 4.5, F32),
+        half_width=jnp.full(n, 0.95, F32),
+        coop=col("coop", 0.0),
         active=jnp.asarray([True] * len(rows) + [False] * pad),
         parked=col("parked", False, bool),
     )
@@ -72,17 +87,24 @@ def peds(rows=(), m=2):
         return jnp.asarray([r.get(k, d) for r in rows] + [d] * pad, dt)
 
     return Pedestrians(
-        s=col("s", 3000.0), l=col("l", 100.0), vs=col("vs", 0.0), vl=col("vl", 0.0),
-        l_lo=col("l_lo", -100.0), l_hi=col("l_hi", 100.0), radius=jnp.full(m, 0.3, F32),
+        s=col("s", 3000.0),
+        l=col("l", 100.0),
+        vs=col("vs", 0.0),
+        vl=col("vl", 0.0),
+        l_lo=col("l_lo", -100.0),
+        l_hi=col("l_hi", 100.0),
+        radius=jnp.full(m, 0.3, F32),
         active=jnp.asarray([True] * len(rows) + [False] * pad),
-        crossing=col("crossing", False, bool), walking=col("walking", True, bool),
+        crossing=col("crossing", False, bool),
+        walking=col("walking", True, bool),
         wait=col("wait", 0.0),
     )
 
 
 def state(e, vrows=(), prows=(), n=4, num_lanes=3):
-    return EnvState(ego=e, others=vehicles(vrows, n, num_lanes), peds=peds(prows),
-                    t=jnp.zeros((), I32))
+    return EnvState(
+        ego=e, others=vehicles(vrows, n, num_lanes), peds=peds(prows), t=jnp.zeros((), I32)
+    )
 
 
 STEP4 = jax.jit(ENV4.step_env)
@@ -125,7 +147,7 @@ def test_every_allowed_lane_is_reachable(num_lanes):
 
 
 def test_masked_action_is_flagged_and_keeps_the_road():
-    """"Left" from the leftmost lane is masked: the env keeps the lane and flags it."""
+    """ "Left" from the leftmost lane is masked: the env keeps the lane and flags it."""
     p = params(num_lanes=3, ring_length=10_000.0)
     st = state(ego(l=3.5, lane=0))
     st, _, crashed, info = STEP4(jax.random.key(0), st, jnp.asarray([2, UNIFORM], I32), p)
@@ -155,8 +177,7 @@ def test_normal_acceleration_on_a_circle():
     """On a circular road of radius R the lane-keeping candidate on the centreline has
     a_n = v^2 / R (within 1%); in the paper config (road curvature off) it is 0."""
     for radius, v in ((40.0, 7.0), (100.0, 15.0), (250.0, 25.0)):
-        p = params(road_kappa=jnp.full((64,), 1.0 / radius), ring_length=400.0,
-                   road_ds=400.0 / 64)
+        p = params(road_kappa=jnp.full((64,), 1.0 / radius), ring_length=400.0, road_ds=400.0 / 64)
         env = TrafficEnv()
         grid = env.candidates(state(ego(l=0.0, v=v)), p)
         a_n = np.asarray(grid.a_n[KEEP, UNIFORM])
@@ -206,8 +227,9 @@ def test_crossing_gap_acceptance_by_hand():
     v t_r + v^2 / (2 b) + 2 = 10 + 25 + 2 = 37 m of bumper distance: 40 - 2.25 - 0.3 = 37.45
     -> clear; at 42 m from it at 12 m/s it needs 12 + 36 + 2 = 50 m -> not clear."""
     p = params(ring_length=10_000.0)
-    ped = peds([dict(s=100.0, l=-5.75, crossing=True, walking=False, vl=1.2, l_lo=-5.75,
-                     l_hi=5.75)])
+    ped = peds(
+        [dict(s=100.0, l=-5.75, crossing=True, walking=False, vl=1.2, l_lo=-5.75, l_hi=5.75)]
+    )
     far_ego = ego(s=-1000.0)
     ok = traffic.crossing_clear(ped, vehicles([dict(s=60.0, l=0.0, v=10.0)]), far_ego, p)
     assert bool(ok[0])
@@ -242,8 +264,20 @@ def test_traffic_stops_for_a_crossing_pedestrian():
     about 6 s) while the car would be there after 4.6 s: the IDM yields to the lanes it claims,
     they never touch, and the pedestrian reaches the far kerb."""
     p = params(ring_length=10_000.0, mobil_rate=0.0)
-    ped = peds([dict(s=57.0, l=-5.75, crossing=True, walking=False, vl=1.2, l_lo=-5.75,
-                     l_hi=5.75, wait=0.0)])
+    ped = peds(
+        [
+            dict(
+                s=57.0,
+                l=-5.75,
+                crossing=True,
+                walking=False,
+                vl=1.2,
+                l_lo=-5.75,
+                l_hi=5.75,
+                wait=0.0,
+            )
+        ]
+    )
     car = vehicles([dict(s=0.0, l=3.5, v=12.0, v_des=12.0)])
     far_ego = ego(s=-3000.0, v=0.0)
 
@@ -270,8 +304,9 @@ def test_mobil_respects_the_ego_unless_hard():
     12 + 0.5 = 12.5 m, so it stays; in hard mode it cuts in (even though MOBIL's own check
     would ask the ego, as a new follower, to brake harder than b_safe)."""
     p = params(ring_length=10_000.0, mobil_rate=1e6, mobil_politeness=0.0)
-    car = vehicles([dict(s=10.0, l=3.5, v=12.0, v_des=14.0),
-                    dict(s=30.0, l=3.5, v=0.0, parked=True)])
+    car = vehicles(
+        [dict(s=10.0, l=3.5, v=12.0, v_des=14.0), dict(s=30.0, l=3.5, v=0.0, parked=True)]
+    )
     e = ego(s=0.0, l=0.0, v=12.0, lane=1)
     out = traffic.traffic_step(jax.random.key(0), car, e, p, 0.5)
     assert int(out.target_lane[0]) == 0
@@ -407,8 +442,7 @@ def test_idm_mobil_survives_the_training_distribution():
 
         def one(k, q):
             k0, k1 = jax.random.split(k)
-            tr = rollout(env, plan, env.reset_env(k0, q), q, k1, env.cfg.horizon,
-                         record_fan=False)
+            tr = rollout(env, plan, env.reset_env(k0, q), q, k1, env.cfg.horizon, record_fan=False)
             return mt.scene_metrics(tr, env.cfg.spec.dt, q.num_lanes, q.lane_width)
 
         return jax.vmap(one)(jax.random.split(ks, batch), p)

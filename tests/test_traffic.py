@@ -29,9 +29,15 @@ def make_vehicles(s, l, v, v_des, lane, coop=None, parked=None, active=None):
     n = len(s)
     lane = jnp.asarray(lane, jnp.int32)
     return Vehicles(
-        s=jnp.asarray(s, F32), l=jnp.asarray(l, F32), v=jnp.asarray(v, F32),
-        yaw=jnp.zeros(n, F32), v_des=jnp.asarray(v_des, F32), lane=lane, target_lane=lane,
-        length=jnp.full(n, 4.5, F32), half_width=jnp.full(n, 0.95, F32),
+        s=jnp.asarray(s, F32),
+        l=jnp.asarray(l, F32),
+        v=jnp.asarray(v, F32),
+        yaw=jnp.zeros(n, F32),
+        v_des=jnp.asarray(v_des, F32),
+        lane=lane,
+        target_lane=lane,
+        length=jnp.full(n, 4.5, F32),
+        half_width=jnp.full(n, 0.95, F32),
         coop=jnp.asarray(coop if coop is not None else [0.0] * n, F32),
         active=jnp.asarray(active if active is not None else [True] * n),
         parked=jnp.asarray(parked if parked is not None else [False] * n),
@@ -41,9 +47,14 @@ def make_vehicles(s, l, v, v_des, lane, coop=None, parked=None, active=None):
 def make_ego(s=0.0, l=100.0, v=0.0, target_lane=-1):
     """Default: far off the road (occupies no lane) and signalling no lane."""
     return Ego(
-        s=jnp.asarray(s, F32), l=jnp.asarray(l, F32), v=jnp.asarray(v, F32),
-        yaw=jnp.zeros((), F32), a_tau=jnp.zeros((), F32), a_n=jnp.zeros((), F32),
-        target_lane=jnp.asarray(target_lane, jnp.int32), path_idx=jnp.zeros((), jnp.int32),
+        s=jnp.asarray(s, F32),
+        l=jnp.asarray(l, F32),
+        v=jnp.asarray(v, F32),
+        yaw=jnp.zeros((), F32),
+        a_tau=jnp.zeros((), F32),
+        a_n=jnp.zeros((), F32),
+        target_lane=jnp.asarray(target_lane, jnp.int32),
+        path_idx=jnp.zeros((), jnp.int32),
         speed_idx=jnp.zeros((), jnp.int32),
     )
 
@@ -62,6 +73,7 @@ def rollout80(key, others, ego, params):
 
 
 # ----------------------------------------------------------------------------------- IDM
+
 
 def test_idm_free_road():
     p = EnvParams()
@@ -92,8 +104,9 @@ def test_idm_no_leader_is_finite():
     v = jnp.array([0.0, 5.0, 20.0, 30.0])
     a = idm_accel(v, 13.0, jnp.full(4, jnp.inf), jnp.full(4, 0.0), p)
     chex.assert_tree_all_finite(a)
-    np.testing.assert_allclose(a, np.clip(1.5 * (1.0 - (np.array(v) / 13.0) ** 4), -8.0, 1.5),
-                               rtol=1e-6)
+    np.testing.assert_allclose(
+        a, np.clip(1.5 * (1.0 - (np.array(v) / 13.0) ** 4), -8.0, 1.5), rtol=1e-6
+    )
     # A parked car (v_des = 0) standing still: no 0 / 0.
     chex.assert_tree_all_finite(idm_accel(0.0, 0.0, jnp.inf, 0.0, p))
 
@@ -157,20 +170,23 @@ def test_idm_ring_no_collisions():
 
 # --------------------------------------------------------------------------- Occupancy
 
+
 def test_occupied_lanes_straddling():
     p = EnvParams(num_lanes=3, lane_width=3.5)  # centres +3.5, 0, -3.5; threshold 1.75 + 0.95
     l = jnp.array([0.0, 1.75, 0.85, 0.75, -2.69, -2.71, 3.5, 6.0])
     occ = occupied_lanes(l, 0.95, p, 4)
-    expected = np.array([
-        [False, True, False, False],   # centred in lane 1: |0 - 3.5| = 3.5 > 2.7
-        [True, True, False, False],    # halfway: 1.75 < 2.7 from lanes 0 and 1
-        [True, True, False, False],    # 3.5 - 0.85 = 2.65 < 2.7
-        [False, True, False, False],   # 3.5 - 0.75 = 2.75 > 2.7
-        [False, True, True, False],    # |-2.69 - 0| = 2.69 < 2.7
-        [False, False, True, False],   # 2.71 > 2.7
-        [True, False, False, False],   # centred in lane 0
-        [True, False, False, False],   # off the road to the left, still overlaps lane 0
-    ])
+    expected = np.array(
+        [
+            [False, True, False, False],  # centred in lane 1: |0 - 3.5| = 3.5 > 2.7
+            [True, True, False, False],  # halfway: 1.75 < 2.7 from lanes 0 and 1
+            [True, True, False, False],  # 3.5 - 0.85 = 2.65 < 2.7
+            [False, True, False, False],  # 3.5 - 0.75 = 2.75 > 2.7
+            [False, True, True, False],  # |-2.69 - 0| = 2.69 < 2.7
+            [False, False, True, False],  # 2.71 > 2.7
+            [True, False, False, False],  # centred in lane 0
+            [True, False, False, False],  # off the road to the left, still overlaps lane 0
+        ]
+    )
     np.testing.assert_array_equal(occ, expected)
     lo, hi = occupied_lane_range(l, 0.95, p)
     np.testing.assert_array_equal(lo, [1, 0, 0, 1, 1, 2, 0, 0])
@@ -277,12 +293,14 @@ def test_mobil_ego_is_a_follower():
 
 def test_mobil_rate_zero_never_changes():
     others = _mobil_scene(None)
-    out = step(jax.random.PRNGKey(0), others, make_ego(), MOBIL_PARAMS.replace(mobil_rate=0.0),
-               dt=DT)
+    out = step(
+        jax.random.PRNGKey(0), others, make_ego(), MOBIL_PARAMS.replace(mobil_rate=0.0), dt=DT
+    )
     np.testing.assert_array_equal(out.target_lane, [1, 1, 0])
 
 
 # ----------------------------------------------------------------- Leaders and straddling
+
 
 def test_straddling_vehicle_is_a_leader_in_both_lanes():
     # Car 1 halfway between the lanes (l = 0) 20 m ahead of car 0 (lane 1) and of car 2 (lane 0):
@@ -290,8 +308,12 @@ def test_straddling_vehicle_is_a_leader_in_both_lanes():
     p = MOBIL_PARAMS.replace(mobil_rate=0.0)
     ego = make_ego()
     lead = make_vehicles(
-        [100.0, 120.0, 100.0], [-1.75, 0.0, 1.75], [10.0, 0.0, 10.0], [10.0, 0.0, 10.0],
-        [1, 0, 0], parked=[False, True, False],
+        [100.0, 120.0, 100.0],
+        [-1.75, 0.0, 1.75],
+        [10.0, 0.0, 10.0],
+        [10.0, 0.0, 10.0],
+        [1, 0, 0],
+        parked=[False, True, False],
     )
     out = step(jax.random.PRNGKey(0), lead, ego, p, dt=DT)
     # Standing leader, gap 15.5: s* = 2 + 12 + 50 / sqrt 3 = 42.87 -> clipped at -8.
@@ -306,7 +328,10 @@ def test_ego_is_a_leader_across_the_seam():
     # Ego at s = 2 in lane 1, car 0 at s = 390 on a 400 m ring: centre distance 12 m, gap 7.5 m.
     p = MOBIL_PARAMS.replace(mobil_rate=0.0)
     others = make_vehicles(
-        [390.0, 200.0, 300.0], [-1.75, 1.75, 1.75], [10.0, 10.0, 10.0], [10.0, 10.0, 10.0],
+        [390.0, 200.0, 300.0],
+        [-1.75, 1.75, 1.75],
+        [10.0, 10.0, 10.0],
+        [10.0, 10.0, 10.0],
         [1, 0, 0],
     )
     ego = make_ego(s=2.0, l=-1.75, v=10.0, target_lane=1)
@@ -314,8 +339,9 @@ def test_ego_is_a_leader_across_the_seam():
     # s* = 2 + 12 = 14, a = 1.5 (1 - 1 - (14 / 7.5)^2) = -5.2267; v' = 10 - 0.52267
     np.testing.assert_allclose(out.v[0], 10.0 - 0.1 * 1.5 * (14.0 / 7.5) ** 2, rtol=1e-5)
     # s' = 390 + 10 * 0.1 - 0.5 * 5.2267 * 0.01 = 390.97387 (no wrap needed)
-    np.testing.assert_allclose(out.s[0], 390.0 + 1.0 - 0.5 * 1.5 * (14.0 / 7.5) ** 2 * 0.01,
-                               rtol=1e-6)
+    np.testing.assert_allclose(
+        out.s[0], 390.0 + 1.0 - 0.5 * 1.5 * (14.0 / 7.5) ** 2 * 0.01, rtol=1e-6
+    )
     # Car 1 follows car 2 100 m ahead: a = -1.5 (14 / 95.5)^2 = -0.032236; car 2 is free.
     np.testing.assert_allclose(out.v[1:], [10.0 - 0.15 * (14.0 / 95.5) ** 2, 10.0], rtol=1e-6)
 
@@ -324,8 +350,12 @@ def test_station_wraps_and_no_backward_roll():
     p = MOBIL_PARAMS.replace(mobil_rate=0.0)
     # Car 0 crosses the seam; car 1 at 0.5 m/s brakes hard behind a parked car 3.5 m ahead.
     others = make_vehicles(
-        [399.5, 100.0, 105.0], [1.75, -1.75, -1.75], [10.0, 0.5, 0.0], [10.0, 10.0, 0.0],
-        [0, 1, 1], parked=[False, False, True],
+        [399.5, 100.0, 105.0],
+        [1.75, -1.75, -1.75],
+        [10.0, 0.5, 0.0],
+        [10.0, 10.0, 0.0],
+        [0, 1, 1],
+        parked=[False, False, True],
     )
     out = step(jax.random.PRNGKey(0), others, make_ego(), p, dt=DT)
     np.testing.assert_allclose(out.s[0], 0.5, atol=1e-4)  # 399.5 + 1 - 400
@@ -339,8 +369,13 @@ def test_station_wraps_and_no_backward_roll():
 def test_parked_and_inactive_do_not_move():
     p = MOBIL_PARAMS
     others = make_vehicles(
-        [100.0, 150.0, 200.0], [-1.75, 0.3, 1.75], [10.0, 3.0, 10.0], [10.0, 5.0, 10.0],
-        [1, 1, 0], parked=[False, True, False], active=[True, True, False],
+        [100.0, 150.0, 200.0],
+        [-1.75, 0.3, 1.75],
+        [10.0, 3.0, 10.0],
+        [10.0, 5.0, 10.0],
+        [1, 1, 0],
+        parked=[False, True, False],
+        active=[True, True, False],
     )
     out = step(jax.random.PRNGKey(0), others, make_ego(), p, dt=DT)
     for name in ("s", "l", "v", "yaw", "lane", "target_lane"):
@@ -348,6 +383,7 @@ def test_parked_and_inactive_do_not_move():
 
 
 # ------------------------------------------------------------------------ Yielding to ego
+
 
 def test_cooperative_yielding():
     # Car 0 in lane 1 at its desired speed (free a = 0). The ego 15 m ahead in lane 0 signals a
@@ -359,29 +395,44 @@ def test_cooperative_yielding():
     v_new = []
     for coop in (0.0, 0.5, 1.0):
         others = make_vehicles(
-            [100.0, 300.0, 200.0], [-1.75, 1.75, 1.75], [10.0, 10.0, 10.0], [10.0, 10.0, 10.0],
-            [1, 0, 0], coop=[coop, 1.0, 1.0],
+            [100.0, 300.0, 200.0],
+            [-1.75, 1.75, 1.75],
+            [10.0, 10.0, 10.0],
+            [10.0, 10.0, 10.0],
+            [1, 0, 0],
+            coop=[coop, 1.0, 1.0],
         )
         v_new.append(float(step(jax.random.PRNGKey(0), others, ego, p, dt=DT).v[0]))
     np.testing.assert_allclose(v_new, [10.0, 10.0 + 0.05 * a_ego, 10.0 + 0.1 * a_ego], rtol=1e-5)
     # Not signalling (target lane 0 = its own lane), or more than 60 m ahead: nobody yields.
-    for e in (make_ego(s=115.0, l=1.75, v=8.0, target_lane=0),
-              make_ego(s=170.0, l=1.75, v=8.0, target_lane=1)):
+    for e in (
+        make_ego(s=115.0, l=1.75, v=8.0, target_lane=0),
+        make_ego(s=170.0, l=1.75, v=8.0, target_lane=1),
+    ):
         others = make_vehicles(
-            [100.0, 300.0, 200.0], [-1.75, 1.75, 1.75], [10.0, 10.0, 10.0], [10.0, 10.0, 10.0],
-            [1, 0, 0], coop=[1.0, 1.0, 1.0],
+            [100.0, 300.0, 200.0],
+            [-1.75, 1.75, 1.75],
+            [10.0, 10.0, 10.0],
+            [10.0, 10.0, 10.0],
+            [1, 0, 0],
+            coop=[1.0, 1.0, 1.0],
         )
         np.testing.assert_allclose(step(jax.random.PRNGKey(0), others, e, p, dt=DT).v[0], 10.0)
 
 
 # ------------------------------------------------------------------------- Pedestrians
 
+
 def test_pedestrians_step():
     peds = Pedestrians.free(
-        s=jnp.array([10.0, 20.0, 30.0], F32), l=jnp.array([5.0, 5.9, 5.0], F32),
-        vs=jnp.array([1.0, 0.0, 1.0], F32), vl=jnp.array([-0.5, 2.0, 1.0], F32),
-        l_lo=jnp.array([4.0, 4.0, 4.0], F32), l_hi=jnp.array([6.0, 6.0, 6.0], F32),
-        radius=jnp.full(3, 0.3, F32), active=jnp.array([True, True, False]),
+        s=jnp.array([10.0, 20.0, 30.0], F32),
+        l=jnp.array([5.0, 5.9, 5.0], F32),
+        vs=jnp.array([1.0, 0.0, 1.0], F32),
+        vl=jnp.array([-0.5, 2.0, 1.0], F32),
+        l_lo=jnp.array([4.0, 4.0, 4.0], F32),
+        l_hi=jnp.array([6.0, 6.0, 6.0], F32),
+        radius=jnp.full(3, 0.3, F32),
+        active=jnp.array([True, True, False]),
     )
     out = pedestrians_step(peds, 0.1)
     np.testing.assert_allclose(out.s, [10.1, 20.0, 30.0], rtol=1e-6)

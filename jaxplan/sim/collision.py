@@ -43,7 +43,6 @@ def wrap_ds(ds: jax.Array, ring_length: jax.Array) -> jax.Array:
     return jnp.where(r < -half, r + ring_length, r)
 
 
-
 def materialise(tree):
     """The identity on a pytree of arrays that makes XLA compute each leaf once.
 
@@ -92,9 +91,11 @@ def sin_cos(x: jax.Array) -> tuple[jax.Array, jax.Array]:
     z = ((ax - y * 0.78515625) - y * 2.4187564849853515625e-4) - y * 3.77489497744594108e-8
     zz = z * z
     s = ((-1.9515295891e-4 * zz + 8.3321608736e-3) * zz - 1.6666654611e-1) * zz * z + z
-    c = ((2.443315711809948e-5 * zz - 1.388731625493765e-3) * zz + 4.166664568298827e-2) * (
-        zz * zz
-    ) - 0.5 * zz + 1.0
+    c = (
+        ((2.443315711809948e-5 * zz - 1.388731625493765e-3) * zz + 4.166664568298827e-2) * (zz * zz)
+        - 0.5 * zz
+        + 1.0
+    )
     q = j & 7  # 0, 2, 4 or 6: the quarter turn
     swap = (q == 2) | (q == 6)
     sin = jnp.where(swap, c, s) * jnp.where(q >= 4, -1.0, 1.0)
@@ -111,8 +112,12 @@ def atan(x: jax.Array) -> jax.Array:
     r = jnp.where(big, -1.0 / jnp.where(big, ax, 1.0), jnp.where(mid, (ax - 1.0) / (ax + 1.0), ax))
     base = jnp.where(big, 0.5 * _PI, jnp.where(mid, 0.25 * _PI, 0.0))
     z = r * r
-    y = base + ((((8.05374449538e-2 * z - 1.38776856032e-1) * z + 1.99777106478e-1) * z
-                 - 3.33329491539e-1) * z * r + r)
+    y = base + (
+        (((8.05374449538e-2 * z - 1.38776856032e-1) * z + 1.99777106478e-1) * z - 3.33329491539e-1)
+        * z
+        * r
+        + r
+    )
     return jnp.where(x < 0.0, -y, y)
 
 
@@ -145,8 +150,10 @@ def _threefry_words(key: jax.Array):
         if str(jax.random.key_impl(key)) != "threefry2x32":
             return None
         data = jax.random.key_data(key)
-    elif key.dtype == jnp.uint32 and key.shape == (2,) and (
-        str(jax.config.jax_default_prng_impl) == "threefry2x32"
+    elif (
+        key.dtype == jnp.uint32
+        and key.shape == (2,)
+        and (str(jax.config.jax_default_prng_impl) == "threefry2x32")
     ):
         data = key  # a raw jax.random.PRNGKey
     else:
@@ -226,6 +233,7 @@ def rng_randint(key: jax.Array, shape: tuple[int, ...], minval, maxval) -> jax.A
     multiplier = jax.lax.rem(multiplier * multiplier, span)
     offset = jax.lax.rem(hi_bits, span) * multiplier + jax.lax.rem(lo_bits, span)
     return materialise(minval + jax.lax.rem(offset, span).astype(jnp.int32))
+
 
 def _axes(yaw: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Forward and left unit axes of a body with heading ``yaw``, each ``(..., 2)``."""

@@ -35,9 +35,7 @@ try:
     import gymnasium as gym
     from gymnasium import spaces
 except ImportError as err:  # pragma: no cover - exercised only without the extra
-    raise ImportError(
-        "jaxplan.sim.gym_env needs gymnasium: pip install 'jaxplan[gym]'"
-    ) from err
+    raise ImportError("jaxplan.sim.gym_env needs gymnasium: pip install 'jaxplan[gym]'") from err
 
 _INT_FIELDS = ("num_lanes", "num_active")
 

@@ -132,9 +132,7 @@ def ped_lane_range(peds: Pedestrians, params: EnvParams) -> tuple[jax.Array, jax
     return jnp.where(ahead, lo_c, lo), jnp.where(ahead, hi_c, hi)
 
 
-def crossing_clear(
-    peds: Pedestrians, others: Vehicles, ego: Ego, params: EnvParams
-) -> jax.Array:
+def crossing_clear(peds: Pedestrians, others: Vehicles, ego: Ego, params: EnvParams) -> jax.Array:
     """Whether each pedestrian may step off the kerb now (gap acceptance), ``(M,)`` bool.
 
     Every moving vehicle and the ego that has not passed the crossing must be able to stop
@@ -244,9 +242,7 @@ class _Nearest(NamedTuple):
     is_ego: jax.Array  # bool: it is the ego
 
 
-def _nearest_bodies(
-    s: jax.Array, bodies: _Bodies, ring_length: jax.Array, searches: dict
-) -> dict:
+def _nearest_bodies(s: jax.Array, bodies: _Bodies, ring_length: jax.Array, searches: dict) -> dict:
     """Nearest leader / follower of every vehicle for several lane queries at once.
 
     Search ``name: (q_lo, q_hi, ahead)`` finds, for each vehicle ``k`` (body ``k``), the nearest
@@ -274,8 +270,10 @@ def _nearest_bodies(
     """
     n, n_bodies = s.shape[0], bodies.s.shape[0]
     me = jnp.arange(n)
-    cols = [(wrap_ds(bodies.s[j] - s, ring_length), bodies.present[j] & (me != j))
-            for j in range(n_bodies)]
+    cols = [
+        (wrap_ds(bodies.s[j] - s, ring_length), bodies.present[j] & (me != j))
+        for j in range(n_bodies)
+    ]
 
     def dist(j, q_lo, q_hi, ahead):
         ds, ok = cols[j]
@@ -378,8 +376,11 @@ def traffic_step(
     p_lo, p_hi = ped_lane_range(peds, params)
 
     def cat(x, x_ego, x_ped):
-        parts = [jnp.asarray(x), jnp.reshape(jnp.asarray(x_ego, x.dtype), (1,)),
-                 jnp.asarray(x_ped, x.dtype)]
+        parts = [
+            jnp.asarray(x),
+            jnp.reshape(jnp.asarray(x_ego, x.dtype), (1,)),
+            jnp.asarray(x_ped, x.dtype),
+        ]
         return jnp.concatenate(parts)
 
     m = peds.s.shape[0]
@@ -400,15 +401,20 @@ def traffic_step(
         return _idm_behind(v, v_des, others.length, lead.d, lead.v, lead.length, params)
 
     lane = others.lane
-    near = _nearest_bodies(others.s, bodies, ring, {
-        "own": (lo, hi, True),  # longitudinal: leader over all occupied lanes
-        "cur_lead": (lane, lane, True),  # MOBIL: the lane the CG is in and its neighbours
-        "cur_foll": (lane, lane, False),
-        "left_lead": (lane - 1, lane - 1, True),
-        "left_foll": (lane - 1, lane - 1, False),
-        "right_lead": (lane + 1, lane + 1, True),
-        "right_foll": (lane + 1, lane + 1, False),
-    })
+    near = _nearest_bodies(
+        others.s,
+        bodies,
+        ring,
+        {
+            "own": (lo, hi, True),  # longitudinal: leader over all occupied lanes
+            "cur_lead": (lane, lane, True),  # MOBIL: the lane the CG is in and its neighbours
+            "cur_foll": (lane, lane, False),
+            "left_lead": (lane - 1, lane - 1, True),
+            "left_foll": (lane - 1, lane - 1, False),
+            "right_lead": (lane + 1, lane + 1, True),
+            "right_foll": (lane + 1, lane + 1, False),
+        },
+    )
 
     # Longitudinal: leader over all occupied lanes.
     a_own = follow(near["own"])
@@ -417,11 +423,15 @@ def traffic_step(
     ego_ahead = wrap_ds(ego.s - others.s, ring)
     tgt = ego.target_lane
     yields = (
-        (lo <= tgt) & (tgt <= hi) & (ego_ahead > 0.0) & (ego_ahead <= _YIELD_RANGE)
+        (lo <= tgt)
+        & (tgt <= hi)
+        & (ego_ahead > 0.0)
+        & (ego_ahead <= _YIELD_RANGE)
         & ~((ego_lo <= tgt) & (tgt <= ego_hi))
     )
-    a_ego = idm_accel(v, v_des, ego_ahead - 0.5 * (others.length + params.ego_length),
-                      ego.v, params)
+    a_ego = idm_accel(
+        v, v_des, ego_ahead - 0.5 * (others.length + params.ego_length), ego.v, params
+    )
     a_yield = (1.0 - others.coop) * a_own + others.coop * jnp.minimum(a_own, a_ego)
     accel = jnp.where(yields, a_yield, a_own)
 
@@ -435,10 +445,12 @@ def traffic_step(
     v_self = bodies.v[:n]
 
     def follower_change(foll: _Nearest, lead: _Nearest):
-        behind_self = _idm_behind(foll.v, foll.v_des, foll.length, foll.d, v_self,
-                                  others.length, params)
-        behind_lead = _idm_behind(foll.v, foll.v_des, foll.length, foll.d + lead.d, lead.v,
-                                  lead.length, params)
+        behind_self = _idm_behind(
+            foll.v, foll.v_des, foll.length, foll.d, v_self, others.length, params
+        )
+        behind_lead = _idm_behind(
+            foll.v, foll.v_des, foll.length, foll.d + lead.d, lead.v, lead.length, params
+        )
         return behind_self, behind_lead
 
     cur_lead, cur_foll = near["cur_lead"], near["cur_foll"]
@@ -473,13 +485,12 @@ def traffic_step(
         gap_lead = new_lead.d - 0.5 * (others.length + new_lead.length)
         gap_foll = new_foll.d - 0.5 * (others.length + new_foll.length)
         clear = (gap_lead > 0.0) & (gap_foll > 0.0)
-        incentive = a_new_self - a_old_self + params.mobil_politeness * (
-            d_new_follower + d_old_follower
+        incentive = (
+            a_new_self - a_old_self + params.mobil_politeness * (d_new_follower + d_old_follower)
         )
         exists = (t >= 0) & (t < params.num_lanes)
         ok = exists & safe & clear & (incentive > params.mobil_threshold) & respects_ego(t)
         return ok, incentive
-
 
     ok_left, inc_left = mobil(lane - 1, near["left_lead"], near["left_foll"])
     ok_right, inc_right = mobil(lane + 1, near["right_lead"], near["right_foll"])
@@ -492,8 +503,8 @@ def traffic_step(
     c_tgt = _lane_centre(target, params)
     err = c_tgt - others.l
     progress = jnp.clip(1.0 - jnp.abs(err) / params.lane_width, _LAT_KICK, 1.0)
-    lat_speed = jnp.pi * params.lane_width / params.lane_change_time * jnp.sqrt(
-        progress * (1.0 - progress)
+    lat_speed = (
+        jnp.pi * params.lane_width / params.lane_change_time * jnp.sqrt(progress * (1.0 - progress))
     )
     lat_speed = jnp.minimum(lat_speed, v * jnp.tan(_MAX_LAT_YAW))
     step_l = jnp.sign(err) * jnp.minimum(lat_speed * dt, jnp.abs(err))
@@ -518,8 +529,9 @@ def traffic_step(
         l=jnp.where(moves, l_new, others.l).astype(f32),
         v=jnp.where(moves, v_new, others.v).astype(f32),
         yaw=jnp.where(moves, yaw_new, others.yaw).astype(f32),
-        lane=jnp.where(moves, nearest_lane(l_new, params.num_lanes, params.lane_width),
-                       others.lane).astype(jnp.int32),
+        lane=jnp.where(
+            moves, nearest_lane(l_new, params.num_lanes, params.lane_width), others.lane
+        ).astype(jnp.int32),
         target_lane=jnp.where(moves, target, others.target_lane).astype(jnp.int32),
     )
 

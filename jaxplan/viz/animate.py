@@ -43,8 +43,15 @@ def _road_lines(road, num_lanes: int, lane_width: float, s_lo: float, s_hi: floa
     return edges, dividers
 
 
-def animate(scenario, trace, path, fps: int = 6, max_frames: int | None = None,
-            dpi: int = 70, figsize: tuple[float, float] = (6.0, 3.5)):
+def animate(
+    scenario,
+    trace,
+    path,
+    fps: int = 6,
+    max_frames: int | None = None,
+    dpi: int = 70,
+    figsize: tuple[float, float] = (6.0, 3.5),
+):
     """Writes an animated GIF of ``trace`` (one scenario) to ``path``; returns the path.
 
     Frames: the alive decisions plus one (the frozen scene after a collision), at most
@@ -68,8 +75,9 @@ def animate(scenario, trace, path, fps: int = 6, max_frames: int | None = None,
     o_park = np.asarray(st.others.parked).astype(bool)
     o_s = unwrap_s(tr["others_s"][:n], ring)
     ox, oy, oh = to_global(road, o_s, tr["others_l"][:n], tr["others_yaw"][:n])
-    o_box = box_corners(ox, oy, oh, np.asarray(st.others.length),
-                        np.asarray(st.others.half_width))  # (n, N, 4, 2)
+    o_box = box_corners(
+        ox, oy, oh, np.asarray(st.others.length), np.asarray(st.others.half_width)
+    )  # (n, N, 4, 2)
     p_act = np.asarray(st.peds.active).astype(bool)
     px, py, _ = to_global(road, tr["peds_s"][:n], tr["peds_l"][:n])
     has_fan = tr["fan_s"].ndim == 4 and tr["fan_s"].shape[-1] > 1
@@ -90,24 +98,33 @@ def animate(scenario, trace, path, fps: int = 6, max_frames: int | None = None,
     s_hi = min(float(s_all.max()) + WINDOW[0], float(road.length) + WINDOW[0])
     edges, dividers = _road_lines(road, lanes, width, s_lo, s_hi)
     ax.add_collection(LineCollection(edges, colors="0.25", linewidths=1.2, zorder=1))
-    ax.add_collection(LineCollection(dividers, colors="0.6", linewidths=0.8, linestyles="--",
-                                     zorder=1))
+    ax.add_collection(
+        LineCollection(dividers, colors="0.6", linewidths=0.8, linestyles="--", zorder=1)
+    )
     others = PolyCollection([], closed=True, edgecolors="k", linewidths=0.5, zorder=3)
     ax.add_collection(others)
-    colours = np.where(o_park[:, None], np.array([[0.3, 0.3, 0.3, 1.0]]),
-                       np.array([[0.7, 0.7, 0.7, 1.0]]))
+    colours = np.where(
+        o_park[:, None], np.array([[0.3, 0.3, 0.3, 1.0]]), np.array([[0.7, 0.7, 0.7, 1.0]])
+    )
     fan_lines = LineCollection([], colors="tab:blue", linewidths=0.6, alpha=0.5, zorder=2)
     ax.add_collection(fan_lines)
-    fan_off = LineCollection([], colors="0.6", linewidths=0.5, linestyles=":", alpha=0.6,
-                             zorder=2)
+    fan_off = LineCollection([], colors="0.6", linewidths=0.5, linestyles=":", alpha=0.6, zorder=2)
     ax.add_collection(fan_off)
     (chosen_line,) = ax.plot([], [], color="tab:green", lw=2.2, zorder=4)
     ego = Polygon(ego_box[0], closed=True, fc="red", ec="k", lw=0.6, zorder=5)
     ax.add_patch(ego)
     peds = ax.scatter([], [], s=18, color="darkorange", ec="k", lw=0.3, zorder=5)
-    label = ax.text(0.02, 0.95, "", transform=ax.transAxes, ha="left", va="top", fontsize=8,
-                    bbox=dict(boxstyle="round,pad=0.2", fc="white", ec="0.7", alpha=0.85),
-                    zorder=6)
+    label = ax.text(
+        0.02,
+        0.95,
+        "",
+        transform=ax.transAxes,
+        ha="left",
+        va="top",
+        fontsize=8,
+        bbox=dict(boxstyle="round,pad=0.2", fc="white", ec="0.7", alpha=0.85),
+        zorder=6,
+    )
     ax.set_aspect("equal", adjustable="box")
     ax.set_xlabel("x [m]", fontsize=8)
     ax.set_ylabel("y [m]", fontsize=8)

@@ -28,9 +28,18 @@ FALLBACK_COLORS = ("tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan
 LINESTYLES = ("-", "--", "-.", ":")
 # Column order and units of metrics.scene_metrics.
 METRIC_UNITS = {
-    "collision": "-", "min_ttc": "s", "min_gap": "m", "mean_speed": "m/s", "efficiency": "-",
-    "comfort": "-", "safety": "-", "reward": "-", "lane_changes": "-",
-    "action_increment": "m/s^2", "endpoint_increment": "-", "jerk": "m/s^3",
+    "collision": "-",
+    "min_ttc": "s",
+    "min_gap": "m",
+    "mean_speed": "m/s",
+    "efficiency": "-",
+    "comfort": "-",
+    "safety": "-",
+    "reward": "-",
+    "lane_changes": "-",
+    "action_increment": "m/s^2",
+    "endpoint_increment": "-",
+    "jerk": "m/s^3",
 }
 
 
@@ -85,7 +94,8 @@ def to_global(road: rd.Road, s, l, phi=None):
 def box_corners(x, y, heading, length, half_width) -> np.ndarray:
     """Corners (..., 4, 2) of rectangles centred at (x, y), rotated by ``heading``."""
     x, y, heading, length, half_width = np.broadcast_arrays(
-        *(np.asarray(a, np.float64) for a in (x, y, heading, length, half_width)))
+        *(np.asarray(a, np.float64) for a in (x, y, heading, length, half_width))
+    )
     u = np.array([1.0, 1.0, -1.0, -1.0])
     w = np.array([1.0, -1.0, -1.0, 1.0])
     du = 0.5 * length[..., None] * u
@@ -114,8 +124,13 @@ def _lane_lines(ax, num_lanes: int, lane_width: float, s_lo: float, s_hi: float)
     half = 0.5 * num_lanes * lane_width
     for k in range(num_lanes + 1):
         edge = k in (0, num_lanes)
-        ax.axhline(half - k * lane_width, color="0.3" if edge else "0.6", lw=1.2 if edge else 0.8,
-                   ls="-" if edge else "--", zorder=1)
+        ax.axhline(
+            half - k * lane_width,
+            color="0.3" if edge else "0.6",
+            lw=1.2 if edge else 0.8,
+            ls="-" if edge else "--",
+            zorder=1,
+        )
     ax.set_xlim(s_lo, s_hi)
 
 
@@ -154,8 +169,11 @@ def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
     # Size panel (a) to the road's extent so that the equal-aspect S-road fills it.
     s_grid = np.linspace(0.0, s_max, 200)
     half = 0.5 * lanes * width
-    ex, ey, _ = to_global(road, np.concatenate([s_grid, s_grid]),
-                          np.concatenate([np.full(200, half), np.full(200, -half)]))
+    ex, ey, _ = to_global(
+        road,
+        np.concatenate([s_grid, s_grid]),
+        np.concatenate([np.full(200, half), np.full(200, -half)]),
+    )
     pad = 4.0
     x_lim = (float(ex.min()) - pad, float(ex.max()) + pad)
     y_lim = (float(ey.min()) - pad, float(ey.max()) + pad)
@@ -176,14 +194,23 @@ def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
     for k in np.flatnonzero(o_act):
         if o_park[k]:
             x, y, h = to_global(road, o_s[0, k], o_l[0, k], o_yaw[0, k])
-            ax.add_patch(Polygon(box_corners(x, y, h, length[k], half_w[k]), closed=True,
-                                 fc="0.35", ec="k", lw=0.8, zorder=3,
-                                 label="parked car" if first_park else None))
+            ax.add_patch(
+                Polygon(
+                    box_corners(x, y, h, length[k], half_w[k]),
+                    closed=True,
+                    fc="0.35",
+                    ec="k",
+                    lw=0.8,
+                    zorder=3,
+                    label="parked car" if first_park else None,
+                )
+            )
             first_park = False
         else:
             x, y, _ = to_global(road, o_s[:, k], o_l[:, k])
-            ax.plot(x, y, color="0.5", lw=1.0, zorder=2,
-                    label="other vehicle" if first_move else None)
+            ax.plot(
+                x, y, color="0.5", lw=1.0, zorder=2, label="other vehicle" if first_move else None
+            )
             first_move = False
 
     # Pedestrians: track (thin) and positions every ``peds_every`` seconds (numbered by time).
@@ -194,8 +221,16 @@ def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
     for m in np.flatnonzero(p_act):
         x, y, _ = to_global(road, p_s[:, m], p_l[:, m])
         ax.plot(x, y, color="darkorange", lw=0.8, alpha=0.7, zorder=2)
-        ax.scatter(x[t_marks], y[t_marks], s=18, color="darkorange", ec="k", lw=0.4, zorder=4,
-                   label=f"pedestrian (every {peds_every:g} s)" if first else None)
+        ax.scatter(
+            x[t_marks],
+            y[t_marks],
+            s=18,
+            color="darkorange",
+            ec="k",
+            lw=0.4,
+            zorder=4,
+            label=f"pedestrian (every {peds_every:g} s)" if first else None,
+        )
         first = False
 
     # Ego paths, with a marker every ``peds_every`` seconds (same times as the pedestrians).
@@ -204,8 +239,15 @@ def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
         x, y, _ = to_global(road, _np(tr.s)[:n], _np(tr.l)[:n])
         col = _color(name, k, STYLE_COLORS)
         crashed = bool(np.any(_np(tr.crashed)[:n]))
-        ax.plot(x, y, color=col, lw=2.6 - 0.6 * k, ls=LINESTYLES[k % 4], zorder=5 + k,
-                label=f"{name}" + (" (collision)" if crashed else ""))
+        ax.plot(
+            x,
+            y,
+            color=col,
+            lw=2.6 - 0.6 * k,
+            ls=LINESTYLES[k % 4],
+            zorder=5 + k,
+            label=f"{name}" + (" (collision)" if crashed else ""),
+        )
         marks = np.arange(0, n, step)
         ax.scatter(x[marks], y[marks], s=14, color=col, zorder=5 + k)
         if crashed:
@@ -217,23 +259,31 @@ def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
     ax.set_aspect("equal", adjustable="box")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.set_title("(a) decided trajectories of the styles (global frame; dots every "
-                 f"{peds_every:g} s)")
+    ax.set_title(
+        f"(a) decided trajectories of the styles (global frame; dots every {peds_every:g} s)"
+    )
     ax.grid(alpha=0.25)
     ax.legend(loc="best", fontsize=9, framealpha=0.9)
 
     for k, (name, tr) in enumerate(traces.items()):
         n = max(alive_count(tr), 1)
         t = np.arange(n) * DECISION_PERIOD
-        axv.plot(t, _np(tr.v)[:n], color=_color(name, k, STYLE_COLORS), lw=2.2 - 0.5 * k,
-                 ls=LINESTYLES[k % 4], label=name)
+        axv.plot(
+            t,
+            _np(tr.v)[:n],
+            color=_color(name, k, STYLE_COLORS),
+            lw=2.2 - 0.5 * k,
+            ls=LINESTYLES[k % 4],
+            label=name,
+        )
     v_ref = float(params.v_ref)
     axv.axhline(v_ref, color="0.4", lw=0.9, ls=":", label=f"reference speed {v_ref:g} m/s")
     axv.set_xlabel("time [s]")
     axv.set_ylabel("speed [m/s]")
     axv.set_title("(b) speed profiles")
-    v_top = max([v_ref] + [float(np.max(_np(tr.v)[: max(alive_count(tr), 1)]))
-                           for tr in traces.values()])
+    v_top = max(
+        [v_ref] + [float(np.max(_np(tr.v)[: max(alive_count(tr), 1)])) for tr in traces.values()]
+    )
     axv.set_ylim(-0.03 * v_top, 1.35 * v_top)  # headroom for the legend above the curves
     axv.grid(alpha=0.3)
     axv.legend(loc="upper center", fontsize=9, ncol=len(traces) + 1)
@@ -282,8 +332,9 @@ def fig9_interaction(traces: dict, times: dict, scenario, human: int = 0):
         inc = action_increment(tr)[: n - 1]
         ax_i.plot(t[1:], inc, color=col, lw=1.5, marker=".", ms=5)
         crashed = bool(np.any(_np(tr.crashed)[:n]))
-        handles.append(Line2D([], [], color=col, lw=2.0,
-                              label=name + (" (collision)" if crashed else "")))
+        handles.append(
+            Line2D([], [], color=col, lw=2.0, label=name + (" (collision)" if crashed else ""))
+        )
     # Human driver's path in (b) for context (first planner's trace).
     if traces:
         tr = next(iter(traces.values()))
@@ -291,8 +342,16 @@ def fig9_interaction(traces: dict, times: dict, scenario, human: int = 0):
         hs = unwrap_s(_np(tr.others_s)[:n, human], ring)
         ax_p.plot(hs, _np(tr.others_l)[:n, human], color="0.35", lw=1.6, ls=":", zorder=2)
         s_lo, s_hi = min(s_lo, float(hs.min())), max(s_hi, float(hs.max()))
-        handles.append(Line2D([], [], color="0.35", lw=1.6, ls=":",
-                              label=f"human driver No. 2 path (with {next(iter(traces))})"))
+        handles.append(
+            Line2D(
+                [],
+                [],
+                color="0.35",
+                lw=1.6,
+                ls=":",
+                label=f"human driver No. 2 path (with {next(iter(traces))})",
+            )
+        )
 
     ax_h.set_title("(a) human driver (No. 2): speed (solid), lateral offset (dashed)", fontsize=10)
     ax_h.set_xlabel("time [s]")
@@ -301,9 +360,14 @@ def fig9_interaction(traces: dict, times: dict, scenario, human: int = 0):
     half = 0.5 * lanes * width
     ax_hl.set_ylim(-half, half)
     ax_h.grid(alpha=0.3)
-    ax_h.legend(handles=[Line2D([], [], color="0.3", lw=1.8, label="speed"),
-                         Line2D([], [], color="0.3", lw=1.2, ls="--", label="lateral offset")],
-                loc="lower right", fontsize=8)
+    ax_h.legend(
+        handles=[
+            Line2D([], [], color="0.3", lw=1.8, label="speed"),
+            Line2D([], [], color="0.3", lw=1.2, ls="--", label="lateral offset"),
+        ],
+        loc="lower right",
+        fontsize=8,
+    )
 
     if np.isfinite(s_lo):
         _lane_lines(ax_p, lanes, width, s_lo - 5.0, s_hi + 5.0)
@@ -319,8 +383,7 @@ def fig9_interaction(traces: dict, times: dict, scenario, human: int = 0):
     ax_v.axhline(float(params.v_ref), color="0.4", lw=0.9, ls=":")
     ax_v.grid(alpha=0.3)
 
-    ax_i.set_title(r"(d) action increment $|\Delta \bar a_\tau| + |\Delta \bar a_n|$",
-                   fontsize=10)
+    ax_i.set_title(r"(d) action increment $|\Delta \bar a_\tau| + |\Delta \bar a_n|$", fontsize=10)
     ax_i.set_xlabel("time [s]")
     ax_i.set_ylabel("action increment [m/s$^2$]")
     ax_i.grid(alpha=0.3)
@@ -346,16 +409,29 @@ def fig9_interaction(traces: dict, times: dict, scenario, human: int = 0):
         else:
             ax_t.set_ylim(bottom=0.0)
     else:
-        ax_t.text(0.5, 0.5, "no timings given", ha="center", va="center",
-                  transform=ax_t.transAxes, color="0.4")
+        ax_t.text(
+            0.5,
+            0.5,
+            "no timings given",
+            ha="center",
+            va="center",
+            transform=ax_t.transAxes,
+            color="0.4",
+        )
     for a in (ax_h, ax_v, ax_i, ax_t):
         a.set_xlim(0.0, max(t_max, DECISION_PERIOD))
     top = max(ax_i.get_ylim()[1], 0.1)
     ax_i.set_ylim(-0.03 * top, top)  # a constant-zero increment stays visible
 
     ax_leg.axis("off")
-    ax_leg.legend(handles=handles, loc="center", fontsize=11, title="planner",
-                  title_fontsize=11, frameon=False)
+    ax_leg.legend(
+        handles=handles,
+        loc="center",
+        fontsize=11,
+        title="planner",
+        title_fontsize=11,
+        frameon=False,
+    )
     fig.suptitle("Interaction with the human driver (vehicle No. 2)")
     fig.tight_layout()
     return fig
@@ -385,27 +461,47 @@ def pareto(lam_e, lam_c, efficiency, comfort, safety, collision, tol: float = 0.
     width grows with the collision rate. The paper's styles are annotated at the nearest grid
     point when one lies within ``tol`` of it in (lambda_e, lambda_c).
     """
-    lam_e, lam_c, eff, com, saf, col = (np.asarray(a, np.float64).reshape(-1) for a in
-                                        (lam_e, lam_c, efficiency, comfort, safety, collision))
+    lam_e, lam_c, eff, com, saf, col = (
+        np.asarray(a, np.float64).reshape(-1)
+        for a in (lam_e, lam_c, efficiency, comfort, safety, collision)
+    )
     share = lam_e / np.maximum(lam_e + lam_c, 1e-12)
     fin = np.isfinite(saf)
     lo, hi = (float(saf[fin].min()), float(saf[fin].max())) if fin.any() else (0.0, 1.0)
     size = 40.0 + 160.0 * (np.nan_to_num(saf, nan=lo) - lo) / max(hi - lo, 1e-9)
     crash = np.nan_to_num(col) > 0
-    edge = np.where(crash[:, None], np.array([[0.85, 0.1, 0.1, 1.0]]),
-                    np.array([[0.2, 0.2, 0.2, 1.0]]))
+    edge = np.where(
+        crash[:, None], np.array([[0.85, 0.1, 0.1, 1.0]]), np.array([[0.2, 0.2, 0.2, 1.0]])
+    )
     lw = np.where(crash, 1.0 + 3.0 * np.clip(np.nan_to_num(col), 0.0, 1.0), 0.5)
 
     fig, ax = plt.subplots(figsize=(8, 6))
-    sc = ax.scatter(eff, com, c=share, cmap="viridis", vmin=0.0, vmax=1.0, s=size,
-                    edgecolors=edge, linewidths=lw, zorder=3)
+    sc = ax.scatter(
+        eff,
+        com,
+        c=share,
+        cmap="viridis",
+        vmin=0.0,
+        vmax=1.0,
+        s=size,
+        edgecolors=edge,
+        linewidths=lw,
+        zorder=3,
+    )
     cb = fig.colorbar(sc, ax=ax)
     cb.set_label(r"$\lambda_e / (\lambda_e + \lambda_c)$ [-]")
     front = pareto_front(eff, com)
     if front.size:
         ax.plot(eff[front], com[front], color="k", lw=1.2, ls="--", zorder=2)
-        ax.scatter(eff[front], com[front], s=size[front] + 90.0, facecolors="none",
-                   edgecolors="k", linewidths=1.4, zorder=4)
+        ax.scatter(
+            eff[front],
+            com[front],
+            s=size[front] + 90.0,
+            facecolors="none",
+            edgecolors="k",
+            linewidths=1.4,
+            zorder=4,
+        )
     for name, (we, wc) in STYLE_WEIGHTS.items():
         if lam_e.size == 0:
             break
@@ -413,24 +509,70 @@ def pareto(lam_e, lam_c, efficiency, comfort, safety, collision, tol: float = 0.
         i = int(np.argmin(d))
         if d[i] > tol or not (np.isfinite(eff[i]) and np.isfinite(com[i])):
             continue
-        ax.annotate(f"{name}\n({lam_e[i]:.2g}/{lam_c[i]:.2g})", (eff[i], com[i]),
-                    xytext=(12, 12), textcoords="offset points", fontsize=9,
-                    color=STYLE_COLORS[name], fontweight="bold",
-                    bbox=dict(boxstyle="round,pad=0.2", fc="white", ec=STYLE_COLORS[name],
-                              alpha=0.85),
-                    arrowprops=dict(arrowstyle="-", color=STYLE_COLORS[name], lw=1.2),
-                    zorder=6)
-        ax.scatter(eff[i:i + 1], com[i:i + 1], marker="*", s=120, color=STYLE_COLORS[name],
-                   ec="k", lw=0.6, zorder=5)
+        ax.annotate(
+            f"{name}\n({lam_e[i]:.2g}/{lam_c[i]:.2g})",
+            (eff[i], com[i]),
+            xytext=(12, 12),
+            textcoords="offset points",
+            fontsize=9,
+            color=STYLE_COLORS[name],
+            fontweight="bold",
+            bbox=dict(boxstyle="round,pad=0.2", fc="white", ec=STYLE_COLORS[name], alpha=0.85),
+            arrowprops=dict(arrowstyle="-", color=STYLE_COLORS[name], lw=1.2),
+            zorder=6,
+        )
+        ax.scatter(
+            eff[i : i + 1],
+            com[i : i + 1],
+            marker="*",
+            s=120,
+            color=STYLE_COLORS[name],
+            ec="k",
+            lw=0.6,
+            zorder=5,
+        )
     handles = [
-        Line2D([], [], color="k", ls="--", marker="o", mfc="none", ms=10,
-               label="Pareto front (max. both)"),
-        Line2D([], [], ls="", marker="o", color="0.6", mec="0.2", ms=5,
-               label=f"safety F = {lo:.3g} (small)"),
-        Line2D([], [], ls="", marker="o", color="0.6", mec="0.2", ms=12,
-               label=f"safety F = {hi:.3g} (large)"),
-        Line2D([], [], ls="", marker="o", color="0.6", mec=(0.85, 0.1, 0.1), mew=2.5, ms=9,
-               label=f"collisions (max rate {np.nanmax(col) if col.size else 0:.2g})"),
+        Line2D(
+            [],
+            [],
+            color="k",
+            ls="--",
+            marker="o",
+            mfc="none",
+            ms=10,
+            label="Pareto front (max. both)",
+        ),
+        Line2D(
+            [],
+            [],
+            ls="",
+            marker="o",
+            color="0.6",
+            mec="0.2",
+            ms=5,
+            label=f"safety F = {lo:.3g} (small)",
+        ),
+        Line2D(
+            [],
+            [],
+            ls="",
+            marker="o",
+            color="0.6",
+            mec="0.2",
+            ms=12,
+            label=f"safety F = {hi:.3g} (large)",
+        ),
+        Line2D(
+            [],
+            [],
+            ls="",
+            marker="o",
+            color="0.6",
+            mec=(0.85, 0.1, 0.1),
+            mew=2.5,
+            ms=9,
+            label=f"collisions (max rate {np.nanmax(col) if col.size else 0:.2g})",
+        ),
     ]
     ax.legend(handles=handles, loc="best", fontsize=8, framealpha=0.9)
     ax.set_xlabel("efficiency E (mean per decision) [-]")
@@ -479,8 +621,10 @@ def metrics_table(metrics: dict) -> str:
     head = ["scenario", "planner"] + [
         f"{k} [{METRIC_UNITS[k]}]" if k in METRIC_UNITS else k for k in order
     ]
-    lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] * 2 + ["---:"] * len(order))
-             + "|"]
+    lines = [
+        "| " + " | ".join(head) + " |",
+        "|" + "|".join(["---"] * 2 + ["---:"] * len(order)) + "|",
+    ]
     for scen, per_planner in metrics.items():
         for planner, row in per_planner.items():
             cells = [str(scen), str(planner)] + [_fmt(row.get(k)) for k in order]
