@@ -690,6 +690,7 @@ def _random_rollout(key):
         obs, states, rew, term, trunc, info = jax.vmap(DEFAULT_ENV.step)(
             jax.random.split(kc, B_PROP), states, a, params
         )
+
         def flo(tree):
             leaves = [x for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.floating)]
             return jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]).all()
