@@ -72,9 +72,9 @@ def main(argv: list[str]) -> int:
             "reward": float(m["reward"].mean()),
             "wall_s": time.perf_counter() - t0,
         }
-        for k, kind in enumerate(COLLISION_KINDS[1:], 1):
-            row[kind] = int((kinds == k).sum())
-            row[f"{kind}_ego_at_fault"] = int(((kinds == k) & fault).sum())
+        for code, kind in enumerate(COLLISION_KINDS[1:], 1):
+            row[kind] = int((kinds == code).sum())
+            row[f"{kind}_ego_at_fault"] = int(((kinds == code) & fault).sum())
         out[name] = row
         print(
             f"{name}: {row['collisions']} of {n} scenes collide ({100 * row['rate']:.2f}%), "
