@@ -61,7 +61,7 @@ def main(argv: list[str]) -> int:
 
         t0 = time.perf_counter()
         res = [jax.device_get(chunk(jax.random.key(c))) for c in range(-(-n // batch))]
-        m = {k: np.concatenate([r[k] for r in res])[:n] for k in res[0]}
+        m = {name_: np.concatenate([r[name_] for r in res])[:n] for name_ in res[0]}
         kinds = m["collision_kind"].astype(int)
         fault = m["ego_at_fault"] > 0.5
         row = {
