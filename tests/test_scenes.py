@@ -398,7 +398,14 @@ def test_collision_kinds(case, kind, fault):
 
 # ------------------------------------------------------------------------ default env properties
 DEFAULT = TrafficEnv()
-STEP = jax.jit(chex.assert_max_traces(DEFAULT.step, n=1))
+
+
+def _default_step(key, st, action, p):
+    return DEFAULT.step(key, st, action, p)
+
+
+# Its own function: chex counts traces per function, and tests/test_env.py traces TrafficEnv.step.
+STEP = jax.jit(chex.assert_max_traces(_default_step, n=1))
 
 
 def _random_params(key, b):

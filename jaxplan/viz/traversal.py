@@ -40,8 +40,12 @@ def draw_road(ax, road: rd.Road, num_lanes: int, lane_width: float, s_max: float
 
 
 def traversal_figure(num_path: int = 5, num_speed: int = 5, v0: float = 10.0):
-    """The three panels of Fig. 3; returns the matplotlib figure."""
-    spec = CandidateSpec(num_path=num_path, num_speed=num_speed)
+    """The three panels of Fig. 3; returns the matplotlib figure.
+
+    The normal candidates of the default speed grid (``[d_e, a_e]``; the emergency candidate at
+    ``-d_m`` is not drawn: Fig. 3 shows the region of common driving).
+    """
+    spec = CandidateSpec(num_path=num_path, num_speed=num_speed, emergency=False)
     lanes, width = 3, 3.5
     cases = [
         ("(a) straight road", rd.straight(120.0), 20.0, 0.0, 0.0),
