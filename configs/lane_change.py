@@ -1,14 +1,9 @@
-"""Train the lane-change network alone; speed from a lane-keep network trained first.
+"""Re-exports the packaged config ``jaxplan/configs/lane_change.py`` (the file to edit).
 
-A lane-change phase needs a trained lane-keep network to decide the speed, so this config runs
-both phases but spends most of the budget on the lane-change network.
+Kept so that ``--config=configs/lane_change.py`` works from a checkout; ``--config=lane_change``
+works anywhere.
 """
 
-from jaxplan.config import load_base
+from jaxplan.configs.lane_change import get_config
 
-
-def get_config():
-    c = load_base("default")
-    c.train.phases = ("lane_keep", "lane_change")  # lane-keep first, then lane-change [-]
-    c.train.total_env_steps = 1_000_000  # decisions per phase [-]
-    return c
+__all__ = ["get_config"]

@@ -1,9 +1,9 @@
-"""Train the lane-keep network alone (phase 1 of the modular schedule, lane changes off)."""
+"""Re-exports the packaged config ``jaxplan/configs/lane_keep.py`` (the file to edit).
 
-from jaxplan.config import load_base
+Kept so that ``--config=configs/lane_keep.py`` works from a checkout; ``--config=lane_keep`` works
+anywhere.
+"""
 
+from jaxplan.configs.lane_keep import get_config
 
-def get_config():
-    c = load_base("default")
-    c.train.phases = ("lane_keep",)  # only the lane-keep network [-]
-    return c
+__all__ = ["get_config"]

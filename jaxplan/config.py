@@ -1,7 +1,10 @@
-"""Configuration: load ``configs/*.py``, apply command-line overrides, validate once.
+"""Configuration: load a config file, apply command-line overrides, validate once.
 
 The flax-examples convention: ``--config=configs/X.py`` names a file whose ``get_config()``
-returns an ``ml_collections.ConfigDict``; ``--config.a.b=VALUE`` overrides one field;
+returns an ``ml_collections.ConfigDict``. The configs ship inside the package
+(``jaxplan/configs/``), so ``--config=X`` (a bare name) works anywhere, and
+``--config=configs/X.py`` falls back to the packaged ``X`` where no such file exists (an
+installed wheel run outside a checkout); ``--config.a.b=VALUE`` overrides one field;
 ``--workdir=DIR`` picks the run directory. The config is locked (no new keys) and every bad input
 is a :class:`ConfigError` with a one-line message that names the key and what is allowed.
 """
@@ -19,7 +22,8 @@ from typing import Any
 
 import ml_collections
 
-DEFAULT_CONFIG = pathlib.Path(__file__).resolve().parent.parent / "configs" / "default.py"
+PACKAGED_CONFIGS = pathlib.Path(__file__).resolve().parent / "configs"  # jaxplan/configs/
+DEFAULT_CONFIG = PACKAGED_CONFIGS / "default.py"
 
 
 class ConfigError(ValueError):
@@ -200,11 +204,41 @@ def validate(cfg: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
     return cfg
 
 
+def packaged_configs() -> tuple[str, ...]:
+    """Names of the configs shipped in ``jaxplan/configs/`` (``default``, ``smoke``, ...)."""
+    return tuple(sorted(p.stem for p in PACKAGED_CONFIGS.glob("*.py") if p.stem != "__init__"))
+
+
+def resolve(path: str | pathlib.Path | None) -> pathlib.Path:
+    """The file a ``--config=`` value names.
+
+    ``None`` is the default config; an existing file is itself; a bare name (``smoke``) is the
+    packaged ``jaxplan/configs/smoke.py``; ``configs/NAME.py`` that does not exist (outside a
+    checkout) is the packaged ``NAME``.
+
+    Raises:
+        ConfigError: no such file or packaged config, listing the packaged names.
+    """
+    if path is None:
+        return DEFAULT_CONFIG
+    p = pathlib.Path(path)
+    if p.is_file():
+        return p
+    text = str(path)
+    bare = "/" not in text and "\\" not in text and p.suffix == ""
+    in_configs = len(p.parts) == 2 and p.parts[0] == "configs" and p.suffix == ".py"
+    if (bare or in_configs) and (PACKAGED_CONFIGS / f"{p.stem}.py").is_file():
+        return PACKAGED_CONFIGS / f"{p.stem}.py"
+    names = ", ".join(packaged_configs())
+    raise ConfigError(
+        f"--config={path}: no such file or packaged config (packaged: {names}; or a path to a "
+        "file with get_config())"
+    )
+
+
 def load(path: str | pathlib.Path | None = None) -> ml_collections.ConfigDict:
-    """Imports a config file and returns its ``get_config()``, unlocked."""
-    path = pathlib.Path(path) if path is not None else DEFAULT_CONFIG
-    if not path.is_file():
-        raise ConfigError(f"--config={path}: no such file (configs live in configs/*.py)")
+    """Imports a config file (see :func:`resolve`) and returns its ``get_config()``, unlocked."""
+    path = resolve(path)
     spec = importlib.util.spec_from_file_location(f"jaxplan_config_{path.stem}", path)
     module = importlib.util.module_from_spec(spec)
     try:
@@ -220,8 +254,14 @@ def load(path: str | pathlib.Path | None = None) -> ml_collections.ConfigDict:
 
 
 def load_base(name: str) -> ml_collections.ConfigDict:
-    """Loads ``configs/<name>.py`` (next to the default config), for configs built on another."""
-    return load(DEFAULT_CONFIG.parent / f"{name}.py")
+    """Loads the packaged config ``name`` (``jaxplan/configs/<name>.py``), to build on it."""
+    path = PACKAGED_CONFIGS / f"{name}.py"
+    if not path.is_file():
+        raise ConfigError(
+            f"load_base({name!r}): no packaged config of that name; "
+            f"one of {', '.join(packaged_configs())}"
+        )
+    return load(path)
 
 
 def _parse_value(key: str, text: str, current: Any) -> Any:
@@ -338,7 +378,9 @@ def parse_args(
         seen[name] = arg
         if name == "config":
             if not eq:
-                raise ConfigError("--config needs a file: --config=configs/default.py")
+                raise ConfigError(
+                    "--config needs a file or name: --config=configs/default.py, --config=smoke"
+                )
             config_path = value
         elif name.startswith("config."):
             if not eq:

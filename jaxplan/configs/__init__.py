@@ -1,0 +1,6 @@
+"""The configs shipped with the package (``--config=NAME`` or ``--config=configs/NAME.py``).
+
+Each module's ``get_config()`` returns an ``ml_collections.ConfigDict``; ``default.py`` has a
+one-line comment with the unit of every field. :func:`jaxplan.config.load` finds them by bare
+name, so they work from a checkout and from an installed wheel alike.
+"""

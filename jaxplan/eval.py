@@ -1,0 +1,73 @@
+"""Evaluate a trained workdir on the paper's experiments (section 4) and write DIR/eval/.
+
+    jaxplan-eval --workdir=DIR [--only=curved,interaction,random,sweep,figures]
+                 [--num_scenes=10000] [--sweep_scenes=1000] [--no_gif]
+
+Writes metrics.json, metrics.md and the figures (Fig. 3, 6, 7, 9, the style Pareto plot and
+GIFs of both paper scenarios). ``python -m jaxplan.eval`` and ``python eval.py`` run the same
+main. This file is intentionally kept short.
+"""
+
+import sys
+
+USAGE = (
+    "usage: python eval.py --workdir=DIR [--only=curved,interaction,random,sweep,figures] "
+    "[--num_scenes=N] [--sweep_scenes=N] [--no_gif]"
+)
+
+
+OPTIONS = ("workdir", "only", "num_scenes", "sweep_scenes", "no_gif", "seed")
+# Integer options: (smallest, largest) allowed value and how the message says it.
+INTS = {
+    "num_scenes": (1, None, "an integer >= 1"),
+    "sweep_scenes": (1, None, "an integer >= 1"),
+    "seed": (0, 2**32 - 1, "an integer in [0, 2**32 - 1]"),
+}
+
+
+def _ints(opts: dict[str, str]) -> dict[str, int]:
+    out = {}
+    for k, (lo, hi, allowed) in INTS.items():
+        if k not in opts:
+            continue
+        try:
+            v = int(opts[k])
+        except ValueError:
+            v = None
+        if v is None or v < lo or (hi is not None and v > hi):
+            raise ValueError(f"--{k}={opts[k]!r} is invalid: must be {allowed}")
+        out[k] = v
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Runs the evaluation on ``argv`` (default ``sys.argv[1:]``); returns the exit code."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    opts = {}
+    for arg in argv:
+        name, eq, value = arg.lstrip("-").partition("=")
+        if not arg.startswith("--") or name not in OPTIONS:
+            print(f"error: unexpected argument {arg!r}\n{USAGE}", file=sys.stderr)
+            return 2
+        if name in opts:
+            print(f"error: --{name} is given twice: give each option once", file=sys.stderr)
+            return 2
+        opts[name] = value if eq else "true"
+    if not opts.get("workdir"):
+        print(f"error: --workdir is required\n{USAGE}", file=sys.stderr)
+        return 2
+    from jaxplan.evaluation import run
+
+    only = tuple(opts["only"].split(",")) if "only" in opts else run.EXPERIMENTS
+    try:
+        ints = _ints(opts)
+        res = run.evaluate(opts["workdir"], only=only, gif="no_gif" not in opts, **ints)
+    except (ValueError, OSError) as e:  # ConfigError, WorkdirError, FileNotFoundError, ...
+        print(f"error: {e}".replace("\n", " "), file=sys.stderr)
+        return 2
+    print(f"wrote {opts['workdir']}/eval/: {', '.join(res['files'])}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
