@@ -1,9 +1,11 @@
-"""Tests of the Gymnasium wrapper jaxplan.sim.gym_env (skipped without gymnasium)."""
+"""The Gymnasium wrapper and vector env of jaxplan.sim.gym_env (skipped without gymnasium)."""
 
 from __future__ import annotations
 
 import warnings
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -11,71 +13,86 @@ gym = pytest.importorskip("gymnasium")
 
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
-from jaxplan.sim.env import EnvConfig  # noqa: E402
-from jaxplan.sim.gym_env import GymTrafficEnv  # noqa: E402
+from jaxplan import config as cfglib  # noqa: E402
+from jaxplan.sim import features  # noqa: E402
+from jaxplan.sim.gym_env import ENV_ID, GymTrafficEnv, VectorTrafficEnv  # noqa: E402
 from jaxplan.sim.types import EnvParams  # noqa: E402
 
-# One small config for the whole file (the jitted functions are cached per config).
-CFG = EnvConfig(horizon=8)
+# One small config for the whole file (the jitted functions are cached per config): 2 s
+# episodes (4 decisions of 0.5 s), so that episodes end within a few steps.
+CFG = cfglib.parse_args(["--config=smoke", "--config.env.horizon=2.0"])[0]
+HORIZON = 4
 
 
 @pytest.fixture(scope="module")
 def env():
-    return GymTrafficEnv(CFG, EnvParams(num_active=6))
+    return GymTrafficEnv(CFG)
 
 
-def test_check_env_passes(env):
-    # Unbounded Box observations are deliberate (speeds and gaps have no natural bound); every
-    # other checker warning is turned into an error.
+def valid_action(rng, masks):
+    """A random allowed (i, j) from the flat (C_p + C_s_total,) mask."""
+    path, speed = masks[:3], masks[3:]
+    return np.array([rng.choice(np.flatnonzero(path)), rng.choice(np.flatnonzero(speed))])
+
+
+def test_check_env_passes_without_warnings():
+    # check_env steps unmasked random actions, so the env flags invalid ones instead of raising.
+    flagging = GymTrafficEnv(CFG, invalid_actions="flag")
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        warnings.filterwarnings("ignore", message=".*infinity.*")
-        check_env(env.unwrapped, skip_render_check=True)
+        check_env(flagging, skip_render_check=True)
 
 
-def test_spaces(env):
-    lc_dim, lk_dim = env.env.obs_dims
+def test_spaces_are_bounded_by_the_layouts(env):
     assert isinstance(env.action_space, gym.spaces.MultiDiscrete)
     # C_p = 3 paths; C_s = 3 speeds plus the emergency candidate.
     np.testing.assert_array_equal(env.action_space.nvec, [3, 4])
+    lc, lk = env.observation_space["lc"], env.observation_space["lk"]
     # 3 relative lane rows of 17 (9 TH bins, 3 speeds, occupied, exists, nearest ahead x 3),
     # 4 ego numbers, 2 style weights, 4 curvatures ahead and the lateral ratio.
-    assert env.observation_space["lc"].shape == (lc_dim,) == (3 * 17 + 11,)
-    assert env.observation_space["lk"].shape == (lk_dim,) == (16 + 5,)
-    assert env.observation_space["lc"].dtype == np.float32
+    assert lc.shape == (3 * 17 + 11,) and lk.shape == (16 + 5,)
+    assert np.all(np.isfinite(lc.low)) and np.all(np.isfinite(lk.high))
+    # Entries clipped in features.observe have exactly the clip's range.
+    names = [f.name for f in features.lc_layout(3)]
+    k = names.index("row1.ahead_gap")
+    assert (lc.low[k], lc.high[k]) == (-1.0, 2.0)
+    assert (lk.low[2], lk.high[2]) == (-0.2, 1.0)  # front.th: clip(th, -1, 5) / 5
+    assert env.observation_space["path_mask"].n == 3
+    assert env.observation_space["lane"].n == 3
 
 
-def test_random_rollout(env):
+def test_random_rollout_and_masks(env):
+    rng = np.random.default_rng(0)
     obs, info = env.reset(seed=7)
     assert obs in env.observation_space
-    assert info["t"] == 0 and info["path_mask"].dtype == bool
-    env.action_space.seed(7)
+    assert info["t"] == 0
     steps = ends = 0
-    while steps < 20:
-        obs, rew, terminated, truncated, info = env.step(env.action_space.sample())
+    while steps < 12:
+        masks = env.action_masks()
+        assert masks.dtype == bool and masks.shape == (3 + 4,)
+        np.testing.assert_array_equal(masks, np.concatenate([obs["path_mask"], obs["speed_mask"]]))
+        obs, rew, terminated, truncated, info = env.step(valid_action(rng, masks))
         steps += 1
         assert obs in env.observation_space
         assert type(rew) is float and np.isfinite(rew)
-        assert type(terminated) is bool and type(truncated) is bool
         assert not (terminated and truncated)
-        assert rew <= 1.5 + 1e-5  # eq. 21: F <= 1, E <= 1, C <= 0, lambdas 0.5 each
-        for value in info.values():
-            assert isinstance(value, (bool, int, float, np.ndarray))
+        # eq. 21: F <= 1, E <= 1, C <= 0 and the reward is F + lambda_e E + lambda_c C.
+        assert rew <= 1.0 + env.params.lambda_e + 1e-5
+        assert terminated == info["crashed"]
         if terminated or truncated:
             ends += 1
-            assert truncated == (info["t"] == CFG.horizon and not info["crashed"])
-            assert terminated == info["crashed"]
+            assert truncated == (info["t"] == HORIZON and not info["crashed"])
             obs, info = env.reset()
-            assert info["t"] == 0
-    assert ends >= 1  # horizon 8 and 20 steps: at least two episodes ended
+    assert ends >= 2  # 12 steps of 4-decision episodes
 
 
 def test_same_seed_same_episode(env):
     def episode(seed):
         obs, _ = env.reset(seed=seed)
         out = [obs["lc"]]
-        for a in ([1, 1], [0, 2], [2, 0]):
-            obs, rew, *_ = env.step(np.array(a))
+        rng = np.random.default_rng(0)
+        for _ in range(3):
+            obs, rew, *_ = env.step(valid_action(rng, env.action_masks()))
             out += [obs["lc"], obs["lk"], np.array([rew])]
         return np.concatenate(out)
 
@@ -83,6 +100,153 @@ def test_same_seed_same_episode(env):
     assert not np.array_equal(episode(3), episode(4))
 
 
-def test_step_before_reset_raises():
+def test_resets_draw_the_training_distribution(env):
+    """Styles, lane counts and v_ref vary over resets within the config's ranges (float32)."""
+    draws = []
+    for seed in range(12):
+        obs, _ = env.reset(seed=seed)
+        p = env.params
+        assert all(jnp.asarray(x).dtype == jnp.float32 for x in jax.tree.leaves(p))
+        lc = features.named(obs["lc"], features.lc_layout(3))
+        assert lc["lambda_e"] == pytest.approx(float(p.lambda_e))  # the input sees the style
+        draws.append((float(p.lambda_e), float(p.lambda_c), float(p.v_ref), float(p.num_lanes)))
+    lam_e, lam_c, v_ref, lanes = np.array(draws).T
+    r, e = CFG.reward, CFG.env
+    assert np.all((lam_e >= r.style_lo) & (lam_e <= r.style_hi)) and len(set(lam_e)) == 12
+    assert np.all((v_ref >= e.v_ref_lo) & (v_ref <= e.v_ref_hi)) and len(set(v_ref)) == 12
+    assert set(lanes) == {2.0, 3.0}  # [min_lanes, num_lanes] = [2, 3]; 12 draws see both
+    assert len(set(lam_c)) == 12
+
+
+def test_fixed_params_and_fixed_style():
+    fixed = GymTrafficEnv(CFG, params=EnvParams(v_ref=11.0, num_lanes=2, lambda_e=0.3))
+    styled = GymTrafficEnv(CFG, style=(0.2, 0.7))
+    v_refs = set()
+    for seed in range(4):
+        fixed.reset(seed=seed)
+        assert float(fixed.params.v_ref) == 11.0 and float(fixed.params.num_lanes) == 2.0
+        assert float(fixed.params.lambda_e) == pytest.approx(0.3)
+        styled.reset(seed=seed)
+        assert float(styled.params.lambda_e) == pytest.approx(0.2)
+        assert float(styled.params.lambda_c) == pytest.approx(0.7)
+        v_refs.add(float(styled.params.v_ref))
+    assert len(v_refs) == 4  # the style is fixed, the rest is still drawn
+    with pytest.raises(ValueError, match=r"style=\(1, -1\) is invalid: .*>= 0"):
+        GymTrafficEnv(CFG, style=(1, -1))
+
+
+def test_invalid_actions_are_errors_naming_the_action():
+    # A one-lane road: both lane changes lead off the road, so paths 0 and 2 are masked.
+    one_lane = GymTrafficEnv(CFG, params=EnvParams(num_lanes=1))
+    one_lane.reset(seed=0)
+    masks = one_lane.action_masks()
+    np.testing.assert_array_equal(masks[:3], [False, True, False])
+    cases = [
+        (np.array([0, 1]), r"action \(i, j\) = \(0, 1\) is masked: allowed paths i in \[1\]"),
+        (np.array([3, 1]), r"\(3, 1\) is out of range: must be i in \[0, 3\) and j in \[0, 4\)"),
+        (np.array([1, -1]), r"\(1, -1\) is out of range"),
+        (np.array([1.5, 1.0]), r"action \[1.5, 1.0\] is not a pair of integers"),
+        (np.array([np.nan, 1.0]), r"action \[nan, 1.0\] is not a pair of integers"),
+        (np.array([1, 1, 1]), r"action of shape \(3,\) is invalid: expected \(2,\)"),
+        (np.array([[1, 1]]), r"action of shape \(1, 2\) is invalid"),
+    ]
+    for action, pattern in cases:
+        with pytest.raises(ValueError, match=pattern) as e:
+            one_lane.step(action)
+        assert "\n" not in str(e.value)
+    assert int(one_lane._state.t) == 0  # nothing was stepped
+    _, _, _, _, info = one_lane.step(np.array([1.0, 1.0]))  # integral floats are integers
+    assert info["invalid_action"] is False
+    # With invalid_actions="flag" the masked action runs, flagged, as in the functional env.
+    flagging = GymTrafficEnv(CFG, params=EnvParams(num_lanes=1), invalid_actions="flag")
+    flagging.reset(seed=0)
+    assert flagging.step(np.array([0, 1]))[4]["invalid_action"] is True
+    assert flagging.step(np.array([1, 1]))[4]["invalid_action"] is False
+    with pytest.raises(ValueError, match="not a pair of integers"):
+        flagging.step(np.array([np.nan, 1.0]))
+    with pytest.raises(ValueError, match=r"invalid_actions='clip' is invalid: must be one of"):
+        GymTrafficEnv(CFG, invalid_actions="clip")
     with pytest.raises(RuntimeError, match="before reset"):
         GymTrafficEnv(CFG).step(np.array([1, 1]))
+
+
+def test_registered_id_makes_both_envs():
+    import jaxplan  # noqa: F401 - registers the id
+
+    assert ENV_ID == "jaxplan/Traffic-v0" and ENV_ID in gym.registry
+    single = gym.make(ENV_ID, config=CFG)
+    assert isinstance(single.unwrapped, GymTrafficEnv)
+    vec = gym.make_vec(ENV_ID, num_envs=3, vectorization_mode="vector_entry_point", config=CFG)
+    assert isinstance(vec, VectorTrafficEnv) and isinstance(vec, gym.vector.VectorEnv)
+    assert vec.num_envs == 3 and vec.single_action_space == single.action_space
+    assert vec.observation_space["lc"].shape == (3, 62)
+    assert vec.metadata["autoreset_mode"] == gym.vector.AutoresetMode.SAME_STEP
+
+
+def test_vector_env_is_the_vmapped_env_step_for_step():
+    """Same keys, states and params: the vector env returns what jax.vmap(env.step) does,
+    including the auto-reset after the 4-decision horizon and info["final_obs"]."""
+    n = 4
+    venv = VectorTrafficEnv(n, CFG)
+    obs, _ = venv.reset(seed=5)
+    assert obs in venv.observation_space
+    env = venv.env
+    ref_step = jax.jit(jax.vmap(env.step))
+    rng = np.random.default_rng(1)
+    ended = 0
+    for _ in range(HORIZON + 2):
+        masks = venv.action_masks()
+        actions = np.stack([valid_action(rng, m) for m in masks])
+        _, sub = jax.random.split(venv._key)
+        keys = jax.random.split(sub, n)
+        want = ref_step(keys, venv.state, jnp.asarray(actions, jnp.int32), venv.params)
+        w_obs, w_state, w_rew, w_term, w_trunc, w_info = jax.device_get(want)
+        obs, rew, term, trunc, info = venv.step(actions)
+        assert obs in venv.observation_space
+        # Equal, not close: the raw observation is inside the layout's ranges, so the
+        # wrapper's clipping changed nothing.
+        np.testing.assert_array_equal(obs["lc"], w_obs.lc)
+        np.testing.assert_array_equal(obs["lk"], w_obs.lk)
+        np.testing.assert_array_equal(obs["path_mask"], w_obs.path_mask)
+        np.testing.assert_array_equal(obs["target_lane"], w_state.ego.target_lane)
+        np.testing.assert_array_equal(rew, w_rew)
+        np.testing.assert_array_equal(term, w_term)
+        np.testing.assert_array_equal(trunc, w_trunc)
+        np.testing.assert_array_equal(info["crashed"], w_info["crashed"])
+        np.testing.assert_array_equal(info["reward_lane_keep"], w_info["reward"].lane_keep)
+        done = term | trunc
+        if np.any(done):
+            ended += int(done.sum())
+            np.testing.assert_array_equal(info["_final_obs"], done)
+            for e in range(n):
+                if done[e]:
+                    np.testing.assert_array_equal(
+                        info["final_obs"][e]["lc"], w_info["final_obs"].lc[e]
+                    )
+                    assert obs["lc"][e] in venv.single_observation_space["lc"]
+                else:
+                    assert info["final_obs"][e] is None
+        else:
+            assert "final_obs" not in info
+    assert ended >= n  # every scene reached the horizon (or crashed) once
+
+
+def test_vector_env_params_masks_and_invalid_actions():
+    n = 3
+    venv = VectorTrafficEnv(n, CFG)
+    venv.reset(seed=0)
+    lam = np.asarray(venv.params.lambda_e)
+    assert lam.shape == (n,) and len(set(lam.tolist())) == n  # one draw per scene
+    # One scene's params for all, with a one-lane road: paths 0 and 2 are masked everywhere.
+    venv.reset(seed=0, options={"params": EnvParams(num_lanes=1)})
+    masks = venv.action_masks()
+    assert masks.shape == (n, 3 + 4)
+    np.testing.assert_array_equal(masks[:, :3], [[False, True, False]] * n)
+    good = np.array([[1, 1]] * n)
+    bad = good.copy()
+    bad[2] = [2, 1]
+    with pytest.raises(ValueError, match=r"^scene 2: action \(i, j\) = \(2, 1\) is masked"):
+        venv.step(bad)
+    with pytest.raises(ValueError, match=r"action of shape \(2,\) is invalid: expected \(3, 2\)"):
+        venv.step(np.array([1, 1]))
+    venv.step(good)

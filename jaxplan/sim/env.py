@@ -471,7 +471,11 @@ class TrafficEnv:
 
     # ----------------------------------------------------------------------------- step
     def step(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
-        """One decision with auto-reset (the only place it happens)."""
+        """One decision with auto-reset (the only place it happens).
+
+        ``info`` is :meth:`step_env`'s plus ``final_obs`` and ``final_state``: the observation
+        and state before the reset (equal to the returned ones where the episode goes on).
+        """
         k_step, k_reset = rng_split(key)
         state_next, rew, terminated, info = self.step_env(k_step, state, action, params)
         truncated = (state_next.t >= self.cfg.horizon) & ~terminated
@@ -482,7 +486,7 @@ class TrafficEnv:
         obs_out = jax.tree.map(
             lambda r, s: jnp.where(done, r, s), self.observe(state_reset, params), final_obs
         )
-        info = dict(info, final_obs=final_obs)
+        info = dict(info, final_obs=final_obs, final_state=state_next)
         return obs_out, state_out, rew, terminated, truncated, info
 
     def step_env(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):

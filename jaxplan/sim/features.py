@@ -20,6 +20,9 @@ occupies the lanes it still has to cross (``traffic.ped_lane_range``).
 
 from __future__ import annotations
 
+import math
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 from flax import struct
@@ -67,6 +70,94 @@ LK_DIM = 16 + len(CURVE_AHEAD) + 1
 def lc_dim(rows: int) -> int:
     """Size of the lane-change input with ``rows`` lane rows."""
     return rows * ROW_DIM + EXTRA_LC
+
+
+# Physical bounds of the entries that observe() does not clip (the layouts' low / high): no
+# body in a scene is faster than V_MAX, accelerates harder than A_MAX or has a reference speed
+# below V_REF_MIN, and no style weight exceeds LAMBDA_MAX. The gym wrapper clips to them.
+V_MAX = 60.0  # [m/s]
+A_MAX = 15.0  # [m/s^2]
+V_REF_MIN = 5.0  # [m/s]
+LAMBDA_MAX = 10.0  # [-]
+
+
+class Feature(NamedTuple):
+    """One entry of a network input: its name and the range :func:`observe` returns."""
+
+    name: str
+    low: float  # exact where observe() clips or the entry is a flag, else a physical bound
+    high: float
+
+
+def _curve_features() -> tuple[Feature, ...]:
+    curv = tuple(Feature(f"curv{d:g}m", -2.0, 2.0) for d in CURVE_AHEAD)
+    return curv + (Feature("lat_ratio", 0.0, 3.0),)
+
+
+def lc_layout(rows: int) -> tuple[Feature, ...]:
+    """Names and ranges of the lane-change input with ``rows`` lane rows, in :func:`observe` order.
+
+    Row ``r`` (``row{r}.*``) is the lane of path candidate ``r`` with relative lane actions (for
+    C_p = 3: right, own, left) or lane ``r`` with absolute ones: ``th{k}`` is 1 where an object's
+    time headway snaps to ``TH_BINS[k]`` (eq. 19), ``v_rear`` / ``v_own`` / ``v_front`` the Fig. 4
+    speeds over ``V_SCALE``, ``ego_in`` / ``exists`` flags, ``ahead`` / ``ahead_gap`` /
+    ``ahead_v`` the nearest object ahead at any distance (flag, bumper gap over ``GAP_SCALE``,
+    speed over ``V_SCALE``). Rows of lanes the road lacks are zeros. Then the ego's speed, its
+    offset from its lane centre over the lane width, its yaw [rad], ``v_ref``, the style
+    weights, the road's curvature ``CURVE_SCALE kappa`` at ``CURVE_AHEAD`` and the lateral ratio
+    (:func:`curvature_ahead`).
+    """
+    v = V_MAX / V_SCALE
+    row = (
+        tuple((f"th{k}", 0.0, 1.0) for k in range(len(TH_BINS)))
+        + (("v_rear", -v, v), ("v_own", 0.0, v), ("v_front", -v, v))
+        + (("ego_in", 0.0, 1.0), ("exists", 0.0, 1.0), ("ahead", 0.0, 1.0))
+        + (("ahead_gap", -1.0, 2.0), ("ahead_v", -v, v))
+    )
+    lanes = tuple(Feature(f"row{r}.{n}", lo, hi) for r in range(rows) for n, lo, hi in row)
+    ego = (
+        Feature("ego.v", 0.0, v),
+        Feature("ego.offset", -2.0, 2.0),
+        Feature("ego.yaw", -math.pi, math.pi),
+        Feature("v_ref", 0.0, v),
+        Feature("lambda_e", 0.0, LAMBDA_MAX),
+        Feature("lambda_c", 0.0, LAMBDA_MAX),
+    )
+    return lanes + ego + _curve_features()
+
+
+def _lk_layout() -> tuple[Feature, ...]:
+    v, dv = V_MAX / V_SCALE, 2.0 * V_MAX / V_SCALE
+    return (
+        Feature("front", 0.0, 1.0),  # an object ahead in the ego's lanes
+        Feature("front.gap", -1.0, 2.0),  # its bumper gap / GAP_SCALE
+        Feature("front.th", -0.2, 1.0),  # time headway of the gap, clipped to [-1, 5] s, / 5
+        Feature("front.dv", -dv, dv),  # its speed minus the ego's / V_SCALE (0 if none)
+        Feature("front.margin", -2.0, 2.0),  # gap minus eq. 22's safe distance, / 20 m
+        Feature("rear", 0.0, 1.0),  # a moving vehicle behind in the ego's lanes
+        Feature("rear.gap", -1.0, 2.0),
+        Feature("rear.dv", -dv, dv),
+        Feature("rear.margin", -2.0, 2.0),
+        Feature("ego.v", 0.0, v),  # / V_SCALE
+        Feature("ego.v_err", -1.0, V_MAX / V_REF_MIN - 1.0),  # (v - v_ref) / v_ref
+        Feature("v_ref", 0.0, v),  # / V_SCALE
+        Feature("ego.a_tau", -A_MAX / 3.0, A_MAX / 3.0),  # tangential acceleration / 3 m/s^2
+        Feature("ego.straddling", 0.0, 1.0),  # occupies a lane other than its target lane
+        Feature("lambda_e", 0.0, LAMBDA_MAX),
+        Feature("lambda_c", 0.0, LAMBDA_MAX),
+    ) + _curve_features()
+
+
+LK_LAYOUT = _lk_layout()  # names and ranges of the lane-keep input, in observe() order
+
+
+def named(vector, layout: tuple[Feature, ...]) -> dict:
+    """``{name: value}`` of one network input (``(..., D)``) under its layout."""
+    if vector.shape[-1] != len(layout):
+        raise ValueError(
+            f"an input of {vector.shape[-1]} entries does not fit a layout of {len(layout)}"
+        )
+    return {f.name: vector[..., k] for k, f in enumerate(layout)}
 
 
 @struct.dataclass
