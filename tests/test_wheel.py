@@ -46,9 +46,11 @@ def test_wheel_installs_and_trains_outside_the_checkout(tmp_path):
             [str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"], tmp_path
         ).strip()
     )
-    ours = [p for p in site.getsitepackages() + [sysconfig.get_paths()["purelib"]]]
-    (purelib / "_deps_from_test_venv.pth").write_text("\n".join(dict.fromkeys(ours)) + "\n")
     run([str(py), "-m", "pip", "install", "-q", "--no-deps", str(wheel)], tmp_path)
+    # Only now, after pip ran: a pip that saw this interpreter's packages would uninstall
+    # their jaxplan (the checkout's editable install) to replace it.
+    ours = site.getsitepackages() + [sysconfig.get_paths()["purelib"]]
+    (purelib / "_deps_from_test_venv.pth").write_text("\n".join(dict.fromkeys(ours)) + "\n")
 
     work = tmp_path / "work"  # no configs/ here
     work.mkdir()
@@ -67,6 +69,9 @@ def test_wheel_installs_and_trains_outside_the_checkout(tmp_path):
     assert where[0].startswith(str(venv)) and not where[0].startswith(str(ROOT)), where
     assert where[1].startswith(str(venv)) and where[1].endswith("jaxplan/configs/paper.py")
     assert where[2] == "1024"  # the default config, packaged
+    # This interpreter still imports the checkout's jaxplan (nothing here was uninstalled).
+    here = run([sys.executable, "-c", "import jaxplan; print(jaxplan.__file__)"], work)
+    assert here.strip() == str(ROOT / "jaxplan" / "__init__.py")
 
     out = run(
         [
