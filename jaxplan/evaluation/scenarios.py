@@ -23,6 +23,7 @@ import numpy as np
 from jaxplan.geometry import road as rd
 from jaxplan.sim.env import EnvState, TrafficEnv
 from jaxplan.sim.types import Ego, EnvParams, Pedestrians, Vehicles, nearest_lane
+from jaxplan.sim.validate import check_params, check_state
 
 STYLES = {  # Table 2: (lambda_e, lambda_c)
     "cautious": (0.2, 0.8),
@@ -155,6 +156,7 @@ def curved_overtaking(
     state = EnvState(
         ego=_ego(5.0, -1.75, 7.0, 1), others=others, peds=peds, t=jnp.zeros((), jnp.int32)
     )
+    check_params(params), check_state(state, params)
     return Scenario(f"curved_{style}", scen_env, params, state, road, n_dec)
 
 
@@ -208,4 +210,5 @@ def interaction(
     state = EnvState(
         ego=_ego(x, y, v, lane - 1), others=others, peds=peds, t=jnp.zeros((), jnp.int32)
     )
+    check_params(params), check_state(state, params)
     return Scenario("interaction", scen_env, params, state, rd.straight(600.0), n_dec)

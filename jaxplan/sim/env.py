@@ -19,6 +19,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 from flax import struct
+from jax.experimental import checkify
 
 from jaxplan.planning.candidates import (
     CandidateSpec,
@@ -52,6 +53,7 @@ from jaxplan.sim.types import (
     nearest_lane,
     road_curvature,
 )
+from jaxplan.sim.validate import MAX_YAW, state_flag
 
 LANE_ACTIONS = ("relative", "absolute")
 # Kinds of the first collision of a decision (info["collision_kind"]); see collision_kind().
@@ -502,6 +504,11 @@ class TrafficEnv:
         spec = cfg.spec
         ego = state.ego
         a = jnp.asarray(action)
+        if a.shape != (2,) or not jnp.issubdtype(a.dtype, jnp.integer):
+            raise ValueError(
+                f"action of shape {a.shape} and dtype {a.dtype} is invalid: must be an integer "
+                "array of shape (2,), (path i, speed j) (vmap over scenarios)"
+            )
         i = jnp.clip(a[0], 0, spec.num_path - 1).astype(jnp.int32)
         j = jnp.clip(a[1], 0, spec.num_speed_total - 1).astype(jnp.int32)
         path_mask, speed_mask = self.action_masks(ego, params)
@@ -544,12 +551,53 @@ class TrafficEnv:
             "collision_kind": crash["kind"],
             "ego_at_fault": crash["ego_fault"],
             "invalid_action": invalid,
+            "invalid_state": ~state_flag(ego),
             "speed": new_ego.v,
             "lane_change": target != nearest_lane(ego.l, params.num_lanes, params.lane_width),
             "a_tau": new_ego.a_tau,
             "a_n": new_ego.a_n,
         }
         return new_state, terms.total, crashed, info
+
+    def checked_step(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
+        """:meth:`step` with checks, for callers who want them: ``(err, outputs)``.
+
+        ``jax.experimental.checkify`` of the step with checks on the inputs: the ego's speed is
+        finite and >= 0, its yaw within ``validate.MAX_YAW`` of the road, the action in range,
+        the style weights and ``v_ref`` finite. ``err.throw()`` raises a ``JaxRuntimeError``
+        naming the failed check; ``err.get()`` is None when everything held. Jit it like
+        ``step`` (``jax.jit(env.checked_step)``); training uses ``step``, which has no checks.
+        """
+        return checkify.checkify(self._step_with_checks)(key, state, action, params)
+
+    def _step_with_checks(self, key, state, action, params):
+        ego, (cp, cs) = state.ego, self.num_actions
+        a = jnp.asarray(action)
+        checkify.check(
+            jnp.isfinite(ego.v) & (ego.v >= 0.0),
+            "ego.v={v} is invalid: must be a finite speed >= 0 m/s",
+            v=ego.v,
+        )
+        checkify.check(
+            jnp.isfinite(ego.yaw) & (jnp.abs(ego.yaw) <= MAX_YAW),
+            f"ego.yaw={{yaw}} is invalid: must be finite with |yaw| <= {MAX_YAW} rad",
+            yaw=ego.yaw,
+        )
+        checkify.check(
+            (a[0] >= 0) & (a[0] < cp) & (a[1] >= 0) & (a[1] < cs),
+            f"action=({{i}}, {{j}}) is invalid: path i in [0, {cp}), speed j in [0, {cs})",
+            i=a[0],
+            j=a[1],
+        )
+        style = jnp.stack([params.lambda_e, params.lambda_c, params.v_ref])
+        checkify.check(
+            jnp.all(jnp.isfinite(style)),
+            "style weights / v_ref ({le}, {lc}, {vr}) are invalid: must be finite",
+            le=params.lambda_e,
+            lc=params.lambda_c,
+            vr=params.v_ref,
+        )
+        return self.step(key, state, action, params)
 
     def _simulate(self, key, state: EnvState, pose, params: EnvParams):
         """Moves the others and the pedestrians over one decision; checks the ego's collisions.

@@ -53,6 +53,7 @@ from jaxplan.sim import features
 from jaxplan.sim.env import TrafficEnv
 from jaxplan.sim.scenarios import env_from_config, sample_training_params
 from jaxplan.sim.types import EnvParams, nearest_lane
+from jaxplan.sim.validate import check_params
 
 try:
     import gymnasium as gym
@@ -82,7 +83,9 @@ INFO_KEYS = (
 
 
 def as_arrays(params: EnvParams) -> EnvParams:
-    """Params with every field a float32 array (as training has them), so calls never retrace."""
+    """User-given params checked (``validate.check_params``: a one-line error names a bad field)
+    and with every field a float32 array (as training has them), so calls never retrace."""
+    check_params(params)
     return EnvParams(
         **{
             f.name: jnp.asarray(getattr(params, f.name), jnp.float32)

@@ -15,6 +15,7 @@ import ml_collections
 from jaxplan.planning.candidates import CandidateSpec
 from jaxplan.sim.env import EnvConfig, TrafficEnv
 from jaxplan.sim.types import ROAD_SAMPLES, EnvParams
+from jaxplan.sim.validate import check_params
 
 
 def env_from_config(cfg: ml_collections.ConfigDict) -> tuple[TrafficEnv, EnvParams]:
@@ -68,7 +69,7 @@ def env_from_config(cfg: ml_collections.ConfigDict) -> tuple[TrafficEnv, EnvPara
         ped_prob=e.ped_prob,
         ped_cross_prob=e.ped_cross_prob,
     )
-    params = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), params)
+    params = check_params(jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), params))
     return TrafficEnv(env_cfg), params
 
 
