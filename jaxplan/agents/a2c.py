@@ -110,11 +110,6 @@ def _constrain(tree, mesh: Mesh | None):
     return jax.tree.map(lambda x: jax.lax.with_sharding_constraint(x, s), tree)
 
 
-def keep_lane_action(env: TrafficEnv, state: EnvState, params: EnvParams) -> jax.Array:
-    """The path candidate that keeps the ego's lane (``TrafficEnv.keep_lane_action``)."""
-    return env.keep_lane_action(state, params)
-
-
 class Networks:
     """The four flax modules and their initialisation."""
 

@@ -12,14 +12,13 @@ from __future__ import annotations
 import json
 import math
 import os
-import uuid
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from jaxplan.io.checkpoint import _fsync_dir
+from jaxplan.io.workdir import atomic_write
 
 __all__ = ["MetricsLog", "read", "rewrite", "to_jsonable", "truncate_after"]
 
@@ -189,17 +188,5 @@ def rewrite(path: str | os.PathLike, rows: list[Mapping[str, Any]]) -> None:
         path: the ``.jsonl`` file (created if missing).
         rows: the rows, in file order (see :func:`to_jsonable` for accepted values).
     """
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
-    try:
-        with open(tmp, "w", encoding="utf-8") as f:
-            for r in rows:
-                line = json.dumps(to_jsonable(dict(r)), allow_nan=False, separators=(",", ":"))
-                f.write(line + "\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    _fsync_dir(path.parent)
+    lines = [json.dumps(to_jsonable(dict(r)), allow_nan=False, separators=(",", ":")) for r in rows]
+    atomic_write(Path(path), "".join(line + "\n" for line in lines))
