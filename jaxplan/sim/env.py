@@ -260,9 +260,8 @@ class TrafficEnv:
         t_k = jnp.arange(1, d + 1, dtype=jnp.float32) * cfg.spec.dt
         vs = ego.v * sin_cos(ego.yaw)[1]
         q, s_dot, _ = station_profile(vs, plans.span, plans.v_end, plans.t_stop, t_k)
-        kappa = road_curvature(params, ego.s + q) / jnp.maximum(
-            1.0 - road_curvature(params, ego.s + q) * ego.l, 1e-3
-        )
+        kappa_r = road_curvature(params, ego.s + q)
+        kappa = kappa_r / jnp.maximum(1.0 - kappa_r * ego.l, 1e-3)
         a_n = jnp.max(jnp.abs(kappa) * s_dot**2, axis=-1)  # (C_s,)
         speed_mask = (a_n <= params.max_lat_accel) | (jnp.arange(a_n.shape[0]) == 0)
         return path_mask, speed_mask
