@@ -116,9 +116,18 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
         "a non-empty tuple of integers >= 1",
     ),
     "train.phases": (
-        lambda x: len(x) >= 1 and all(p in ("lane_keep", "lane_change") for p in x),
-        "a non-empty tuple of 'lane_keep' / 'lane_change'",
+        lambda x: len(x) >= 1 and all(p in ("lane_keep", "lane_change", "joint") for p in x),
+        "a non-empty tuple of 'lane_keep' / 'lane_change' / 'joint'",
     ),
+    "train.algo": (lambda x: x in ("a2c", "ppo"), "one of 'a2c', 'ppo'"),
+    "train.lr_schedule": (lambda x: x in ("constant", "linear"), "one of 'constant', 'linear'"),
+    "train.gae_lambda": (lambda x: 0 <= x <= 1, "a number in [0, 1]"),
+    "train.clip_eps": (_pos, "a number > 0"),
+    "train.num_epochs": (_ge(1), "an integer >= 1"),
+    "train.num_minibatches": (_ge(1), "an integer >= 1"),
+    "train.normalize_advantages": (lambda x: isinstance(x, bool), "true or false"),
+    "train.entropy_coef_end": (_nonneg, "a number >= 0"),
+    "train.entropy_floor": (lambda x: 0 <= x < 1, "a number in [0, 1)"),
     "train.updates_per_chunk": (_ge(1), "an integer >= 1"),
     "train.num_seeds": (_ge(1), "an integer >= 1"),
     "train.keep_checkpoints": (_ge(1), "an integer >= 1"),
@@ -155,6 +164,18 @@ CROSS_RULES: list[tuple[Callable[[ml_collections.ConfigDict], bool], str]] = [
         lambda c: c.candidates.lane_actions != "relative" or c.candidates.num_path % 2 == 1,
         "candidates.num_path must be odd with candidates.lane_actions='relative' (the own lane "
         "in the middle; Table 2's C_p = 2 on a 2-lane road is C_p = 3 with one side masked)",
+    ),
+    (
+        lambda c: (
+            c.train.algo != "ppo"
+            or (c.train.num_envs * c.train.num_steps) % c.train.num_minibatches == 0
+        ),
+        "train.num_minibatches must divide train.num_envs * train.num_steps (algo='ppo')",
+    ),
+    (
+        lambda c: c.train.phases[0] != "lane_change",
+        "train.phases cannot start with 'lane_change': the lane-change phase drives with the "
+        "trained lane-keep network's speeds, so 'lane_keep' (or 'joint') comes first",
     ),
     (
         lambda c: c.train.num_envs % c.train.num_seeds == 0 or c.train.num_seeds == 1,

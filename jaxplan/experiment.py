@@ -28,8 +28,8 @@ import dataclasses
 import json
 import os
 import pathlib
-import signal
 import time
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -45,7 +45,18 @@ from jaxplan.io import workdir as wdio
 from jaxplan.io.metrics import MetricsLog, read, rewrite, to_jsonable
 from jaxplan.io.workdir import WorkdirError
 
-__all__ = ["TIMING_KEYS", "TrainingDiverged", "WorkdirError", "load_params", "save_params", "train"]
+__all__ = [
+    "TIMING_KEYS",
+    "ChunkEvent",
+    "TrainingDiverged",
+    "WorkdirError",
+    "entropy_warning",
+    "load_params",
+    "resume",
+    "run_phase",
+    "save_params",
+    "train",
+]
 
 TIMING_KEYS = ("wall_s", "env_steps_per_s", "chunk_s")  # differ between otherwise equal runs
 # Per-episode means of a chunk: NaN (not a divergence) when no episode ended in it
@@ -232,7 +243,7 @@ class _Plan:
     wd: pathlib.Path
     chash: str
     mesh: Any
-    builders: list  # (init, chunk, train) of each phase, from a2c.make_train
+    builders: list  # the a2c.Trainer of each phase
     offsets: np.ndarray  # (num_phases + 1,) first global chunk of each phase, then the total
     last: int | None  # latest checkpointed global chunk
     restored: Any  # runner state of checkpoint `last`, or None
@@ -250,6 +261,20 @@ class _Plan:
         return 0 if self.last is None else self.last + 1
 
 
+@dataclasses.dataclass(frozen=True)
+class ChunkEvent:
+    """What ``on_chunk`` callbacks get after each chunk is checkpointed and logged."""
+
+    phase: str  # the phase's name
+    global_chunk: int  # chunk index over the whole run
+    chunks_this_run: int  # chunks checkpointed by this invocation so far
+    row: dict  # the chunk's row of metrics.jsonl
+    checkpoint: pathlib.Path  # the chunk's checkpoint folder
+
+
+OnChunk = Callable[[ChunkEvent], None]
+
+
 @dataclasses.dataclass
 class _Loop:
     """Host state of the chunk loop of one invocation."""
@@ -258,8 +283,9 @@ class _Loop:
     bar: Any  # tqdm or None
     wall0: float  # wall time of the run before this invocation [s]
     t_start: float  # perf_counter at the start of this invocation [s]
-    kill_after_chunks: int | None
+    on_chunk: tuple  # callbacks, in order
     done: int = 0  # chunks checkpointed by this invocation
+    warned: set = dataclasses.field(default_factory=set)  # (phase, head) entropy warnings given
 
 
 def _plan(cfg: ml_collections.ConfigDict, workdir, num_devices: int | None) -> _Plan:
@@ -278,12 +304,12 @@ def _plan(cfg: ml_collections.ConfigDict, workdir, num_devices: int | None) -> _
     # Several seeds are vmapped on one device; one seed shards its scenarios over all devices.
     mesh = a2c.make_mesh(devices) if (n_dev > 1 and tc.num_seeds == 1) else None
     builders = [a2c.make_train(cfg, p, mesh) for p in tc.phases]
-    offsets = np.concatenate([[0], np.cumsum([b[0].num_chunks for b in builders])]).astype(int)
+    offsets = np.concatenate([[0], np.cumsum([b.num_chunks for b in builders])]).astype(int)
     chash = ckpt.config_hash(cfglib.to_json(cfg))
     plan = _Plan(cfg, wd, chash, mesh, builders, offsets, last, None)
     if last is not None:
         phase_of = int(np.searchsorted(offsets, last, side="right") - 1)
-        init_fn = builders[phase_of][0]
+        init_fn = builders[phase_of].init
         target = jax.eval_shape(_vinit(init_fn, tc.num_seeds), _seed_keys(cfg, phase_of))
         restored, _ = ckpt.restore(plan.ckpt_root, {"runner": target}, chash, step=last)
         plan.restored = restored["runner"]
@@ -319,7 +345,7 @@ def _progress_bar(plan: _Plan):
     from tqdm import tqdm
 
     seeds = plan.cfg.train.num_seeds
-    steps_of = [b[0].chunk_env_steps * seeds for b in plan.builders]
+    steps_of = [b.chunk_env_steps * seeds for b in plan.builders]
     total = int(plan.offsets[-1])
     phase_of_chunk = np.searchsorted(plan.offsets, np.arange(total), side="right") - 1
     return tqdm(
@@ -362,27 +388,61 @@ def _check_finite(plan: _Plan, p_idx: int, g: int, m: dict, params_ok: bool) -> 
 
 def _row(plan: _Plan, p_idx: int, g: int, m: dict, dt: float, loop: _Loop) -> dict:
     """Chunk ``g``'s row of metrics.jsonl."""
-    init_fn = plan.builders[p_idx][0]
+    trainer = plan.builders[p_idx]
     c_idx = g - int(plan.offsets[p_idx])
     return {
         "network": plan.cfg.train.phases[p_idx],
         "phase": p_idx,
         "chunk": c_idx,
         "global_chunk": g,
-        "env_steps": (c_idx + 1) * init_fn.chunk_env_steps,
+        "env_steps": (c_idx + 1) * trainer.chunk_env_steps,
         "chunk_s": dt,
-        "env_steps_per_s": init_fn.chunk_env_steps * plan.cfg.train.num_seeds / dt,
+        "env_steps_per_s": trainer.chunk_env_steps * plan.cfg.train.num_seeds / dt,
         "wall_s": loop.wall0 + time.perf_counter() - loop.t_start,
         **m,
     }
 
 
-def _run_phase(plan: _Plan, p_idx: int, runner: Any, loop: _Loop) -> Any:
-    """Runs the remaining chunks of phase ``p_idx``; returns the final runner state."""
+def entropy_warning(rows: list[dict], head: str, floor: float) -> str | None:
+    """A warning if ``head``'s normalised entropy is below ``floor`` while the reward still rises.
+
+    ``rows`` are the phase's chunk rows so far. The reward "still rises" when the mean of the
+    last three chunks is above the mean of the three before by more than 1% of its scale
+    (a collapse after the plateau is exploitation, before it the policy stopped exploring).
+    """
+    key = f"{head}_entropy_norm"
+    if not rows or rows[-1].get(key) is None or rows[-1][key] >= floor:
+        return None
+    rewards = [r["reward"] for r in rows if r.get("reward") is not None]
+    rising = True
+    if len(rewards) >= 6:
+        last, prev = np.mean(rewards[-3:]), np.mean(rewards[-6:-3])
+        rising = last - prev > 0.01 * max(1.0, abs(prev))
+    if not rising:
+        return None
+    name = {"lc": "lane-change", "lk": "lane-keep"}[head]
+    return (
+        f"warning: the {name} network's entropy fell to {rows[-1][key]:.3f} of its maximum "
+        f"(floor {floor}) at chunk {rows[-1]['chunk']} of phase {rows[-1]['network']!r} while "
+        "its reward is still rising: it may have collapsed onto one action (see the action "
+        f"histogram {head}_hist_* in metrics.jsonl; try a larger train.entropy_coef)"
+    )
+
+
+def run_phase(plan: _Plan, p_idx: int, runner: Any, loop: _Loop) -> Any:
+    """Runs the remaining chunks of phase ``p_idx``; returns the final runner state.
+
+    Each chunk is checked for non-finite values, checkpointed, logged, then handed to the
+    ``on_chunk`` callbacks.
+    """
     tc = plan.cfg.train
-    init_fn, chunk_fn, _ = plan.builders[p_idx]
+    trainer = plan.builders[p_idx]
     first, end = int(plan.offsets[p_idx]), int(plan.offsets[p_idx + 1])
-    step_fn = jax.jit(chunk_fn if tc.num_seeds == 1 else jax.vmap(chunk_fn), donate_argnums=0)
+    step_fn = jax.jit(
+        trainer.update_chunk if tc.num_seeds == 1 else jax.vmap(trainer.update_chunk),
+        donate_argnums=0,
+    )
+    phase_rows = [r for r in read(plan.log_path) if r.get("phase") == p_idx]
     for g in range(max(plan.start_chunk, first), end):
         t0 = time.perf_counter()
         runner, m = step_fn(runner)
@@ -396,19 +456,26 @@ def _run_phase(plan: _Plan, p_idx: int, runner: Any, loop: _Loop) -> Any:
         )
         loop.log.append(row)  # after the checkpoint: a lost row is put back from its meta.json
         loop.done += 1
+        phase_rows.append(row)
+        for head in trainer.heads:
+            msg = entropy_warning(phase_rows, head, tc.entropy_floor)
+            if msg and (p_idx, head) not in loop.warned:
+                loop.warned.add((p_idx, head))
+                (loop.bar.write if loop.bar is not None else print)(msg)
         if loop.bar is not None:
-            loop.bar.update(init_fn.chunk_env_steps * tc.num_seeds)
+            loop.bar.update(trainer.chunk_env_steps * tc.num_seeds)
             loop.bar.set_postfix(
                 steps_s=f"{row['env_steps_per_s']:.0f}",
                 ret=f"{m['reward']:.3f}",
                 crash=f"{m['collision_rate']:.4f}",
             )
-        if loop.kill_after_chunks is not None and loop.done >= loop.kill_after_chunks:
-            os.kill(os.getpid(), signal.SIGKILL)
+        event = ChunkEvent(tc.phases[p_idx], g, loop.done, row, ckpt.step_dir(plan.ckpt_root, g))
+        for callback in loop.on_chunk:
+            callback(event)
     return runner
 
 
-def _run_phases(plan: _Plan, progress: bool, kill_after_chunks: int | None):
+def _run_phases(plan: _Plan, progress: bool, on_chunk: tuple):
     """Every remaining chunk of every phase; returns the final params."""
     prior = read(plan.log_path)
     loop = _Loop(
@@ -416,12 +483,12 @@ def _run_phases(plan: _Plan, progress: bool, kill_after_chunks: int | None):
         bar=_progress_bar(plan) if progress else None,
         wall0=prior[-1]["wall_s"] if prior else 0.0,
         t_start=time.perf_counter(),
-        kill_after_chunks=kill_after_chunks,
+        on_chunk=on_chunk,
     )
     params = None if plan.restored is None else plan.restored.params
     try:
         for p_idx, phase in enumerate(plan.cfg.train.phases):
-            init_fn = plan.builders[p_idx][0]
+            trainer = plan.builders[p_idx]
             first, end = int(plan.offsets[p_idx]), int(plan.offsets[p_idx + 1])
             if plan.start_chunk >= end:
                 continue  # phase already complete; its params were restored
@@ -429,11 +496,11 @@ def _run_phases(plan: _Plan, progress: bool, kill_after_chunks: int | None):
                 runner = plan.restored
             else:
                 keys = _seed_keys(plan.cfg, p_idx)
-                runner = jax.jit(_vinit(init_fn, plan.cfg.train.num_seeds))(keys, params)
+                runner = jax.jit(_vinit(trainer.init, plan.cfg.train.num_seeds))(keys, params)
             runner = a2c.shard_runner(runner, plan.mesh)
             if loop.bar is not None:
                 loop.bar.set_description(phase)
-            runner = _run_phase(plan, p_idx, runner, loop)
+            runner = run_phase(plan, p_idx, runner, loop)
             params = runner.params
             plan.restored = None
     finally:
@@ -469,28 +536,43 @@ def _finish(plan: _Plan, params: Any) -> dict[str, Any]:
     try:
         from jaxplan.viz.curves import learning_curves
 
-        fig = learning_curves(rows)
+        fig = learning_curves(rows, plan.cfg.train.entropy_floor)
         fig.savefig(plan.wd / "fig6_learning_curves.png", dpi=110)
     except Exception as e:  # noqa: BLE001 - a figure must not lose a finished run
         print(f"warning: learning-curve figure failed: {e}")
     return summary
 
 
+def resume(
+    cfg: ml_collections.ConfigDict, workdir: str | os.PathLike, num_devices: int | None = None
+) -> _Plan:
+    """Checks ``workdir`` for ``cfg``, builds the phases and restores the latest checkpoint.
+
+    Writes nothing. The returned plan says where the run continues (``plan.start_chunk``).
+    """
+    return _plan(cfg, workdir, num_devices)
+
+
 def train(
     cfg: ml_collections.ConfigDict,
     workdir: str | os.PathLike,
     progress: bool = True,
-    kill_after_chunks: int | None = None,
+    on_chunk: OnChunk | tuple[OnChunk, ...] = (),
     num_devices: int | None = None,
 ) -> dict[str, Any]:
     """Runs (or resumes) every phase of ``cfg.train.phases`` in ``workdir``.
+
+    Three steps: :func:`resume` (checks and restores, no writes), then under the workdir lock
+    :func:`run_phase` for every phase left, then the summary (``params.msgpack``,
+    ``summary.json``, the learning-curve figure).
 
     Args:
         cfg: validated, locked config.
         workdir: run directory (see module docstring).
         progress: show a tqdm progress bar.
-        kill_after_chunks: testing hook: SIGKILL this process after this many chunks of this
-            invocation have been checkpointed (for the kill-and-resume test).
+        on_chunk: callback(s) called with a :class:`ChunkEvent` after each chunk has been
+            checkpointed and logged (progress reports, early stopping by raising, the
+            kill-and-resume test's SIGKILL).
         num_devices: shard over the first this many of ``jax.devices()`` (default: all).
 
     Returns:
@@ -500,7 +582,8 @@ def train(
         WorkdirError, CheckpointError, ConfigError: before anything is written.
         TrainingDiverged: a chunk's metrics or params are not finite (that chunk is not saved).
     """
-    plan = _plan(cfg, workdir, num_devices)
+    callbacks = (on_chunk,) if callable(on_chunk) else tuple(on_chunk)
+    plan = resume(cfg, workdir, num_devices)
     with wdio.WorkdirLock(plan.wd):
         if check_workdir(cfg, plan.wd) != plan.last:
             raise WorkdirError(
@@ -508,5 +591,5 @@ def train(
                 "to it); start again"
             )
         _write_start(plan)
-        params = _run_phases(plan, progress, kill_after_chunks)
+        params = _run_phases(plan, progress, callbacks)
         return _finish(plan, params)

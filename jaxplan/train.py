@@ -13,6 +13,18 @@ import sys
 from jaxplan import config as cfglib
 
 
+def _kill_after(n: int):
+    """Testing hook (``--kill_after_chunks=N``): SIGKILL this process after N saved chunks."""
+    import os
+    import signal
+
+    def on_chunk(event):
+        if event.chunks_this_run >= n:
+            os.kill(os.getpid(), signal.SIGKILL)
+
+    return on_chunk
+
+
 def main(argv: list[str] | None = None) -> int:
     """Runs training on ``argv`` (default ``sys.argv[1:]``); returns the exit code."""
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -31,11 +43,9 @@ def main(argv: list[str] | None = None) -> int:
         kill = rest.get("kill_after_chunks")
         if kill is not None and not kill.isdigit():
             raise cfglib.ConfigError(f"--kill_after_chunks={kill!r}: must be an integer >= 0")
+        callbacks = () if kill is None else (_kill_after(int(kill)),)
         summary = experiment.train(
-            cfg,
-            workdir,
-            progress="no_progress" not in rest,
-            kill_after_chunks=None if kill is None else int(kill),
+            cfg, workdir, progress="no_progress" not in rest, on_chunk=callbacks
         )
     except (ValueError, OSError) as e:  # ConfigError, WorkdirError, CheckpointError, ...
         print(f"error: {e}".replace("\n", " "), file=sys.stderr)

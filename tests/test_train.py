@@ -185,8 +185,8 @@ LEARN = (
 
 
 def _mean_reward(cfg, params, mode, phase, key):
-    init, _, _ = a2c.make_train(cfg, "lane_keep")
-    env, nets = init.env, init.networks
+    trainer = a2c.make_train(cfg, "lane_keep")
+    env, nets = trainer.env, trainer.networks
     base = a2c.env_from_config(cfg)[1]
     env_params = sample_styles(jax.random.PRNGKey(7), base, 128, 0.1, 0.9)
     out = jax.jit(lambda p, k: a2c.policy_rollout(env, nets, p, env_params, k, 60, mode, phase))(
@@ -201,8 +201,7 @@ def learned(tmp_path_factory):
     cfg = smoke(*LEARN)
     wd = tmp_path_factory.mktemp("learn")
     experiment.train(cfg, wd, progress=False)
-    init, _, _ = a2c.make_train(cfg, "lane_keep")
-    target = init.networks.init(jax.random.PRNGKey(0))
+    target = a2c.make_train(cfg, "lane_keep").networks.init(jax.random.PRNGKey(0))
     return cfg, experiment.load_params(wd / "params.msgpack", target)
 
 

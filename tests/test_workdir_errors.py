@@ -1,6 +1,7 @@
 """Workdirs, configs and inputs (issue 11, host side): every bad case is a one-line error that
 names the file, key or value, exits 2 from train.py / eval.py, and leaves the workdir as it was."""
 
+import dataclasses
 import importlib.util
 import json
 import os
@@ -149,15 +150,15 @@ def test_diverged_params_keep_the_last_good_checkpoint(ref, tmp_path, monkeypatc
     make_train = a2c.make_train
 
     def poisoned(cfg, phase, mesh=None):
-        init, chunk, train = make_train(cfg, phase, mesh)
+        trainer = make_train(cfg, phase, mesh)
 
         def chunk2(runner):
-            runner, m = chunk(runner)
+            runner, m = trainer.update_chunk(runner)
             bad = runner.update > cfg.train.updates_per_chunk  # after the second chunk
-            params = jax.tree.map(lambda x: jnp.where(bad, jnp.nan, x), runner.params)
-            return runner.replace(params=params), m
+            states = jax.tree.map(lambda x: jnp.where(bad, jnp.nan, x), runner.states)
+            return runner.replace(states=states), m
 
-        return init, chunk2, train
+        return dataclasses.replace(trainer, update_chunk=chunk2)
 
     monkeypatch.setattr(a2c, "make_train", poisoned)
     wd = tmp_path / "div"
@@ -389,8 +390,8 @@ def test_seed_beyond_32_bits_is_refused_before_the_workdir_is_made(tmp_path, cap
 # 6. Params of another network size -----------------------------------------------------------
 def test_params_of_another_network_size(ref):
     path = ref / "params.msgpack"
-    init = a2c.make_train(tiny("--config.train.hidden=(16,)"), "lane_keep")[0]
-    target = init.networks.init(jax.random.PRNGKey(0))
+    trainer = a2c.make_train(tiny("--config.train.hidden=(16,)"), "lane_keep")
+    target = trainer.networks.init(jax.random.PRNGKey(0))
     with pytest.raises(ckpt.CheckpointError) as e:
         experiment.load_params(path, target)
     # The first leaf whose shape differs, worked out here from the two trees.

@@ -1,56 +1,102 @@
-"""Advantage actor-critic for the modular policy (Algorithm 1; sections 3.1 and 3.3; Table 1).
+"""The learner of the modular policy: A2C (Algorithm 1; sections 3.1, 3.3; Table 1) or PPO.
 
-Two networks decide the coupled end-point: the lane-change network picks the path candidate
-``i`` from the lane-change input, the lane-keep network picks the speed candidate ``j`` from the
-lane-keep input (Fig. 5); each has its own critic of the same shape. They are trained one at a
-time (section 3.3.1), in the phases of ``config.train.phases``:
+Two networks decide the coupled end-point: the lane-change network (``lc``) picks the path
+candidate ``i`` from the lane-change input, the lane-keep network (``lk``) picks the speed
+candidate ``j`` from the lane-keep input (Fig. 5); each has its own critic of the same shape.
+Everything per network is stacked on a last axis of size 2 in action order (0: ``lc``, 1:
+``lk``). Training runs the phases of ``config.train.phases``:
 
 * ``lane_keep``: the lane-keep actor and critic learn on the lane-keep reward while the path is
   fixed to the ego's current lane (lane changes off);
 * ``lane_change``: the lane-change actor and critic learn on the lane-change reward while the
-  trained lane-keep network decides the speed (its argmax).
+  trained lane-keep network decides the speed (its argmax);
+* ``joint`` (optional fine-tuning after the modular phases): both actors sample and both learn
+  together, each on its own reward with its own critic.
 
-PureJaxRL shape: :func:`make_train` closes over the config and returns pure functions;
-``init(key)`` builds the runner state, ``update_chunk(runner)`` runs
-``updates_per_chunk`` updates as one ``lax.scan`` (the host loop calls it between logs and
-checkpoints), and ``train(key)`` is the whole phase as one pure function (``jax.vmap`` over keys
-trains several seeds at once). Each update samples ``num_steps`` (N_d) decisions from every one
-of ``num_envs`` scenarios, computes N_d-step returns bootstrapped from the critic (at the end of
-the rollout and at truncation, never at termination), the advantage ``A = R - V``, the actor loss
-``-mean(log p(a) A) - c_H H`` and the critic loss ``mean((V - R)^2)``, and takes one Adam step on
-each with its own learning rate (alpha, beta).
+``train.algo``: ``"a2c"`` is Algorithm 1: N_d-step returns bootstrapped from the critic (at the
+end of the rollout and at truncation, never at termination), ``A = R - V``, one gradient step per
+rollout. ``"ppo"`` uses GAE(lambda) and the clipped surrogate over ``num_epochs`` x
+``num_minibatches``. Both can normalise the advantages, anneal the entropy bonus from
+``entropy_coef`` to ``entropy_coef_end`` and the learning rates linearly to 0
+(``lr_schedule``). Each trained network has its own ``TrainState`` (Adam at its own rate).
+
+PureJaxRL shape: :func:`make_train` closes over the config and returns a frozen
+:class:`Trainer` of pure functions: ``init(key, params=None)`` builds the :class:`Runner`,
+``update_chunk(runner)`` runs ``updates_per_chunk`` updates as one ``lax.scan`` (the host loop
+calls it between logs and checkpoints), ``train(key)`` is the whole phase as one pure function
+(``jax.vmap`` over keys trains several seeds at once). :func:`collect` is the one rollout that
+training, its diagnostics (:func:`policy_rollout`) and the probes share.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import ml_collections
 import optax
 from flax import struct
+from flax.training.train_state import TrainState
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from jaxplan.agents import losses
 from jaxplan.agents import networks as nets
-from jaxplan.agents.returns import n_step_returns
+from jaxplan.agents.returns import gae, n_step_returns
 from jaxplan.sim.env import EnvState, TrafficEnv
 from jaxplan.sim.features import Observation
 from jaxplan.sim.scenarios import env_from_config, sample_training_params
 from jaxplan.sim.types import EnvParams
 
-PHASES = ("lane_keep", "lane_change")
+PHASES = ("lane_keep", "lane_change", "joint")
 NET_NAMES = ("lc_actor", "lc_critic", "lk_actor", "lk_critic")
+HEADS = ("lc", "lk")  # action order: path (lane-change network), speed (lane-keep network)
+# The heads each phase trains.
+PHASE_HEADS = {"lane_keep": ("lk",), "lane_change": ("lc",), "joint": ("lc", "lk")}
+LR_SCHEDULES = ("constant", "linear")
+
+
+# ---------------------------------------------------------------------------------------------
+# Data carried through training
+# ---------------------------------------------------------------------------------------------
+class StepInfo(NamedTuple):
+    """What one decision reports besides the learning signal, ``(B,)`` each."""
+
+    total: jax.Array  # eq. 21 reward (minus the collision penalty) [-]
+    safety: jax.Array  # F [-]
+    efficiency: jax.Array  # E [-]
+    comfort: jax.Array  # C [-]
+    crashed: jax.Array  # bool
+    lane_change: jax.Array  # bool: the decision changed the target lane
+    speed: jax.Array  # ego speed after the decision [m/s]
+    done: jax.Array  # bool: the episode ended (terminated or truncated)
+    ep_return: jax.Array  # phase-reward return of the episode so far (at its end: the return)
+    ep_total: jax.Array  # eq. 21 return of the episode so far
+    ep_len: jax.Array  # decisions of the episode so far
+
+
+class Transition(NamedTuple):
+    """One decision of ``B`` scenarios (time-major stacks of it come out of :func:`collect`)."""
+
+    obs: Observation  # the observation the action was taken in
+    action: jax.Array  # (B, 2) int32: path, speed candidate
+    logp: jax.Array  # (B, 2) log-probability of each head's action under the acting policy
+    entropy: jax.Array  # (B, 2) entropy of each head's distribution [nats]
+    reward: jax.Array  # (B, 2) each head's reward (lane-change, lane-keep; reward.split)
+    term: jax.Array  # (B,) bool: true terminal state (collision, off road)
+    trunc: jax.Array  # (B,) bool: time limit
+    final_obs: Observation  # pre-reset observation after the step (bootstrapping at trunc)
+    info: StepInfo
 
 
 @struct.dataclass
 class Runner:
     """Everything one phase of training carries from update to update (a pytree)."""
 
-    params: dict  # {"lc_actor", "lc_critic", "lk_actor", "lk_critic"} flax params
-    actor_opt: Any  # optax state of the phase's actor
-    critic_opt: Any  # optax state of the phase's critic
+    states: dict  # TrainState of each network trained in this phase, by name ("lk_actor", ...)
+    frozen: dict  # params of the networks not trained in this phase
     env_state: EnvState  # (B,) scenarios
     obs: Observation  # (B,) current observations
     env_params: EnvParams  # (B,) per-scenario params (style weights differ)
@@ -59,6 +105,11 @@ class Runner:
     ep_return: jax.Array  # (B,) return of the running episodes (phase reward)
     ep_total: jax.Array  # (B,) eq. 21 return of the running episodes
     ep_len: jax.Array  # (B,) decisions in the running episodes
+
+    @property
+    def params(self) -> dict:
+        """All four networks' params (trained and frozen)."""
+        return dict(self.frozen, **{k: s.params for k, s in self.states.items()})
 
 
 def batch_sharding(mesh: Mesh | None):
@@ -95,9 +146,8 @@ def shard_runner(runner: Runner, mesh: Mesh | None) -> Runner:
         ep_len=put(runner.ep_len),
     )
     return sharded.replace(
-        params=jax.device_put(runner.params, repl),
-        actor_opt=jax.device_put(runner.actor_opt, repl),
-        critic_opt=jax.device_put(runner.critic_opt, repl),
+        states=jax.device_put(runner.states, repl),
+        frozen=jax.device_put(runner.frozen, repl),
         key=jax.device_put(runner.key, repl),
         update=jax.device_put(runner.update, repl),
     )
@@ -115,6 +165,7 @@ class Networks:
 
     def __init__(self, env: TrafficEnv, hidden: tuple[int, ...]):
         cp, cs = env.num_actions
+        self.num_actions = (cp, cs)
         self.lc_actor = nets.Actor(num_actions=cp, hidden=tuple(hidden))
         self.lk_actor = nets.Actor(num_actions=cs, hidden=tuple(hidden))
         self.critic = nets.Critic(hidden=tuple(hidden))
@@ -134,65 +185,257 @@ class Networks:
     def lc_logits(self, params: dict, obs: Observation) -> jax.Array:
         return nets.masked_logits(self.lc_actor.apply(params["lc_actor"], obs.lc), obs.path_mask)
 
-    def lk_logits(self, params: dict, obs: Observation) -> jax.Array:
-        return nets.masked_logits(self.lk_actor.apply(params["lk_actor"], obs.lk), obs.speed_mask)
+    def lk_logits(self, params: dict, obs: Observation, path: jax.Array | None = None):
+        """Lane-keep logits given the chosen path (None: the lane-keeping path)."""
+        x = obs.lk if path is None else lk_input(obs, path)
+        return nets.masked_logits(self.lk_actor.apply(params["lk_actor"], x), obs.speed_mask)
+
+    def logits(self, params: dict, obs: Observation, head: str, path=None) -> jax.Array:
+        return self.lc_logits(params, obs) if head == "lc" else self.lk_logits(params, obs, path)
+
+    def value(self, params: dict, obs: Observation, head: str) -> jax.Array:
+        """The head's critic: a state value (the lane-keep critic sees the lane-keeping input)."""
+        x = obs.lc if head == "lc" else obs.lk
+        return self.critic.apply(params[f"{head}_critic"], x)
 
     def greedy_action(self, params: dict, obs: Observation) -> jax.Array:
-        """The decided behaviour (section 3.3.1): argmax of each network, (..., 2) int32."""
-        return jnp.stack(
-            [nets.greedy(self.lc_logits(params, obs)), nets.greedy(self.lk_logits(params, obs))],
-            axis=-1,
+        """The decided behaviour (section 3.3.1): argmax of each network, (..., 2) int32.
+
+        The lane-change network decides the path first; the lane-keep network then decides the
+        speed from its input for that path (``Observation.lk_paths``).
+        """
+        path = nets.greedy(self.lc_logits(params, obs))
+        return jnp.stack([path, nets.greedy(self.lk_logits(params, obs, path))], axis=-1)
+
+
+def lk_input(obs: Observation, path: jax.Array) -> jax.Array:
+    """The lane-keep input for the chosen path candidate: ``obs.lk_paths[..., path, :]``."""
+    idx = jnp.asarray(path, jnp.int32)[..., None, None]
+    return jnp.take_along_axis(obs.lk_paths, idx, axis=-2)[..., 0, :]
+
+
+# ---------------------------------------------------------------------------------------------
+# The rollout (shared by training, its diagnostics and the probes)
+# ---------------------------------------------------------------------------------------------
+# act(key, obs, env_state, env_params) -> (action (B, 2) int32, logp (B, 2), entropy (B, 2))
+ActFn = Callable[[jax.Array, Observation, EnvState, EnvParams], tuple]
+
+
+@struct.dataclass
+class RolloutCarry:
+    """The part of :class:`Runner` a rollout advances."""
+
+    env_state: EnvState
+    obs: Observation
+    key: jax.Array
+    ep_return: jax.Array
+    ep_total: jax.Array
+    ep_len: jax.Array
+
+
+def collect(
+    env: TrafficEnv,
+    act: ActFn,
+    carry: RolloutCarry,
+    env_params: EnvParams,
+    num_steps: int,
+    reward_of: Callable[[Any], jax.Array],
+    mesh: Mesh | None = None,
+) -> tuple[RolloutCarry, Transition]:
+    """``num_steps`` decisions of ``B`` auto-resetting scenarios as one ``lax.scan``.
+
+    Args:
+        env: the environment.
+        act: the behaviour policy (see :data:`ActFn`).
+        carry: scenarios, observations, key and running episode statistics.
+        env_params: ``(B,)`` per-scenario parameters.
+        num_steps: decisions to take.
+        reward_of: maps the env's ``RewardTerms`` (batched) to the ``(B,)`` reward whose
+            episode return is tracked (``ep_return``).
+        mesh: shard the batch over this mesh (None: no constraint).
+
+    Returns:
+        The advanced carry and the time-major ``(num_steps, B, ...)`` :class:`Transition`.
+    """
+    v_step = jax.vmap(env.step, in_axes=(0, 0, 0, 0))
+    n = carry.ep_len.shape[0]
+
+    def one(c: RolloutCarry, _):
+        key, k_act, k_step = jax.random.split(c.key, 3)
+        action, logp, ent = act(k_act, c.obs, c.env_state, env_params)
+        obs, env_state, _, term, trunc, info = v_step(
+            jax.random.split(k_step, n), c.env_state, action, env_params
         )
+        obs, env_state = _constrain((obs, env_state), mesh)
+        terms = info["reward"]
+        done = term | trunc
+        ep_return = c.ep_return + reward_of(terms)
+        ep_total = c.ep_total + terms.total
+        ep_len = c.ep_len + 1.0
+        tr = Transition(
+            obs=c.obs,
+            action=action,
+            logp=logp,
+            entropy=ent,
+            reward=jnp.stack([terms.lane_change, terms.lane_keep], axis=-1),
+            term=term,
+            trunc=trunc,
+            final_obs=info["final_obs"],
+            info=StepInfo(
+                total=terms.total,
+                safety=terms.safety,
+                efficiency=terms.efficiency,
+                comfort=terms.comfort,
+                crashed=info["crashed"],
+                lane_change=info["lane_change"],
+                speed=info["speed"],
+                done=done,
+                ep_return=ep_return,
+                ep_total=ep_total,
+                ep_len=ep_len,
+            ),
+        )
+        keep = 1.0 - done.astype(jnp.float32)
+        c = c.replace(
+            env_state=env_state,
+            obs=obs,
+            key=key,
+            ep_return=ep_return * keep,
+            ep_total=ep_total * keep,
+            ep_len=ep_len * keep,
+        )
+        return c, tr
+
+    return jax.lax.scan(one, carry, None, length=num_steps)
 
 
-def _optimizer(lr: float, max_grad_norm: float) -> optax.GradientTransformation:
+def behaviour(env: TrafficEnv, networks: Networks, params: dict, phase: str, mode: str) -> ActFn:
+    """The acting policy of a phase.
+
+    Args:
+        phase: ``"lane_keep"`` (path: keep lane), ``"lane_change"`` or ``"joint"``/``"both"``.
+        mode: ``"sample"`` (the phase's trained heads sample, the others act greedily),
+            ``"greedy"`` (argmax of both) or ``"random"`` (the phase's heads uniform over the
+            valid candidates, the others greedy).
+    """
+    trained = PHASE_HEADS.get(phase, ("lc", "lk"))
+    v_keep = jax.vmap(env.keep_lane_action)
+
+    def act(key, obs, env_state, env_params):
+        keys = jax.random.split(key, 2)
+        actions, logps, ents = [], [], []
+        for i, head in enumerate(HEADS):  # the path first: the speed is decided for it
+            if head == "lc" and phase == "lane_keep":
+                a = v_keep(env_state, env_params)
+                z = jnp.zeros(a.shape, jnp.float32)
+                actions.append(a)
+                logps.append(z)
+                ents.append(z)
+                continue
+            logits = networks.logits(params, obs, head, path=actions[0] if i else None)
+            if mode == "random" and head in trained:
+                mask = obs.path_mask if head == "lc" else obs.speed_mask
+                logits = nets.masked_logits(jnp.zeros(mask.shape, jnp.float32), mask)
+            if mode in ("sample", "random") and head in trained:
+                a = nets.sample(keys[i], logits)
+            else:
+                a = nets.greedy(logits)
+            actions.append(a)
+            logps.append(nets.log_prob(logits, a))
+            ents.append(nets.entropy(logits))
+        return jnp.stack(actions, -1), jnp.stack(logps, -1), jnp.stack(ents, -1)
+
+    return act
+
+
+def phase_reward(phase: str) -> Callable[[Any], jax.Array]:
+    """The reward a phase reports as ``reward``: its network's, eq. 21 for ``joint``."""
+    return {
+        "lane_keep": lambda t: t.lane_keep,
+        "lane_change": lambda t: t.lane_change,
+    }.get(phase, lambda t: t.total)
+
+
+# ---------------------------------------------------------------------------------------------
+# The trainer
+# ---------------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class Trainer:
+    """The pure functions of one training phase and what the host loop needs to know of it."""
+
+    phase: str
+    init: Callable  # (key, params=None) -> Runner
+    update_chunk: Callable  # Runner -> (Runner, metrics of the chunk)
+    train: Callable  # (key, params=None) -> (Runner, metrics of every chunk)
+    num_updates: int  # updates of the phase
+    num_chunks: int  # chunks of the phase
+    chunk_env_steps: int  # decisions of one chunk (one seed)
+    networks: Networks
+    env: TrafficEnv
+    heads: tuple[str, ...]  # the heads this phase trains
+
+
+def _optimizer(lr: float, max_grad_norm: float, schedule: str, total_steps: int):
+    if schedule not in LR_SCHEDULES:
+        raise ValueError(f"lr_schedule={schedule!r} is invalid: must be one of {LR_SCHEDULES}")
+    rate = lr if schedule == "constant" else optax.linear_schedule(lr, 0.0, max(total_steps, 1))
     chain = [optax.clip_by_global_norm(max_grad_norm)] if max_grad_norm > 0 else []
-    return optax.chain(*chain, optax.adam(lr))
+    return optax.chain(*chain, optax.adam(rate))
 
 
-def make_train(
-    config: ml_collections.ConfigDict, phase: str, mesh: Mesh | None = None
-) -> tuple[Callable, Callable, Callable]:
+def _hist(actions: jax.Array, n: int) -> jax.Array:
+    """Fraction of each action index in ``actions``."""
+    return (actions.reshape(-1)[:, None] == jnp.arange(n)).astype(jnp.float32).mean(0)
+
+
+def _entropy_norm(entropy: jax.Array, mask: jax.Array) -> jax.Array:
+    """Mean of ``H / log(valid actions)`` over the decisions with more than one valid action."""
+    n_valid = mask.sum(-1)
+    ok = n_valid > 1
+    ratio = entropy / jnp.log(jnp.maximum(n_valid, 2).astype(jnp.float32))
+    return jnp.where(ok, ratio, 0.0).sum() / jnp.maximum(ok.sum(), 1)
+
+
+def make_train(config: ml_collections.ConfigDict, phase: str, mesh: Mesh | None = None) -> Trainer:
     """Builds the pure functions of one training phase.
 
     Args:
         config: the validated run config (``train``, ``env``, ``reward``, ``candidates``).
-        phase: ``"lane_keep"`` or ``"lane_change"``.
+        phase: one of :data:`PHASES`.
         mesh: shard the scenario batch over this mesh's ``batch`` axis (None: no constraint).
 
     Returns:
-        ``(init, update_chunk, train)``: ``init(key, params=None) -> Runner`` (``params``
-        carries the networks over from an earlier phase), ``update_chunk(runner) -> (runner,
-        metrics)`` runs ``updates_per_chunk`` updates, ``train(key, params=None) -> (runner,
-        metrics)`` runs the whole phase.
+        The phase's :class:`Trainer`.
     """
     if phase not in PHASES:
         raise ValueError(f"phase={phase!r} is invalid: must be one of {PHASES}")
     tc = config.train
+    algo = tc.algo
+    if algo not in losses.ALGOS:
+        raise ValueError(f"train.algo={algo!r} is invalid: must be one of {losses.ALGOS}")
     env, base_params = env_from_config(config)
     networks = Networks(env, tc.hidden)
+    heads = PHASE_HEADS[phase]
     n_envs, n_steps = tc.num_envs, tc.num_steps
     steps_per_update = n_envs * n_steps
     num_updates = max(tc.total_env_steps // steps_per_update, 1)
     chunk = min(tc.updates_per_chunk, num_updates)
     num_chunks = -(-num_updates // chunk)
-    actor_tx = _optimizer(tc.actor_lr, tc.max_grad_norm)
-    critic_tx = _optimizer(tc.critic_lr, tc.max_grad_norm)
-    lane_keep = phase == "lane_keep"
-    actor_name, critic_name = ("lk_actor", "lk_critic") if lane_keep else ("lc_actor", "lc_critic")
-
-    def inputs(obs: Observation) -> jax.Array:
-        return obs.lk if lane_keep else obs.lc
-
-    def actor_logits(params, obs):
-        return networks.lk_logits(params, obs) if lane_keep else networks.lc_logits(params, obs)
-
-    def value(params, obs):
-        return networks.critic.apply(params[critic_name], inputs(obs))
-
+    epochs, minibatches = (1, 1) if algo == "a2c" else (tc.num_epochs, tc.num_minibatches)
+    if steps_per_update % minibatches:
+        raise ValueError(
+            f"train.num_minibatches={minibatches} must divide train.num_envs * train.num_steps "
+            f"= {steps_per_update}"
+        )
+    opt_steps = num_updates * epochs * minibatches
+    txs = {}
+    for h in heads:
+        txs[f"{h}_actor"] = _optimizer(tc.actor_lr, tc.max_grad_norm, tc.lr_schedule, opt_steps)
+        txs[f"{h}_critic"] = _optimizer(tc.critic_lr, tc.max_grad_norm, tc.lr_schedule, opt_steps)
     v_reset = jax.vmap(env.reset, in_axes=(0, 0))
-    v_step = jax.vmap(env.step, in_axes=(0, 0, 0, 0))
-    v_keep = jax.vmap(env.keep_lane_action)
+    reward_of = phase_reward(phase)
+    head_idx = {h: HEADS.index(h) for h in heads}
+    n_act = dict(zip(HEADS, networks.num_actions, strict=True))
 
     def init(key: jax.Array, params: dict | None = None) -> Runner:
         k_net, k_scenes, k_env, key = jax.random.split(key, 4)
@@ -201,10 +444,14 @@ def make_train(
         env_params = sample_training_params(k_scenes, config, n_envs, base_params)
         obs, env_state = v_reset(jax.random.split(k_env, n_envs), env_params)
         z = jnp.zeros((n_envs,), jnp.float32)
+        states = {
+            name: TrainState.create(apply_fn=None, params=params[name], tx=tx)
+            for name, tx in txs.items()
+        }
+        frozen = {k: v for k, v in params.items() if k not in states}
         return Runner(
-            params=params,
-            actor_opt=actor_tx.init(params[actor_name]),
-            critic_opt=critic_tx.init(params[critic_name]),
+            states=states,
+            frozen=frozen,
             env_state=env_state,
             obs=obs,
             env_params=env_params,
@@ -215,125 +462,173 @@ def make_train(
             ep_len=z,
         )
 
-    def rollout(runner: Runner):
-        def one(carry, _):
-            r = carry
-            key, k_act, k_step = jax.random.split(r.key, 3)
-            logits = actor_logits(r.params, r.obs)
-            a_learn = nets.sample(k_act, logits)
-            if lane_keep:
-                action = jnp.stack([v_keep(r.env_state, r.env_params), a_learn], axis=-1)
+    def entropy_coef(update: jax.Array) -> jax.Array:
+        frac = jnp.minimum(update.astype(jnp.float32) / max(num_updates - 1, 1), 1.0)
+        return tc.entropy_coef + (tc.entropy_coef_end - tc.entropy_coef) * frac
+
+    def targets_of(params, traj: Transition, last_obs: Observation):
+        """Advantages (normalised if configured) and value targets of each trained head."""
+        out = {}
+        for h in heads:
+            i = head_idx[h]
+            v = networks.value(params, traj.obs, h)
+            v_boot = networks.value(params, traj.final_obs, h)
+            v_last = networks.value(params, last_obs, h)
+            r = traj.reward[..., i]
+            if algo == "a2c":
+                ret = n_step_returns(r, v_boot, traj.term, traj.trunc, v_last, tc.gamma)
+                adv = ret - v
             else:
-                a_lk = nets.greedy(networks.lk_logits(r.params, r.obs))
-                action = jnp.stack([a_learn, a_lk], axis=-1)
-            obs, env_state, _, term, trunc, info = v_step(
-                jax.random.split(k_step, n_envs), r.env_state, action, r.env_params
-            )
-            obs, env_state = _constrain((obs, env_state), mesh)
-            terms = info["reward"]
-            rew = terms.lane_keep if lane_keep else terms.lane_change
-            done = term | trunc
-            ep_return = r.ep_return + rew
-            ep_total = r.ep_total + terms.total
-            ep_len = r.ep_len + 1.0
-            transition = {
-                "obs": r.obs,
-                "action": a_learn,
-                "reward": rew,
-                "term": term,
-                "trunc": trunc,
-                "final_obs": info["final_obs"],
-                "done": done,
-                "ep_return": ep_return,
-                "ep_total": ep_total,
-                "ep_len": ep_len,
-                "crashed": info["crashed"],
-                "safety": terms.safety,
-                "efficiency": terms.efficiency,
-                "comfort": terms.comfort,
-                "lane_change": info["lane_change"],
-                "speed": info["speed"],
-            }
-            keep = 1.0 - done.astype(jnp.float32)
-            r = r.replace(
-                env_state=env_state,
-                obs=obs,
-                key=key,
-                ep_return=ep_return * keep,
-                ep_total=ep_total * keep,
-                ep_len=ep_len * keep,
-            )
-            return r, transition
+                adv, ret = gae(r, v, v_boot, traj.term, traj.trunc, v_last, tc.gamma, tc.gae_lambda)
+            raw_rms = jnp.sqrt(jnp.mean(adv**2))
+            if tc.normalize_advantages:
+                adv = losses.normalize(adv)
+            out[h] = (jax.lax.stop_gradient(adv), jax.lax.stop_gradient(ret), v, raw_rms)
+        return out
 
-        return jax.lax.scan(one, runner, None, length=n_steps)
-
-    def loss_fn(train_params, params, traj, last_obs):
-        full = dict(params, **train_params)
-        v = value(full, traj["obs"])  # (T, B)
-        v_final = jax.lax.stop_gradient(value(full, traj["final_obs"]))
-        v_last = jax.lax.stop_gradient(value(full, last_obs))
-        returns = jax.lax.stop_gradient(
-            n_step_returns(traj["reward"], v_final, traj["term"], traj["trunc"], v_last, tc.gamma)
-        )
-        adv = returns - jax.lax.stop_gradient(v)
-        logits = actor_logits(full, traj["obs"])
-        logp = nets.log_prob(logits, traj["action"])
-        ent = nets.entropy(logits).mean()
-        actor_loss = -(logp * adv).mean() - tc.entropy_coef * ent
-        critic_loss = jnp.mean((v - returns) ** 2)
-        return actor_loss + critic_loss, (actor_loss, critic_loss, ent, returns.mean())
+    def loss_fn(train_params, frozen, batch, ent_coef):
+        full = dict(frozen, **train_params)
+        obs, action, logp_old, adv, ret = batch
+        total = 0.0
+        aux = {}
+        for h in heads:
+            i = head_idx[h]
+            logits = networks.logits(full, obs, h, path=action[..., 0])
+            logp = nets.log_prob(logits, action[..., i])
+            ent = nets.entropy(logits)
+            pl, stats = losses.policy_loss(
+                logp,
+                logp_old[..., i],
+                adv[h],
+                ent,
+                algo=algo,
+                clip_eps=tc.clip_eps,
+                entropy_coef=ent_coef,
+            )
+            vl = losses.value_loss(networks.value(full, obs, h), ret[h])
+            total = total + pl + vl
+            aux[h] = (pl, vl, stats)
+        return total, aux
 
     def update(runner: Runner, _):
-        runner, traj = rollout(runner)
-        train_params = {
-            actor_name: runner.params[actor_name],
-            critic_name: runner.params[critic_name],
-        }
-        grads, (a_loss, c_loss, ent, ret) = jax.grad(loss_fn, has_aux=True)(
-            train_params, runner.params, traj, runner.obs
+        params = runner.params
+        act = behaviour(env, networks, params, phase, "sample")
+        carry = RolloutCarry(
+            runner.env_state,
+            runner.obs,
+            runner.key,
+            runner.ep_return,
+            runner.ep_total,
+            runner.ep_len,
         )
-        a_upd, actor_opt = actor_tx.update(
-            grads[actor_name], runner.actor_opt, train_params[actor_name]
+        carry, traj = collect(env, act, carry, runner.env_params, n_steps, reward_of, mesh)
+        tg = targets_of(params, traj, carry.obs)
+        ent_coef = entropy_coef(runner.update)
+        flat = lambda x: x.reshape((steps_per_update,) + x.shape[2:])  # noqa: E731
+        data = (
+            jax.tree.map(flat, traj.obs),
+            flat(traj.action),
+            flat(traj.logp),
+            {h: flat(tg[h][0]) for h in heads},
+            {h: flat(tg[h][1]) for h in heads},
         )
-        c_upd, critic_opt = critic_tx.update(
-            grads[critic_name], runner.critic_opt, train_params[critic_name]
+        grad_fn = jax.grad(loss_fn, has_aux=True)
+
+        def minibatch_step(states, batch):
+            train_params = {k: s.params for k, s in states.items()}
+            grads, aux = grad_fn(train_params, runner.frozen, batch, ent_coef)
+            new = {k: states[k].apply_gradients(grads=grads[k]) for k in states}
+            norms = {k: optax.tree.norm(g) for k, g in grads.items()}
+            return new, (aux, norms)
+
+        def epoch(states, key):
+            if minibatches == 1:
+                mbs = jax.tree.map(lambda x: x[None], data)
+            else:
+                perm = jax.random.permutation(key, steps_per_update)
+                mbs = jax.tree.map(lambda x: x[perm].reshape((minibatches, -1) + x.shape[1:]), data)
+            return jax.lax.scan(minibatch_step, states, mbs)
+
+        key, k_epochs = jax.random.split(carry.key)
+        states, (aux, norms) = jax.lax.scan(
+            epoch, runner.states, jax.random.split(k_epochs, epochs)
         )
-        params = dict(runner.params)
-        params[actor_name] = optax.apply_updates(train_params[actor_name], a_upd)
-        params[critic_name] = optax.apply_updates(train_params[critic_name], c_upd)
         runner = runner.replace(
-            params=params, actor_opt=actor_opt, critic_opt=critic_opt, update=runner.update + 1
+            states=states,
+            env_state=carry.env_state,
+            obs=carry.obs,
+            key=key,
+            ep_return=carry.ep_return,
+            ep_total=carry.ep_total,
+            ep_len=carry.ep_len,
+            update=runner.update + 1,
         )
-        done = traj["done"].astype(jnp.float32)
+        return runner, _update_metrics(traj, tg, aux, norms, ent_coef)
+
+    def _update_metrics(traj: Transition, tg, aux, norms, ent_coef) -> dict:
+        info = traj.info
+        done = info.done.astype(jnp.float32)
         n_done = done.sum()
         safe = jnp.maximum(n_done, 1.0)
-        metrics = {
+        m = {
             "episodes": n_done,
-            "episode_return_sum": (traj["ep_return"] * done).sum(),
-            "episode_total_sum": (traj["ep_total"] * done).sum(),
-            "episode_len_sum": (traj["ep_len"] * done).sum(),
-            "episode_crash_sum": (traj["crashed"].astype(jnp.float32)).sum(),
-            "mean_episode_return": (traj["ep_return"] * done).sum() / safe,
-            "reward": traj["reward"].mean(),
-            "safety": traj["safety"].mean(),
-            "efficiency": traj["efficiency"].mean(),
-            "comfort": traj["comfort"].mean(),
-            "collision_rate": traj["crashed"].astype(jnp.float32).mean(),
-            "lane_change_rate": traj["lane_change"].astype(jnp.float32).mean(),
-            "speed": traj["speed"].mean(),
-            "actor_loss": a_loss,
-            "critic_loss": c_loss,
-            "entropy": ent,
-            "mean_return_target": ret,
+            "episode_return_sum": (info.ep_return * done).sum(),
+            "episode_total_sum": (info.ep_total * done).sum(),
+            "episode_len_sum": (info.ep_len * done).sum(),
+            "episode_crash_sum": info.crashed.astype(jnp.float32).sum(),
+            "mean_episode_return": (info.ep_return * done).sum() / safe,
+            "total_reward": info.total.mean(),
+            "safety": info.safety.mean(),
+            "efficiency": info.efficiency.mean(),
+            "comfort": info.comfort.mean(),
+            "collision_rate": info.crashed.astype(jnp.float32).mean(),
+            "lane_change_rate": info.lane_change.astype(jnp.float32).mean(),
+            "speed": info.speed.mean(),
+            "entropy_coef": ent_coef,
         }
-        return runner, metrics
+        # The phase's reward: its network's, eq. 21 in the joint phase.
+        m["reward"] = (
+            info.total.mean()
+            if phase == "joint"
+            else traj.reward[..., HEADS.index(heads[0])].mean()
+        )
+        a_loss = c_loss = ent = ret = 0.0
+        for h in HEADS:
+            i = HEADS.index(h)
+            frac = _hist(traj.action[..., i], n_act[h])
+            for a in range(n_act[h]):
+                m[f"{h}_hist_{a}"] = frac[a]
+            if h == "lc" and phase == "lane_keep":
+                continue  # the path is the keep-lane rule, not a policy
+            mask = traj.obs.path_mask if h == "lc" else traj.obs.speed_mask
+            m[f"{h}_entropy"] = traj.entropy[..., i].mean()
+            m[f"{h}_entropy_norm"] = _entropy_norm(traj.entropy[..., i], mask)
+            if h not in heads:
+                continue
+            adv, target, v, raw_rms = tg[h]
+            pl, vl, stats = aux[h]
+            m[f"{h}_reward"] = traj.reward[..., i].mean()
+            m[f"{h}_explained_var"] = losses.explained_variance(v, target)
+            m[f"{h}_adv_rms"] = raw_rms
+            m[f"{h}_actor_loss"] = pl.mean()
+            m[f"{h}_critic_loss"] = vl.mean()
+            m[f"{h}_actor_grad_norm"] = norms[f"{h}_actor"].mean()
+            m[f"{h}_critic_grad_norm"] = norms[f"{h}_critic"].mean()
+            m[f"{h}_approx_kl"] = stats.approx_kl.mean()
+            m[f"{h}_clip_frac"] = stats.clip_frac.mean()
+            a_loss = a_loss + pl.mean() / len(heads)
+            c_loss = c_loss + vl.mean() / len(heads)
+            ent = ent + traj.entropy[..., i].mean() / len(heads)
+            ret = ret + target.mean() / len(heads)
+        m.update(actor_loss=a_loss, critic_loss=c_loss, entropy=ent, mean_return_target=ret)
+        return m
 
     def update_chunk(runner: Runner):
         runner, m = jax.lax.scan(update, runner, None, length=chunk)
         # Episode statistics over the whole chunk (episodes end at different updates).
         episodes = m["episodes"].sum()
         n = jnp.where(episodes > 0, episodes, jnp.nan)  # no episode ended: NaN, not 0
-        summary = {k: v.mean() for k, v in m.items() if not k.startswith("episode")}
+        summary = {k: v.mean(axis=0) for k, v in m.items() if not k.startswith("episode")}
         summary.pop("mean_episode_return")
         summary.update(
             episodes=episodes,
@@ -348,11 +643,18 @@ def make_train(
         runner = init(key, params)
         return jax.lax.scan(lambda r, _: update_chunk(r), runner, None, length=num_chunks)
 
-    init.num_chunks = num_chunks  # type: ignore[attr-defined]
-    init.chunk_env_steps = chunk * steps_per_update  # type: ignore[attr-defined]
-    init.networks = networks  # type: ignore[attr-defined]
-    init.env = env  # type: ignore[attr-defined]
-    return init, update_chunk, train
+    return Trainer(
+        phase=phase,
+        init=init,
+        update_chunk=update_chunk,
+        train=train,
+        num_updates=num_updates,
+        num_chunks=num_chunks,
+        chunk_env_steps=chunk * steps_per_update,
+        networks=networks,
+        env=env,
+        heads=heads,
+    )
 
 
 def policy_rollout(
@@ -367,48 +669,47 @@ def policy_rollout(
 ) -> dict:
     """Runs ``B`` scenarios (batched ``env_params``) for ``num_steps`` decisions.
 
+    Uses the training rollout (:func:`collect`) with the policy of :func:`behaviour`.
+
     Args:
         mode: ``"greedy"`` (argmax of the networks), ``"random"`` (uniform over valid
-            candidates for the learned part).
+            candidates for the phase's heads, the others greedy).
         phase: which decisions the networks make: ``"lane_keep"`` (path: keep lane),
-            ``"lane_change"``/``"both"`` (lane-change network decides the path, lane-keep the
-            speed; in ``"lane_change"`` random mode only the path is random).
+            ``"lane_change"`` (in random mode only the path is random), ``"both"`` (both).
 
     Returns:
         Per-decision means over the batch, time-major ``(num_steps,)``: rewards of eq. 21 and
         per network, collision flags.
     """
     n = env_params.lambda_e.shape[0]
-    v_reset = jax.vmap(env.reset, in_axes=(0, 0))
-    v_step = jax.vmap(env.step, in_axes=(0, 0, 0, 0))
-    v_keep = jax.vmap(env.keep_lane_action)
     k0, key = jax.random.split(key)
-    obs, state = v_reset(jax.random.split(k0, n), env_params)
+    obs, state = jax.vmap(env.reset, in_axes=(0, 0))(jax.random.split(k0, n), env_params)
+    z = jnp.zeros((n,), jnp.float32)
+    carry = RolloutCarry(state, obs, key, z, z, z)
+    act = behaviour(env, networks, params, phase, mode)
+    _, tr = collect(env, act, carry, env_params, num_steps, lambda t: t.total)
+    out = {
+        "total": tr.info.total,
+        "lane_keep": tr.reward[..., 1],
+        "lane_change": tr.reward[..., 0],
+        "crashed": tr.info.crashed.astype(jnp.float32),
+    }
+    return jax.tree.map(lambda x: x.mean(axis=1), out)
 
-    def one(carry, k):
-        obs, state = carry
-        k_a, k_b, k_s = jax.random.split(k, 3)
-        if mode == "greedy":
-            act = networks.greedy_action(params, obs)
-        else:
-            path = nets.sample(
-                k_a, nets.masked_logits(jnp.zeros(obs.path_mask.shape), obs.path_mask)
-            )
-            speed = nets.sample(k_b, jnp.zeros(obs.speed_mask.shape))
-            if phase == "lane_change":
-                speed = networks.greedy_action(params, obs)[..., 1]
-            act = jnp.stack([path, speed], axis=-1)
-        if phase == "lane_keep":
-            act = act.at[..., 0].set(v_keep(state, env_params))
-        obs, state, r, term, trunc, info = v_step(jax.random.split(k_s, n), state, act, env_params)
-        t = info["reward"]
-        out = {
-            "total": t.total,
-            "lane_keep": t.lane_keep,
-            "lane_change": t.lane_change,
-            "crashed": info["crashed"].astype(jnp.float32),
-        }
-        return (obs, state), jax.tree.map(jnp.mean, out)
 
-    _, out = jax.lax.scan(one, (obs, state), jax.random.split(key, num_steps))
-    return out
+__all__ = [
+    "HEADS",
+    "NET_NAMES",
+    "PHASES",
+    "PHASE_HEADS",
+    "Networks",
+    "Runner",
+    "StepInfo",
+    "Trainer",
+    "Transition",
+    "behaviour",
+    "collect",
+    "lk_input",
+    "make_train",
+    "policy_rollout",
+]

@@ -21,7 +21,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-__all__ = ["advantages", "n_step_returns"]
+__all__ = ["advantages", "gae", "n_step_returns"]
 
 
 def n_step_returns(
@@ -76,3 +76,51 @@ def advantages(returns: jax.Array, values: jax.Array) -> jax.Array:
         ``(T, B...)`` advantages.
     """
     return returns - values
+
+
+def gae(
+    rewards: jax.Array,
+    values: jax.Array,
+    values_next_bootstrap: jax.Array,
+    terminated: jax.Array,
+    truncated: jax.Array,
+    last_value: jax.Array,
+    gamma: float | jax.Array,
+    lam: float | jax.Array,
+) -> tuple[jax.Array, jax.Array]:
+    """Generalised advantage estimates (Schulman et al. 2016) with the same cuts as above.
+
+    ``delta_t = r_t + gamma * V_next_t - V(s_t)`` where ``V_next_t`` is 0 at a termination, the
+    value of the final pre-reset observation at a truncation and ``V(s_{t+1})`` otherwise
+    (``last_value`` after the last step); ``A_t = delta_t + gamma * lam * A_{t+1}``, cut at
+    either flag. ``lam = 1`` gives ``n_step_returns - values`` exactly.
+
+    Args:
+        rewards, terminated, truncated, values_next_bootstrap, last_value, gamma: as
+            :func:`n_step_returns`.
+        values: ``(T, B...)`` critic values ``V(s_t)``.
+        lam: the GAE lambda in ``[0, 1]``.
+
+    Returns:
+        ``(advantages, value_targets)``, both ``(T, B...)``; targets are ``A + V``.
+    """
+    dtype = jnp.result_type(rewards, values, values_next_bootstrap, last_value)
+    rewards = jnp.asarray(rewards, dtype)
+    values = jnp.asarray(values, dtype)
+    boot = jnp.asarray(values_next_bootstrap, dtype)
+    term = jnp.asarray(terminated).astype(bool)
+    trunc = jnp.asarray(truncated).astype(bool)
+    last = jnp.broadcast_to(jnp.asarray(last_value, dtype), rewards.shape[1:])
+    next_values = jnp.concatenate([values[1:], last[None]], axis=0)
+    v_next = jnp.where(term, 0.0, jnp.where(trunc, boot, next_values))
+    deltas = rewards + gamma * v_next - values
+    cut = term | trunc
+    gl = jnp.asarray(gamma, dtype) * jnp.asarray(lam, dtype)
+
+    def step(next_adv, xs):
+        d, c = xs
+        adv = d + gl * jnp.where(c, 0.0, next_adv)
+        return adv, adv
+
+    _, adv = jax.lax.scan(step, jnp.zeros_like(last), (deltas, cut), reverse=True)
+    return adv, adv + values

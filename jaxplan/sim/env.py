@@ -275,6 +275,9 @@ class TrafficEnv:
             rows = jnp.arange(cfg.max_lanes, dtype=jnp.int32)
             row_valid = lane_valid(params.num_lanes, cfg.max_lanes)
         path_mask, speed_mask = self.action_masks(ego, params)
+        targets = jnp.clip(self.path_lanes(ego, params)[0], 0, params.num_lanes - 1)
+        # The lateral quartic of the uniform-motion candidate (eq. 4 with eq. 8's span v T).
+        span = ego.v * sin_cos(ego.yaw)[1] * cfg.spec.horizon_steps * cfg.spec.dt
         return features.observe(
             ego,
             state.others,
@@ -285,6 +288,10 @@ class TrafficEnv:
             row_valid,
             path_mask,
             speed_mask,
+            path_ends=self.path_ends(ego, params),
+            path_targets=targets.astype(jnp.int32),
+            keep_idx=self.keep_lane_action(state, params),
+            path_length=jnp.maximum(span, params.min_path_length),
         )
 
     def comfort(

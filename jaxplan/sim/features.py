@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from jaxplan.planning import quartic
 from jaxplan.sim.collision import sin_cos, wrap_ds
 from jaxplan.sim.traffic import occupied_lanes, ped_lane_range, safe_distance
 from jaxplan.sim.types import (
@@ -50,6 +51,7 @@ GAP_SCALE = 50.0  # gaps are divided by this (and clipped to 2) [m]
 FAR = 1e4  # stand-in distance for "no object" [m]
 CURVE_AHEAD = (0.0, 15.0, 30.0, 50.0)  # stations ahead at which the inputs see the road [m]
 CURVE_SCALE = 40.0  # curvatures are multiplied by this (a 40 m radius reads 1) [m]
+CORRIDOR_MARGIN = 0.2  # lateral clearance an object must leave to a path's swept corridor [m]
 ROW_DIM = 17  # per-lane row of the lane-change input
 EXTRA_LC = 6 + len(CURVE_AHEAD) + 1  # ego features, style, curvature ahead, lateral ratio
 
@@ -59,7 +61,8 @@ class Observation:
     """Inputs of the two networks and their action masks."""
 
     lc: jax.Array  # (rows * 17 + 11,) lane-change network input
-    lk: jax.Array  # (LK_DIM,) lane-keep network input
+    lk: jax.Array  # (LK_DIM,) lane-keep network input for the lane-keeping path
+    lk_paths: jax.Array  # (C_p, LK_DIM) lane-keep input for each path candidate (lk_for_paths)
     path_mask: jax.Array  # (C_p,) bool: path candidates that end in an existing lane
     speed_mask: jax.Array  # (C_s,) bool: feasible speed candidates (lateral acceleration)
 
@@ -168,6 +171,9 @@ class Surroundings:
     v: jax.Array  # (K,) along-road speed [m/s]
     half_len: jax.Array  # (K,) half length [m]
     occ: jax.Array  # (K, max_lanes) bool: lanes it occupies (eq. 20)
+    l: jax.Array  # (K,) lateral offset [m]
+    half_wid: jax.Array  # (K,) half width [m]
+    vehicle: jax.Array  # (K,) bool: a vehicle (else a pedestrian)
     present: jax.Array  # (K,) bool
     moving: jax.Array  # (K,) bool: a vehicle that drives (a possible rear threat)
 
@@ -190,6 +196,9 @@ def surroundings(
                 _claimed(peds, params, max_lanes),
             ]
         ),
+        l=jnp.concatenate([others.l, peds.l]),
+        half_wid=jnp.concatenate([others.half_width, peds.radius]),
+        vehicle=jnp.concatenate([jnp.ones(others.s.shape, bool), jnp.zeros(peds.s.shape, bool)]),
         present=jnp.concatenate([others.active, peds.active]),
         moving=jnp.concatenate([others.active & ~others.parked, jnp.zeros_like(peds.active)]),
     )
@@ -282,9 +291,19 @@ class FrontRear:
     has_r: jax.Array  # bool: a moving vehicle behind
 
 
-def front_rear(sur: Surroundings, lanes: jax.Array, ego_len: jax.Array) -> FrontRear:
-    """Front (any object) and rear (moving vehicles only) neighbours in ``lanes``."""
-    i_f, d_f, has_f = _nearest(sur, lanes, ahead=True)
+def front_rear(
+    sur: Surroundings, lanes: jax.Array, ego_len: jax.Array, front_in: jax.Array | None = None
+) -> FrontRear:
+    """Front (any object) and rear (moving vehicles only) neighbours in ``lanes``.
+
+    ``front_in`` (``(K,)`` bool), if given, replaces the lane test for the front object: the
+    nearest object ahead among those marked (a path's swept corridor, :func:`path_corridor`).
+    """
+    if front_in is None:
+        i_f, d_f, has_f = _nearest(sur, lanes, ahead=True)
+    else:
+        all_lanes = jnp.ones(sur.occ.shape[-1], bool)
+        i_f, d_f, has_f = _nearest(sur, all_lanes, ahead=True, extra=front_in)
     i_r, d_r, has_r = _nearest(sur, lanes, ahead=False, extra=sur.moving)
     gap_f = jnp.where(has_f, d_f - 0.5 * ego_len - sur.half_len[i_f], FAR)
     gap_r = jnp.where(has_r, d_r - 0.5 * ego_len - sur.half_len[i_r], FAR)
@@ -315,6 +334,10 @@ def observe(
     row_valid: jax.Array,
     path_mask: jax.Array,
     speed_mask: jax.Array,
+    path_ends: jax.Array,
+    path_targets: jax.Array,
+    keep_idx: jax.Array,
+    path_length: jax.Array,
 ) -> Observation:
     """Both network inputs from one scene.
 
@@ -323,6 +346,10 @@ def observe(
         row_lanes: (R,) int32 lanes of the lane-change input's rows (any order).
         row_valid: (R,) bool: which rows are lanes of the road (others are zeros).
         path_mask, speed_mask: the action masks to pass on.
+        path_ends: (C_p,) end lateral offsets of the path candidates [m].
+        path_targets: (C_p,) int32 lane each path candidate leads to (clipped to the road).
+        keep_idx: the lane-keeping path candidate (its row of ``lk_paths`` is ``lk``).
+        path_length: station span of the paths' lateral quartic (eq. 4) [m].
     """
     sur = surroundings(ego, others, peds, params, max_lanes)
     occ, own = ego_lanes(ego, params, max_lanes)
@@ -363,13 +390,55 @@ def observe(
     ).astype(jnp.float32)
     lc = jnp.concatenate([picked.reshape(-1), ego_feat, style, curve]).astype(jnp.float32)
 
-    fr = front_rear(sur, own, params.ego_length)
+    corridor = path_corridor(sur, ego, params, path_ends, path_length)  # (C_p, K)
+    target = jnp.arange(max_lanes)[None, :] == path_targets[:, None]  # (C_p, lanes)
+    lanes_i = (occ[None, :] | target) & valid[None, :]
+    # Vehicles: in the path's corridor or in the lane it leads to. Pedestrians: in (or claiming)
+    # the lanes the ego occupies or the path leads to, as for eq. 22's safety.
+    in_target = jnp.any(sur.occ[None] & target[:, None, :], axis=-1)
+    in_lanes = jnp.any(sur.occ[None] & lanes_i[:, None, :], axis=-1)
+    in_path = jnp.where(sur.vehicle[None, :], corridor | in_target, in_lanes)
+    lk_paths = jax.vmap(
+        lambda lanes, front_in, tgt: _lk_input(sur, ego, params, occ, lanes, front_in, tgt, curve)
+    )(lanes_i, in_path, path_targets)
+    lk = lk_paths[keep_idx]
+    return Observation(lc=lc, lk=lk, lk_paths=lk_paths, path_mask=path_mask, speed_mask=speed_mask)
+
+
+def path_corridor(
+    sur: Surroundings, ego: Ego, params: EnvParams, path_ends: jax.Array, path_length: jax.Array
+) -> jax.Array:
+    """``(C_p, K)`` bool: objects ahead that the ego's body would sweep along each path.
+
+    Vehicles only count through this (pedestrians through their claimed lanes). The path's
+    lateral offset is eq. 4's quartic from the ego's ``(l, yaw)`` to the path's end
+    offset over ``path_length`` of station (then constant), evaluated where the ego's front
+    bumper reaches the object's rear; an object is in the corridor if its lateral extent comes
+    within ``CORRIDOR_MARGIN`` of the ego's there. A parked car the path clears in time is not
+    in it; one it cannot clear is.
+    """
+    s_path = jnp.maximum(path_length, 1e-3)
+    meet = jnp.maximum(sur.ds - sur.half_len - 0.5 * params.ego_length, 0.0)  # (K,)
+    sigma = jnp.clip(meet / s_path, 0.0, 1.0)
+    c = quartic.coeffs(ego.l, s_path * jnp.tan(ego.yaw), path_ends, 0.0)  # each (C_p,)
+    l_at, _, _ = quartic.evaluate(tuple(x[:, None] for x in c), sigma[None, :])  # (C_p, K)
+    reach = sur.half_wid[None, :] + params.ego_half_width + CORRIDOR_MARGIN
+    return (jnp.abs(sur.l[None, :] - l_at) < reach) & (sur.ds[None, :] > 0) & sur.present
+
+
+def _lk_input(sur, ego, params, occ, lanes, front_in, target_lane, curve) -> jax.Array:
+    """The lane-keep input for one path candidate (``LK_LAYOUT``).
+
+    Front: the nearest object in the path's corridor or in the lane it leads to; rear: the
+    nearest moving vehicle behind in the lanes the ego occupies or the path leads to.
+    """
+    fr = front_rear(sur, lanes, params.ego_length, front_in)
     v_e = ego.v
     th_f = fr.gap_f / jnp.maximum(v_e, V_FLOOR)
     margin_f = fr.gap_f - safe_distance(v_e, fr.v_f, params)
     margin_r = fr.gap_r - safe_distance(fr.v_r, v_e, params)
     clipg = lambda g: jnp.clip(g / GAP_SCALE, -1.0, 2.0)  # noqa: E731
-    lk = jnp.concatenate(
+    return jnp.concatenate(
         [
             jnp.stack(
                 [
@@ -386,7 +455,7 @@ def observe(
                     (v_e - params.v_ref) / params.v_ref,
                     params.v_ref / V_SCALE,
                     ego.a_tau / 3.0,
-                    jnp.any(occ & ~(jnp.arange(max_lanes) == ego.target_lane)).astype(jnp.float32),
+                    jnp.any(occ & ~(jnp.arange(occ.shape[0]) == target_lane)).astype(jnp.float32),
                     params.lambda_e,
                     params.lambda_c,
                 ]
@@ -394,4 +463,3 @@ def observe(
             curve,
         ]
     ).astype(jnp.float32)
-    return Observation(lc=lc, lk=lk, path_mask=path_mask, speed_mask=speed_mask)

@@ -17,7 +17,9 @@ gives :class:`VectorTrafficEnv`, which steps all N scenes in one call of the jit
   whose entries are named, with their ranges, by :func:`features.lc_layout
   <jaxplan.sim.features.lc_layout>` and :data:`features.LK_LAYOUT
   <jaxplan.sim.features.LK_LAYOUT>`; entries are clipped to those ranges, which only the
-  physical bounds of unclipped entries could ever bite), ``"path_mask"`` and ``"speed_mask"``
+  physical bounds of unclipped entries could ever bite), ``"lk_paths"`` (``(C_p, LK_DIM)``:
+  the lane-keep input for each path candidate, ``"lk"`` being the lane-keeping one's; a
+  client that decides the path first picks its row), ``"path_mask"`` and ``"speed_mask"``
   (``MultiBinary``, 1 where allowed), ``"lane"`` (the lane the ego is nearest to, 0 = leftmost)
   and ``"target_lane"`` (the lane its last decision heads for; relative lane actions count from
   it);
@@ -137,6 +139,7 @@ def _gym_obs(env: TrafficEnv, obs: features.Observation, state, params: EnvParam
     return {
         "lc": jnp.clip(obs.lc, lc_lo, lc_hi),
         "lk": jnp.clip(obs.lk, lk_lo, lk_hi),
+        "lk_paths": jnp.clip(obs.lk_paths, lk_lo, lk_hi),
         "path_mask": obs.path_mask.astype(jnp.int8),
         "speed_mask": obs.speed_mask.astype(jnp.int8),
         "lane": nearest_lane(ego.l, params.num_lanes, params.lane_width).astype(jnp.int32),
@@ -221,6 +224,11 @@ def _spaces(env: TrafficEnv) -> tuple[spaces.MultiDiscrete, spaces.Dict]:
         {
             "lc": spaces.Box(lc_lo, lc_hi, dtype=np.float32),
             "lk": spaces.Box(lk_lo, lk_hi, dtype=np.float32),
+            "lk_paths": spaces.Box(
+                np.broadcast_to(lk_lo, (num_path, lk_lo.shape[-1])).astype(np.float32),
+                np.broadcast_to(lk_hi, (num_path, lk_hi.shape[-1])).astype(np.float32),
+                dtype=np.float32,
+            ),
             "path_mask": spaces.MultiBinary(num_path),
             "speed_mask": spaces.MultiBinary(num_speed),
             "lane": spaces.Discrete(lanes),

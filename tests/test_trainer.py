@@ -1,0 +1,173 @@
+"""The trainer's shape (issue 9): PPO and A2C, phases, schedules, diagnostics, config errors.
+
+Tiny shapes (8 scenarios, 16-unit networks): these check what each phase trains and what it
+reports, not that it learns (tests/test_train.py and tests/test_probes.py do that).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+
+from jaxplan import config as cfglib
+from jaxplan import experiment
+from jaxplan.agents import a2c
+
+TINY = (
+    "--config=smoke",
+    "--config.train.num_envs=8",
+    "--config.train.num_steps=4",
+    "--config.train.total_env_steps=96",  # 3 updates of 8 x 4 decisions
+    "--config.train.updates_per_chunk=3",
+    "--config.train.hidden=(16,)",
+    "--config.env.num_vehicles=3",
+)
+
+
+def cfg_of(*overrides):
+    return cfglib.parse_args([*TINY, *overrides])[0]
+
+
+def _changed(before: dict, after: dict) -> dict[str, bool]:
+    return {
+        k: not all(
+            np.array_equal(a, b)
+            for a, b in zip(jax.tree.leaves(before[k]), jax.tree.leaves(after[k]), strict=True)
+        )
+        for k in before
+    }
+
+
+@pytest.fixture(scope="module")
+def ppo_runs():
+    """One chunk of each phase with PPO (2 epochs x 2 minibatches), entropy 0.1 -> 0."""
+    cfg = cfg_of(
+        "--config.train.algo=ppo",
+        "--config.train.num_epochs=2",
+        "--config.train.num_minibatches=2",
+        "--config.train.entropy_coef=0.1",
+        "--config.train.entropy_coef_end=0.0",
+    )
+    out = {}
+    params = None
+    for phase in ("lane_keep", "lane_change", "joint"):
+        tr = a2c.make_train(cfg, phase)
+        runner = jax.jit(tr.init)(jax.random.PRNGKey(1), params)
+        before = runner.params
+        runner, m = jax.jit(tr.update_chunk)(runner)
+        out[phase] = (tr, before, runner.params, jax.device_get(m))
+        params = runner.params
+    return cfg, out
+
+
+def test_each_phase_trains_exactly_its_networks(ppo_runs):
+    _, out = ppo_runs
+    want = {
+        "lane_keep": {"lk_actor", "lk_critic"},
+        "lane_change": {"lc_actor", "lc_critic"},
+        "joint": set(a2c.NET_NAMES),
+    }
+    for phase, (tr, before, after, _) in out.items():
+        changed = {k for k, c in _changed(before, after).items() if c}
+        assert changed == want[phase], phase
+        assert set(tr.heads) == {n[:2] for n in want[phase]}
+
+
+def test_diagnostics_per_network(ppo_runs):
+    _, out = ppo_runs
+    for phase, (tr, _, _, m) in out.items():
+        for k, v in m.items():
+            if k not in experiment.EPISODE_MEANS:
+                assert np.isfinite(v), (phase, k)
+        cp, cs = tr.networks.num_actions
+        # The histograms are fractions of the executed actions: they sum to 1 per head.
+        assert sum(m[f"lc_hist_{i}"] for i in range(cp)) == pytest.approx(1.0, abs=1e-5)
+        assert sum(m[f"lk_hist_{i}"] for i in range(cs)) == pytest.approx(1.0, abs=1e-5)
+        for h in tr.heads:
+            for key in ("explained_var", "actor_grad_norm", "critic_grad_norm", "approx_kl"):
+                assert f"{h}_{key}" in m, (phase, h, key)
+            assert m[f"{h}_explained_var"] <= 1.0
+            assert m[f"{h}_actor_grad_norm"] > 0 and m[f"{h}_critic_grad_norm"] > 0
+            assert 0.0 <= m[f"{h}_entropy_norm"] <= 1.0 + 1e-5
+        for h in {"lc", "lk"} - set(tr.heads):
+            assert f"{h}_explained_var" not in m  # only trained heads have a critic metric
+    # In the lane-keep phase the path is the keep-lane rule: always the middle (own lane).
+    m_lk = out["lane_keep"][3]
+    assert m_lk["lc_hist_1"] == pytest.approx(1.0) and "lc_entropy" not in m_lk
+
+
+def test_entropy_schedule_by_hand(ppo_runs):
+    # 3 updates, coef 0.1 -> 0 linearly over update 0..2: 0.1, 0.05, 0.0; the chunk mean 0.05.
+    _, out = ppo_runs
+    assert out["lane_keep"][3]["entropy_coef"] == pytest.approx(0.05, rel=1e-5)
+
+
+def test_a2c_is_one_step_per_rollout():
+    """A2C takes exactly one Adam step per update on each trained network (Algorithm 1)."""
+    cfg = cfg_of("--config.train.algo=a2c")
+    tr = a2c.make_train(cfg, "lane_keep")
+    runner = jax.jit(tr.init)(jax.random.PRNGKey(0))
+    runner, _ = jax.jit(tr.update_chunk)(runner)
+    assert int(runner.states["lk_actor"].step) == 3
+    cfg = cfg_of("--config.train.algo=ppo", "--config.train.num_epochs=2")
+    tr = a2c.make_train(cfg, "lane_keep")
+    runner = jax.jit(tr.init)(jax.random.PRNGKey(0))
+    runner, _ = jax.jit(tr.update_chunk)(runner)
+    assert int(runner.states["lk_actor"].step) == 3 * 2 * 4  # updates x epochs x minibatches
+
+
+def test_trainer_is_frozen():
+    tr = a2c.make_train(cfg_of(), "lane_keep")
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        tr.num_chunks = 5  # type: ignore[misc]
+    assert tr.num_updates == 3 and tr.num_chunks == 1 and tr.chunk_env_steps == 96
+
+
+@pytest.mark.parametrize(
+    "override, words",
+    [
+        ("--config.train.algo=sac", ("train.algo", "'sac'", "'a2c', 'ppo'")),
+        ("--config.train.phases=('lane_change',)", ("lane_change", "lane_keep")),
+        ("--config.train.phases=('lane_keep','swim')", ("train.phases", "'joint'")),
+        ("--config.train.gae_lambda=1.5", ("train.gae_lambda", "[0, 1]")),
+        ("--config.train.lr_schedule=cosine", ("train.lr_schedule", "'linear'")),
+        ("--config.train.entropy_floor=-0.1", ("train.entropy_floor", "[0, 1)")),
+    ],
+)
+def test_bad_learner_config_is_one_line_error(override, words):
+    with pytest.raises(cfglib.ConfigError) as e:
+        cfglib.parse_args([*TINY, override])
+    msg = str(e.value)
+    assert "\n" not in msg
+    for w in words:
+        assert w in msg, (w, msg)
+
+
+def test_minibatches_must_divide_the_batch():
+    with pytest.raises(cfglib.ConfigError, match="num_minibatches must divide"):
+        cfglib.parse_args([*TINY, "--config.train.algo=ppo", "--config.train.num_minibatches=5"])
+
+
+def _rows(rewards, ent, head="lc"):
+    return [
+        {"reward": r, f"{head}_entropy_norm": e, "chunk": i, "network": "lane_change"}
+        for i, (r, e) in enumerate(zip(rewards, ent, strict=True))
+    ]
+
+
+def test_entropy_warning_by_hand():
+    floor = 0.05
+    # Entropy below the floor while the reward still rises (0.6 -> 0.9): a warning naming it.
+    msg = experiment.entropy_warning(
+        _rows([0.5, 0.6, 0.6, 0.7, 0.8, 0.9], [0.9, 0.5, 0.2, 0.1, 0.04, 0.01]), "lc", floor
+    )
+    assert msg is not None and "lane-change" in msg and "0.010" in msg and "chunk 5" in msg
+    # The same entropy after the reward has plateaued: no warning.
+    flat = _rows([0.9, 0.9, 0.9, 0.9, 0.9, 0.9], [0.9, 0.5, 0.2, 0.1, 0.04, 0.01])
+    assert experiment.entropy_warning(flat, "lc", floor) is None
+    # Entropy above the floor: no warning.
+    high = _rows([0.5, 0.6, 0.6, 0.7, 0.8, 0.9], [0.9, 0.8, 0.7, 0.6, 0.5, 0.4])
+    assert experiment.entropy_warning(high, "lc", floor) is None
