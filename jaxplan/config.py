@@ -131,6 +131,7 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "train.updates_per_chunk": (_ge(1), "an integer >= 1"),
     "train.num_seeds": (_ge(1), "an integer >= 1"),
     "train.keep_checkpoints": (_ge(1), "an integer >= 1"),
+    "train.init_params": (lambda x: isinstance(x, str), "a path to a params.msgpack, or ''"),
 }
 
 # Relations between fields: (check, message).
@@ -173,9 +174,10 @@ CROSS_RULES: list[tuple[Callable[[ml_collections.ConfigDict], bool], str]] = [
         "train.num_minibatches must divide train.num_envs * train.num_steps (algo='ppo')",
     ),
     (
-        lambda c: c.train.phases[0] != "lane_change",
+        lambda c: c.train.phases[0] != "lane_change" or c.train.init_params != "",
         "train.phases cannot start with 'lane_change': the lane-change phase drives with the "
-        "trained lane-keep network's speeds, so 'lane_keep' (or 'joint') comes first",
+        "trained lane-keep network's speeds, so 'lane_keep' (or 'joint') comes first, or "
+        "train.init_params names the networks to start from",
     ),
     (
         lambda c: c.train.num_envs % c.train.num_seeds == 0 or c.train.num_seeds == 1,

@@ -247,6 +247,7 @@ class _Plan:
     offsets: np.ndarray  # (num_phases + 1,) first global chunk of each phase, then the total
     last: int | None  # latest checkpointed global chunk
     restored: Any  # runner state of checkpoint `last`, or None
+    init_params: Any = None  # networks of train.init_params to start the first phase from
 
     @property
     def ckpt_root(self) -> pathlib.Path:
@@ -307,6 +308,15 @@ def _plan(cfg: ml_collections.ConfigDict, workdir, num_devices: int | None) -> _
     offsets = np.concatenate([[0], np.cumsum([b.num_chunks for b in builders])]).astype(int)
     chash = ckpt.config_hash(cfglib.to_json(cfg))
     plan = _Plan(cfg, wd, chash, mesh, builders, offsets, last, None)
+    if tc.init_params and last is None:
+        target = builders[0].networks.init(jax.random.PRNGKey(0))
+        try:
+            plan.init_params = load_params(tc.init_params, target)
+        except FileNotFoundError:
+            raise WorkdirError(
+                f"config.train.init_params={tc.init_params!r}: no such file (a params.msgpack "
+                "written by train.py)"
+            ) from None
     if last is not None:
         phase_of = int(np.searchsorted(offsets, last, side="right") - 1)
         init_fn = builders[phase_of].init
@@ -485,7 +495,7 @@ def _run_phases(plan: _Plan, progress: bool, on_chunk: tuple):
         t_start=time.perf_counter(),
         on_chunk=on_chunk,
     )
-    params = None if plan.restored is None else plan.restored.params
+    params = plan.init_params if plan.restored is None else plan.restored.params
     try:
         for p_idx, phase in enumerate(plan.cfg.train.phases):
             trainer = plan.builders[p_idx]

@@ -91,4 +91,5 @@ def get_config() -> ml_collections.ConfigDict:
     c.train.updates_per_chunk = 10  # updates per jitted chunk (progress, log, checkpoint) [-]
     c.train.num_seeds = 1  # independent seeds trained at once with jax.vmap [-]
     c.train.keep_checkpoints = 3  # checkpoints kept in the workdir [-]
+    c.train.init_params = ""  # params.msgpack to start the first phase from ("": fresh) [-]
     return c
