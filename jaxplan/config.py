@@ -22,6 +22,8 @@ from typing import Any
 
 import ml_collections
 
+from jaxplan import params as table
+
 PACKAGED_CONFIGS = pathlib.Path(__file__).resolve().parent / "configs"  # jaxplan/configs/
 DEFAULT_CONFIG = PACKAGED_CONFIGS / "default.py"
 
@@ -32,6 +34,8 @@ class ConfigError(ValueError):
 
 # ---------------------------------------------------------------------------------------------
 # Validation rules: key -> (predicate, what is allowed). One place, used by train.py and eval.py.
+# The rules of the keys that set EnvParams fields come from the table (jaxplan/params.py), the
+# one place that states them; these are the rest (static sizes, the learner, the distribution).
 # ---------------------------------------------------------------------------------------------
 def _pos(x):
     return x > 0
@@ -50,13 +54,11 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
         lambda x: isinstance(x, int) and not isinstance(x, bool) and 0 <= x <= 2**32 - 1,
         "an integer in [0, 2**32 - 1]",
     ),
+    **table.config_rules(),
     "candidates.num_path": (_ge(1), "an integer >= 1 (C_p)"),
     "candidates.num_speed": (_ge(1), "an integer >= 1 (C_s)"),
     "candidates.horizon_steps": (_ge(2), "an integer >= 2 (N_p)"),
     "candidates.dt": (_pos, "a number > 0 (T_p, seconds)"),
-    "candidates.accel": (_pos, "a number > 0 (a_e, m/s^2)"),
-    "candidates.decel": (lambda x: x < 0, "a number < 0 (d_e, m/s^2)"),
-    "candidates.min_path_length": (_pos, "a number > 0 (metres)"),
     "candidates.speed_profile": (
         lambda x: x in ("paper", "start_accel"),
         "one of 'start_accel', 'paper'",
@@ -67,38 +69,15 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
         lambda x: x in ("relative", "absolute"),
         "one of 'relative', 'absolute'",
     ),
-    "candidates.max_lat_accel": (_pos, "a number > 0 (m/s^2)"),
-    "env.num_lanes": (_ge(1), "an integer >= 1"),
-    "env.ped_cross_prob": (lambda x: 0 <= x <= 1, "a number in [0, 1]"),
-    "env.hard": (lambda x: isinstance(x, bool), "true or false"),
-    "env.road_curvature": (lambda x: isinstance(x, bool), "true or false"),
     "env.curve_prob": (lambda x: 0 <= x <= 1, "a number in [0, 1]"),
     "env.min_radius": (_pos, "a number > 0 (metres)"),
-    "reward.comfort_lat_accel": (_nonneg, "a number >= 0 (m/s^2; 0 disables)"),
     "env.min_lanes": (_ge(1), "an integer >= 1"),
-    "env.parked_prob": (lambda x: 0 <= x <= 1, "a number in [0, 1]"),
-    "env.ped_prob": (lambda x: 0 <= x <= 1, "a number in [0, 1]"),
-    "env.lane_width": (_pos, "a number > 0 (metres)"),
-    "env.num_vehicles": (_ge(0), "an integer >= 0"),
-    "env.ring_length": (_pos, "a number > 0 (metres)"),
     "env.decision_steps": (_ge(1), "an integer >= 1"),
     "env.horizon": (_pos, "a number > 0 (seconds)"),
-    "env.v_ref": (_pos, "a number > 0 (m/s)"),
     "env.v_ref_lo": (_pos, "a number > 0 (m/s)"),
     "env.v_ref_hi": (_pos, "a number > 0 (m/s)"),
-    "env.v_des_lo": (_pos, "a number > 0 (m/s)"),
-    "env.v_des_hi": (_pos, "a number > 0 (m/s)"),
-    "env.ego_v_lo": (_nonneg, "a number >= 0 (m/s)"),
-    "env.ego_v_hi": (_nonneg, "a number >= 0 (m/s)"),
-    "reward.lambda_e": (_nonneg, "a number >= 0"),
-    "reward.lambda_c": (_nonneg, "a number >= 0"),
     "reward.style_lo": (_nonneg, "a number >= 0"),
     "reward.style_hi": (_nonneg, "a number >= 0"),
-    "reward.reaction_time": (_nonneg, "a number >= 0 (seconds)"),
-    "reward.max_decel": (_pos, "a number > 0 (m/s^2)"),
-    "reward.stop_gap": (_nonneg, "a number >= 0 (metres)"),
-    "reward.safety_floor": (lambda x: x < 1, "a number < 1"),
-    "reward.collision_penalty": (_nonneg, "a number >= 0"),
     "reward.split": (
         lambda x: x in ("paper", "full", "lc_full"),
         "one of 'paper', 'full', 'lc_full'",
@@ -127,20 +106,12 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
 # Relations between fields: (check, message).
 CROSS_RULES: list[tuple[Callable[[ml_collections.ConfigDict], bool], str]] = [
     (
-        lambda c: c.env.v_des_lo <= c.env.v_des_hi,
-        "env.v_des_lo must be <= env.v_des_hi",
-    ),
-    (
         lambda c: c.env.v_ref_lo <= c.env.v_ref_hi,
         "env.v_ref_lo must be <= env.v_ref_hi",
     ),
     (
         lambda c: c.env.min_lanes <= c.env.num_lanes,
         "env.min_lanes must be <= env.num_lanes",
-    ),
-    (
-        lambda c: c.env.ego_v_lo <= c.env.ego_v_hi,
-        "env.ego_v_lo must be <= env.ego_v_hi",
     ),
     (
         lambda c: c.reward.style_lo <= c.reward.style_hi,
@@ -165,6 +136,7 @@ CROSS_RULES: list[tuple[Callable[[ml_collections.ConfigDict], bool], str]] = [
         "seed + train.num_seeds - 1 must be <= 2**32 - 1 (seed s of a multi-seed run is "
         "seed + s, and PRNG seeds are 32-bit)",
     ),
+    *table.config_cross_rules(),  # v_des_lo <= v_des_hi, ... (jaxplan/params.py: ORDERED)
 ]
 
 

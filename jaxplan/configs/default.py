@@ -2,11 +2,16 @@
 right candidates, relative lane actions and careful traffic (configs/paper.py is the literal
 reading; docs/paper_notes.md says why each default departs from it).
 
-Every field has a one-line comment with its unit. Override any field from the command line:
+Every field has a one-line comment with its unit: here, or, for the fields that set
+``EnvParams`` (``params.section``: dynamics, reward constants, road, traffic), in the table of
+``jaxplan/params.py``, the one place of their defaults, units and rules. ``jaxplan-train --help``
+lists every key with its value and comment. Override any field from the command line:
 ``python train.py --config=configs/default.py --config.train.num_envs=256``.
 """
 
 import ml_collections
+
+from jaxplan import params
 
 
 def get_config() -> ml_collections.ConfigDict:
@@ -14,57 +19,33 @@ def get_config() -> ml_collections.ConfigDict:
     c.seed = 0  # PRNG seed of the run [-]
 
     # Trajectory candidates (paper section 2, Tables 1-2).
-    c.candidates = ml_collections.ConfigDict()
-    c.candidates.num_path = 3  # C_p, path candidates (end lateral offsets, eq. 3) [-]
-    c.candidates.num_speed = 3  # C_s, speed candidates (end stations, eq. 9) [-]
-    c.candidates.horizon_steps = 20  # N_p, planning horizon in planning periods [-]
-    c.candidates.dt = 0.1  # T_p, planning period [s]
-    c.candidates.accel = 2.0  # a_e of eq. 8, acceleration of common driving [m/s^2]
-    c.candidates.decel = -3.0  # d_e of eq. 8, deceleration of common driving (< 0) [m/s^2]
-    c.candidates.min_path_length = 15.0  # shortest station span of a path quartic [m]
+    c.candidates = ml_collections.ConfigDict(params.section("candidates"))  # EnvParams fields
+    c.candidates.num_path = params.NUM_PATH  # C_p, path candidates (end lateral offsets, eq. 3) [-]
+    c.candidates.num_speed = params.NUM_SPEED  # C_s, speed candidates (end stations, eq. 9) [-]
+    c.candidates.horizon_steps = params.HORIZON_STEPS  # N_p, planning horizon in periods T_p [-]
+    c.candidates.dt = params.PLANNING_PERIOD  # T_p, planning period [s]
     c.candidates.speed_profile = "start_accel"  # eq. 7 reading: start_accel or paper [-]
     c.candidates.speed_grid = "centred"  # centred (odd C_s holds speed) or paper (eq. 9) [-]
     c.candidates.emergency = True  # one more speed candidate braking at reward.max_decel [-]
     c.candidates.lane_actions = "relative"  # path i = lane offset i - (C_p-1)/2, or absolute [-]
-    c.candidates.max_lat_accel = 4.0  # speed candidates above this |a_n| are masked [m/s^2]
 
     # Road and traffic (section 3.2; the environment of the training runs).
-    c.env = ml_collections.ConfigDict()
-    c.env.num_lanes = 3  # lanes on the road (and lane slots of the lane-change input) [-]
+    c.env = ml_collections.ConfigDict(params.section("env"))  # EnvParams fields
     c.env.min_lanes = 2  # training scenes draw their lane count from [min_lanes, num_lanes] [-]
-    c.env.lane_width = 3.5  # L, lane width [m]
-    c.env.num_vehicles = 12  # other vehicles on the ring road [-]
-    c.env.ring_length = 400.0  # period of the ring road (sets the traffic density) [m]
-    c.env.decision_steps = 5  # T_d / T_p, planning periods per decision (T_d = 0.5 s) [-]
+    c.env.decision_steps = params.DECISION_STEPS  # T_d / T_p, periods per decision (0.5 s) [-]
     c.env.horizon = 50.0  # H_d, episode length before truncation [s]
-    c.env.v_ref = 13.0  # v_ref of eq. 24, reference speed (evaluation scenes) [m/s]
     c.env.v_ref_lo = 7.0  # training scenes draw v_ref uniformly from [v_ref_lo, v_ref_hi] [m/s]
     c.env.v_ref_hi = 16.0  # upper bound of that draw [m/s]
-    c.env.v_des_lo = 8.0  # others' desired speed, lower bound [m/s]
-    c.env.v_des_hi = 16.0  # others' desired speed, upper bound [m/s]
-    c.env.ego_v_lo = 5.0  # initial ego speed, lower bound [m/s]
-    c.env.ego_v_hi = 15.0  # initial ego speed, upper bound [m/s]
-    c.env.parked_prob = 0.05  # chance that a vehicle of a random scene is parked [-]
-    c.env.ped_prob = 0.25  # chance that each of the 2 pedestrian slots walks in a scene [-]
-    c.env.ped_cross_prob = 0.5  # chance that a used pedestrian slot crosses (else footway) [-]
-    c.env.hard = False  # stress-test scenes: cut-ins, jaywalkers, tight spawns [-]
-    c.env.road_curvature = True  # a_n, masks and inputs see the road's curvature [-]
+    c.env.parked_prob = 0.05  # training scenes: 5% of the cars parked (EnvParams: none) [-]
+    c.env.ped_prob = 0.25  # training scenes: each of the 2 pedestrian slots walks w.p. this [-]
     c.env.curve_prob = 0.5  # chance that a training road has bends (else straight) [-]
     c.env.min_radius = 40.0  # sharpest bend of a training road (radius) [m]
 
     # Reward (eqs. 21-25).
-    c.reward = ml_collections.ConfigDict()
-    c.reward.lambda_e = 0.5  # weight on efficiency (moderate style, Table 2) [-]
-    c.reward.lambda_c = 0.5  # weight on comfort (moderate style, Table 2) [-]
+    c.reward = ml_collections.ConfigDict(params.section("reward"))  # EnvParams fields
     c.reward.style_lo = 0.1  # training samples lambda_e, lambda_c uniformly from [lo, hi] [-]
     c.reward.style_hi = 0.9  # upper bound of that draw [-]
     c.reward.sample_styles = True  # train style-conditioned networks over sampled weights [-]
-    c.reward.reaction_time = 1.0  # t_r of eq. 22 [s]
-    c.reward.max_decel = 5.0  # d_m of eq. 22 [m/s^2]
-    c.reward.stop_gap = 0.5  # G of eq. 22 [m]
-    c.reward.safety_floor = -3.0  # lower bound of F (eq. 23 goes to -inf as the gap closes) [-]
-    c.reward.comfort_lat_accel = 2.0  # C also drops per |a_n| above this; 0 disables [m/s^2]
-    c.reward.collision_penalty = 10.0  # subtracted on a collision or leaving the road [-]
     c.reward.split = "paper"  # per-network rewards: paper (LK F+E, LC F+C), full, lc_full [-]
 
     # A2C learner (Algorithm 1, Table 1).

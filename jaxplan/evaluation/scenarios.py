@@ -20,16 +20,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxplan import params as table
 from jaxplan.geometry import road as rd
+from jaxplan.params import STYLES  # Table 2: (lambda_e, lambda_c), defined there once
 from jaxplan.sim.env import EnvState, TrafficEnv
 from jaxplan.sim.types import Ego, EnvParams, Pedestrians, Vehicles, nearest_lane
 from jaxplan.sim.validate import check_params, check_state
 
-STYLES = {  # Table 2: (lambda_e, lambda_c)
-    "cautious": (0.2, 0.8),
-    "moderate": (0.5, 0.5),
-    "agile": (0.7, 0.3),
-}
+LANE_WIDTH = table.default("lane_width")  # the paper's L, which Table 3's positions assume [m]
+PED_SPEED = table.default("ped_speed")  # walking speed of section 4.1's pedestrians [m/s]
 NO_WRAP = 10_000.0  # ring period of the open-road scenarios: nothing wraps within them [m]
 
 
@@ -49,8 +48,13 @@ def _f32(x):
     return jnp.asarray(np.asarray(x, np.float32))
 
 
-def _vehicles(rows, n: int, num_lanes: int, lane_width: float) -> Vehicles:
-    """Vehicles from rows of (s, l, v, v_des, parked, coop); padded to n inactive slots."""
+def _vehicles(rows, n: int, num_lanes: int, params: EnvParams) -> Vehicles:
+    """Vehicles from rows of (s, l, v, v_des, parked, coop); padded to n inactive slots.
+
+    Their size is the params' vehicle size (``ego_length`` x ``2 ego_half_width``), as at a
+    random reset.
+    """
+    lane_width = params.lane_width
     k = len(rows)
     pad = lambda col, fill: np.array([r[col] for r in rows] + [fill] * (n - k))  # noqa: E731
     l = pad(1, 100.0).astype(np.float32)
@@ -63,8 +67,8 @@ def _vehicles(rows, n: int, num_lanes: int, lane_width: float) -> Vehicles:
         v_des=_f32(pad(3, 0.0)),
         lane=jnp.asarray(lane, jnp.int32),
         target_lane=jnp.asarray(lane, jnp.int32),
-        length=_f32(np.full(n, 4.5)),
-        half_width=_f32(np.full(n, 0.95)),
+        length=_f32(np.full(n, float(params.ego_length))),
+        half_width=_f32(np.full(n, float(params.ego_half_width))),
         coop=_f32(pad(5, 0.0)),
         active=jnp.asarray(np.arange(n) < k),
         parked=jnp.asarray(pad(4, False).astype(bool)),
@@ -120,7 +124,7 @@ def curved_overtaking(
     if style not in STYLES:
         raise ValueError(f"style={style!r} is invalid: must be one of {sorted(STYLES)}")
     lam_e, lam_c = STYLES[style]
-    lw = 3.5
+    lw = LANE_WIDTH
     road = rd.s_curve(lead_in=30.0, radius=40.0, arc=60.0, lead_out=200.0)
     n_dec = int(round(duration / env.cfg.decision_period))
     scen_env = _env_like(env, max_vehicles=2, max_pedestrians=2, horizon=n_dec)
@@ -139,15 +143,15 @@ def curved_overtaking(
     )
     # Two parked cars on opposite sides, shifted 0.45 m towards the road edge.
     others = _vehicles(
-        [(50.0, -2.2, 0.0, 0.0, True, 0.0), (125.0, 2.2, 0.0, 0.0, True, 0.0)], 2, 2, lw
+        [(50.0, -2.2, 0.0, 0.0, True, 0.0), (125.0, 2.2, 0.0, 0.0, True, 0.0)], 2, 2, params
     )
     ped_r = 0.3
     peds = Pedestrians.free(
         # Walking along the right edge (0.6 m inside it) and crossing the road, at 1.2 m/s.
         s=_f32([85.0, 185.0]),
         l=_f32([-2.9, -4.5]),
-        vs=_f32([1.2, 0.0]),
-        vl=_f32([0.0, 1.2]),
+        vs=_f32([PED_SPEED, 0.0]),
+        vl=_f32([0.0, PED_SPEED]),
         l_lo=_f32([-100.0, -4.5]),
         l_hi=_f32([100.0, 4.5]),
         radius=_f32([ped_r, ped_r]),
@@ -192,7 +196,7 @@ def interaction(
         lambda_c=_f32(lam_c),
         v_ref=_f32(13.0),
         num_lanes=_f32(3),
-        lane_width=_f32(3.5),
+        lane_width=_f32(LANE_WIDTH),
         ring_length=_f32(NO_WRAP),
         num_active=_f32(4),
         mobil_rate=_f32(0),
@@ -201,7 +205,7 @@ def interaction(
     for vid, (x, y), _, v, v_exp in TABLE3[1:]:
         is_human = vid == 2
         rows.append((x, y, v, human_speed if is_human else v_exp, False, coop if is_human else 0.0))
-    others = _vehicles(rows, 4, 3, 3.5)
+    others = _vehicles(rows, 4, 3, params)
     z = jnp.zeros((1,), jnp.float32)
     peds = Pedestrians.free(
         s=z, l=z + 100.0, vs=z, vl=z, l_lo=z, l_hi=z, radius=z + 0.3, active=jnp.zeros((1,), bool)

@@ -36,6 +36,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization, traverse_util
 
+from jaxplan import params as table
+
 __all__ = [
     "FORMAT",
     "CheckpointError",
@@ -75,9 +77,12 @@ def config_hash(config_json_str: str | Mapping[str, Any]) -> str:
 
     Returns:
         The first 16 hex characters of the SHA-256 of the canonical JSON (sorted keys, no
-        whitespace, ASCII).
+        whitespace, ASCII) of :func:`jaxplan.params.hash_view` of the config: keys added to the
+        config after the first release are left out while they hold their default, so a run
+        made before they existed has the same hash (and resumes).
     """
     obj = json.loads(config_json_str) if isinstance(config_json_str, str) else config_json_str
+    obj = table.hash_view(obj)
     canonical = json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
     return hashlib.sha256(canonical.encode("utf-8")).hexdigest()[:_HASH_LEN]
 

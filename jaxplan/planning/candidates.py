@@ -49,6 +49,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from jaxplan import params as table
 from jaxplan.planning import quartic
 
 SPEED_PROFILES = ("paper", "start_accel")
@@ -59,10 +60,10 @@ SPEED_GRIDS = ("paper", "centred")
 class CandidateSpec:
     """Static settings of the candidate grid (they fix array shapes, so they are not traced)."""
 
-    num_path: int = 3  # C_p [-]
-    num_speed: int = 3  # C_s, normal speed candidates (the emergency one comes on top) [-]
-    horizon_steps: int = 20  # N_p [-]
-    dt: float = 0.1  # T_p [s]
+    num_path: int = table.NUM_PATH  # C_p [-]
+    num_speed: int = table.NUM_SPEED  # C_s, normal speed candidates (+ the emergency one) [-]
+    horizon_steps: int = table.HORIZON_STEPS  # N_p [-]
+    dt: float = table.PLANNING_PERIOD  # T_p [s]
     speed_profile: str = "start_accel"  # "paper" or "start_accel" (module docstring) [-]
     speed_grid: str = "centred"  # "paper" (eq. 9) or "centred" (uniform motion included) [-]
     emergency: bool = True  # add a candidate braking at -d_m (index 0) [-]

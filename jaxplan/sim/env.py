@@ -21,6 +21,7 @@ import jax.numpy as jnp
 from flax import struct
 from jax.experimental import checkify
 
+from jaxplan import params as table
 from jaxplan.planning.candidates import (
     CandidateSpec,
     SpeedPlans,
@@ -65,10 +66,10 @@ class EnvConfig:
     """Static settings: they fix array shapes or Python control flow, so they are not traced."""
 
     spec: CandidateSpec = CandidateSpec()  # candidate grid sizes and T_p
-    decision_steps: int = 5  # planning periods per decision, T_d / T_p [-]
+    decision_steps: int = table.DECISION_STEPS  # planning periods per decision, T_d / T_p [-]
     horizon: int = 100  # decisions per episode, H_d / T_d [-]
-    max_lanes: int = 3  # lane slots in the observation [-]
-    max_vehicles: int = 12  # vehicle slots [-]
+    max_lanes: int = table.default("num_lanes")  # lane slots in the observation [-]
+    max_vehicles: int = table.default("num_active")  # vehicle slots [-]
     max_pedestrians: int = 2  # pedestrian slots [-]
     spawn_slots: int = 24  # random reset: slots per lane on the ring [-]
     traffic_substeps: int = 1  # updates of the other traffic per decision (divides decision_steps)

@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import ml_collections
 
+from jaxplan import params as table
 from jaxplan.planning.candidates import CandidateSpec
 from jaxplan.sim.env import EnvConfig, TrafficEnv
 from jaxplan.sim.types import ROAD_SAMPLES, EnvParams
@@ -19,7 +20,12 @@ from jaxplan.sim.validate import check_params
 
 
 def env_from_config(cfg: ml_collections.ConfigDict) -> tuple[TrafficEnv, EnvParams]:
-    """The training environment (static part) and its default parameters from a config."""
+    """The training environment (static part) and its default parameters from a config.
+
+    The params are every field of :data:`jaxplan.params.TABLE` that has a config key, read by
+    that key (a key missing from an older ``config.json`` is the table's default), then checked
+    with :func:`check_params`. Raises ``ValueError`` naming a bad field.
+    """
     c, e, r = cfg.candidates, cfg.env, cfg.reward
     spec = CandidateSpec(
         num_path=c.num_path,
@@ -40,35 +46,10 @@ def env_from_config(cfg: ml_collections.ConfigDict) -> tuple[TrafficEnv, EnvPara
         reward_split=r.split,
         lane_actions=c.lane_actions,
     )
-    params = EnvParams(
-        lambda_e=r.lambda_e,
-        lambda_c=r.lambda_c,
-        v_ref=e.v_ref,
-        num_lanes=e.num_lanes,
-        lane_width=e.lane_width,
-        ring_length=e.ring_length,
-        accel=c.accel,
-        decel=c.decel,
-        min_path_length=c.min_path_length,
-        reaction_time=r.reaction_time,
-        max_decel=r.max_decel,
-        stop_gap=r.stop_gap,
-        safety_floor=r.safety_floor,
-        collision_penalty=r.collision_penalty,
-        comfort_lat_accel=r.comfort_lat_accel,
-        max_lat_accel=c.max_lat_accel,
-        road_ds=e.ring_length / ROAD_SAMPLES,
-        road_curvature=float(e.road_curvature),
-        hard=float(e.hard),
-        num_active=e.num_vehicles,
-        v_des_lo=e.v_des_lo,
-        v_des_hi=e.v_des_hi,
-        ego_v_lo=e.ego_v_lo,
-        ego_v_hi=e.ego_v_hi,
-        parked_prob=e.parked_prob,
-        ped_prob=e.ped_prob,
-        ped_cross_prob=e.ped_cross_prob,
-    )
+    # Every settable EnvParams field by its config key (jaxplan/params.py); the curvature table
+    # of the (straight) ring is the one internal field that depends on the config.
+    values = table.values_from_config(cfg)
+    params = EnvParams(**values, road_ds=values["ring_length"] / ROAD_SAMPLES)
     params = check_params(jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), params))
     return TrafficEnv(env_cfg), params
 

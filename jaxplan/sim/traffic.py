@@ -39,6 +39,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from jaxplan import params as table
 from jaxplan.sim.collision import atan2, materialise, ring_mod, rng_uniform, wrap_ds
 from jaxplan.sim.types import (
     Ego,
@@ -553,12 +554,12 @@ def pedestrians_step(
         peds: pedestrians, shapes ``(M,)``.
         dt: time step [s].
         clear: ``(M,)`` bool gap acceptance (None: always clear).
-        params: for ``ped_dwell`` (None: 6 s).
+        params: for ``ped_dwell`` (None: its default).
 
     Returns:
         The pedestrians after ``dt``.
     """
-    dwell = 6.0 if params is None else params.ped_dwell
+    dwell = table.default("ped_dwell") if params is None else params.ped_dwell
     clear = jnp.ones(peds.s.shape, bool) if clear is None else clear
     start = peds.crossing & ~peds.walking & (peds.wait <= dt) & clear
     walking = peds.walking | start

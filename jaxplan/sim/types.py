@@ -20,7 +20,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-ROAD_SAMPLES = 64  # default length of the road-curvature table of EnvParams [-]
+from jaxplan import params as table
+from jaxplan.params import ROAD_SAMPLES
 
 
 @struct.dataclass
@@ -130,72 +131,87 @@ def nearest_lane(l: jax.Array, num_lanes: jax.Array, lane_width: jax.Array) -> j
     return jnp.clip(k, 0, num_lanes - 1).astype(jnp.int32)
 
 
+def _param(name: str):
+    """The dataclass field of ``name``: its default and row from :data:`jaxplan.params.TABLE`."""
+    row = table.BY_NAME[name]
+    if name == "road_kappa":  # a straight road: zero curvature everywhere
+        return struct.field(
+            default_factory=lambda: jnp.zeros((ROAD_SAMPLES,), jnp.float32),
+            metadata={"param": row},
+        )
+    return struct.field(default=table.default(name), metadata={"param": row})
+
+
 @struct.dataclass
 class EnvParams:
     """Everything a sweep may vary, as (traced) scalars: a sweep is a ``vmap`` over params.
 
-    Defaults are the paper's values where it gives one (Tables 1-3, eqs. 8 and 22) and are
-    documented in ``configs/default.py`` and ``docs/paper_notes.md`` otherwise.
+    Every field's default, unit, rule and config key is a row of :data:`jaxplan.params.TABLE`
+    (the only place; ``dataclasses.fields(EnvParams)[k].metadata["param"]`` is the row). The
+    defaults are the paper's values where it gives one (Tables 1-3, eqs. 8 and 22);
+    ``docs/paper_notes.md`` says why the others are what they are. Fields, with units:
     """
 
     # Driving style and reference (eqs. 21, 24).
-    lambda_e: jax.Array = 0.5  # weight on efficiency [-]
-    lambda_c: jax.Array = 0.5  # weight on comfort [-]
-    v_ref: jax.Array = 13.0  # reference speed of the road [m/s]
+    lambda_e: jax.Array = _param("lambda_e")
+    lambda_c: jax.Array = _param("lambda_c")
+    v_ref: jax.Array = _param("v_ref")
     # Road.
-    num_lanes: jax.Array = 3  # lanes in use (<= EnvConfig.max_lanes) [-]
-    lane_width: jax.Array = 3.5  # lane width L [m]
-    ring_length: jax.Array = 400.0  # period of the ring road [m]
+    num_lanes: jax.Array = _param("num_lanes")  # lanes in use (<= EnvConfig.max_lanes)
+    lane_width: jax.Array = _param("lane_width")
+    ring_length: jax.Array = _param("ring_length")
     # Candidates (eq. 8).
-    accel: jax.Array = 2.0  # a_e, acceleration of common driving [m/s^2]
-    decel: jax.Array = -3.0  # d_e, deceleration of common driving [m/s^2]
-    min_path_length: jax.Array = 15.0  # shortest station span of a path candidate [m]
-    # Safety (eqs. 22-23).
-    reaction_time: jax.Array = 1.0  # t_r [s]
-    max_decel: jax.Array = 5.0  # d_m [m/s^2]
-    stop_gap: jax.Array = 0.5  # G [m]
-    safety_floor: jax.Array = -3.0  # lower bound of F [-]
-    collision_penalty: jax.Array = 10.0  # subtracted from the reward on a collision [-]
-    offroad_margin: jax.Array = 0.0  # body may overhang the outer lane edge by this [m]
-    comfort_normalise: jax.Array = 1.0  # 1: eq. 25 per candidate span and lane width; 0: metres
-    comfort_lat_accel: jax.Array = 2.0  # C also drops per |a_n| above this (0: off) [m/s^2]
-    max_lat_accel: jax.Array = 4.0  # speed candidates above this |a_n| are masked [m/s^2]
+    accel: jax.Array = _param("accel")
+    decel: jax.Array = _param("decel")
+    min_path_length: jax.Array = _param("min_path_length")
+    # Safety and comfort (eqs. 22-25).
+    reaction_time: jax.Array = _param("reaction_time")
+    max_decel: jax.Array = _param("max_decel")
+    stop_gap: jax.Array = _param("stop_gap")
+    safety_floor: jax.Array = _param("safety_floor")
+    collision_penalty: jax.Array = _param("collision_penalty")
+    offroad_margin: jax.Array = _param("offroad_margin")
+    comfort_normalise: jax.Array = _param("comfort_normalise")
+    comfort_lat_accel: jax.Array = _param("comfort_lat_accel")
+    max_lat_accel: jax.Array = _param("max_lat_accel")
     # Road curvature: kappa(s) sampled every road_ds metres from s = 0 (periodic when the table
     # covers the ring, else held at its last value); zeros: the straight ring of training.
-    road_kappa: jax.Array = struct.field(
-        default_factory=lambda: jnp.zeros((ROAD_SAMPLES,), jnp.float32)
-    )  # (K,) [1/m]
-    road_ds: jax.Array = 400.0 / ROAD_SAMPLES  # spacing of road_kappa [m]
-    road_curvature: jax.Array = 1.0  # 1: a_n, masks and inputs see the road's curvature; 0: off
-    hard: jax.Array = 0.0  # 1: stress-test scenes (cut-ins, jaywalkers, tight spawns) [-]
+    road_kappa: jax.Array = _param("road_kappa")  # (K,) [1/m]
+    road_ds: jax.Array = _param("road_ds")
+    road_curvature: jax.Array = _param("road_curvature")
+    hard: jax.Array = _param("hard")
     # Other traffic (IDM, MOBIL).
-    num_active: jax.Array = 12  # vehicles in use (<= EnvConfig.max_vehicles) [-]
-    v_des_lo: jax.Array = 8.0  # desired speed, lower bound of the uniform draw [m/s]
-    v_des_hi: jax.Array = 16.0  # desired speed, upper bound [m/s]
-    idm_a: jax.Array = 1.5  # IDM maximum acceleration [m/s^2]
-    idm_b: jax.Array = 2.0  # IDM comfortable deceleration [m/s^2]
-    idm_T: jax.Array = 1.2  # IDM safe time headway [s]
-    idm_s0: jax.Array = 2.0  # IDM jam distance [m]
-    idm_b_max: jax.Array = 8.0  # hard braking limit of the others [m/s^2]
-    mobil_politeness: jax.Array = 0.3  # MOBIL p [-]
-    mobil_threshold: jax.Array = 0.2  # MOBIL a_th [m/s^2]
-    mobil_b_safe: jax.Array = 3.0  # MOBIL safe braking of the new follower [m/s^2]
-    mobil_rate: jax.Array = 0.2  # probability per second that a driver considers a change [1/s]
-    lane_change_time: jax.Array = 4.0  # duration of a lateral lane change of the others [s]
-    coop_lo: jax.Array = 0.0  # cooperativeness, lower bound of the uniform draw [-]
-    coop_hi: jax.Array = 1.0  # cooperativeness, upper bound [-]
-    others_lat_accel: jax.Array = 2.0  # the others slow for bends to this |a_n| [m/s^2]
-    # Ego at reset (random generator).
-    ego_v_lo: jax.Array = 5.0  # initial ego speed, lower bound [m/s]
-    ego_v_hi: jax.Array = 15.0  # initial ego speed, upper bound [m/s]
-    min_spawn_gap: jax.Array = 12.0  # minimum centre distance between vehicles at reset [m]
-    parked_prob: jax.Array = 0.0  # random reset: chance that a vehicle is parked [-]
-    ped_prob: jax.Array = 0.0  # random reset: chance that a pedestrian slot is used [-]
-    ped_speed: jax.Array = 1.2  # walking speed of pedestrians (section 4.1) [m/s]
-    ped_cross_prob: jax.Array = 0.5  # random reset: chance that a used slot crosses the road [-]
-    ped_dwell: jax.Array = 6.0  # a crossing pedestrian waits up to this long on a kerb [s]
-    ego_length: jax.Array = 4.5  # ego body length [m]
-    ego_half_width: jax.Array = 0.95  # ego half width, the paper's b (Table 2) [m]
+    num_active: jax.Array = _param("num_active")  # vehicles in use (<= EnvConfig.max_vehicles)
+    v_des_lo: jax.Array = _param("v_des_lo")
+    v_des_hi: jax.Array = _param("v_des_hi")
+    idm_a: jax.Array = _param("idm_a")
+    idm_b: jax.Array = _param("idm_b")
+    idm_T: jax.Array = _param("idm_T")
+    idm_s0: jax.Array = _param("idm_s0")
+    idm_b_max: jax.Array = _param("idm_b_max")
+    mobil_politeness: jax.Array = _param("mobil_politeness")
+    mobil_threshold: jax.Array = _param("mobil_threshold")
+    mobil_b_safe: jax.Array = _param("mobil_b_safe")
+    mobil_rate: jax.Array = _param("mobil_rate")
+    lane_change_time: jax.Array = _param("lane_change_time")
+    coop_lo: jax.Array = _param("coop_lo")
+    coop_hi: jax.Array = _param("coop_hi")
+    others_lat_accel: jax.Array = _param("others_lat_accel")
+    # Ego and scene at reset (random generator).
+    ego_v_lo: jax.Array = _param("ego_v_lo")
+    ego_v_hi: jax.Array = _param("ego_v_hi")
+    min_spawn_gap: jax.Array = _param("min_spawn_gap")
+    parked_prob: jax.Array = _param("parked_prob")
+    ped_prob: jax.Array = _param("ped_prob")
+    ped_speed: jax.Array = _param("ped_speed")
+    ped_cross_prob: jax.Array = _param("ped_cross_prob")
+    ped_dwell: jax.Array = _param("ped_dwell")
+    # Vehicle size: the ego's, and every other car's at a random reset.
+    ego_length: jax.Array = _param("ego_length")
+    ego_half_width: jax.Array = _param("ego_half_width")
+
+
+EnvParams.__doc__ += "".join(f"\n    ``{p.name}``: {p.doc} [{p.unit}]" for p in table.TABLE)
 
 
 def road_curvature(params: EnvParams, s: jax.Array) -> jax.Array:

@@ -18,66 +18,45 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxplan import params as table
 from jaxplan.sim.types import EnvParams
 
 MAX_YAW = 1.2  # largest |yaw| relative to the road a state may have (tan(yaw) ~ 2.6) [rad]
 
-# field -> (rule on the float value, what is allowed). Fields not listed must be finite.
-_POS = (lambda x: x > 0, "a finite number > 0")
-_NONNEG = (lambda x: x >= 0, "a finite number >= 0")
-_PROB = (lambda x: 0 <= x <= 1, "a number in [0, 1]")
+# field -> (rule on the float value, what is allowed), from the table of jaxplan.params (the
+# only place the rules are written; the config's rules for the same fields come from it too).
 PARAM_RULES: dict[str, tuple[Callable[[float], bool], str]] = {
-    "lambda_e": _NONNEG,
-    "lambda_c": _NONNEG,
-    "v_ref": _POS,
-    "num_lanes": (lambda x: x >= 1 and float(x).is_integer(), "an integer >= 1"),
-    "lane_width": _POS,
-    "ring_length": _POS,
-    "accel": _POS,
-    "decel": (lambda x: x < 0, "a finite number < 0"),
-    "min_path_length": _POS,
-    "reaction_time": _NONNEG,
-    "max_decel": _POS,
-    "stop_gap": _NONNEG,
-    "safety_floor": (lambda x: x < 1, "a finite number < 1"),
-    "collision_penalty": _NONNEG,
-    "comfort_lat_accel": _NONNEG,
-    "max_lat_accel": _POS,
-    "road_ds": _POS,
-    "road_curvature": _PROB,
-    "hard": _PROB,
-    "num_active": (lambda x: x >= 0 and float(x).is_integer(), "an integer >= 0"),
-    "v_des_lo": _NONNEG,
-    "v_des_hi": _NONNEG,
-    "ego_v_lo": _NONNEG,
-    "ego_v_hi": _NONNEG,
-    "parked_prob": _PROB,
-    "ped_prob": _PROB,
-    "ped_cross_prob": _PROB,
-    "ped_dwell": _NONNEG,
-    "ped_speed": _NONNEG,
-    "ego_length": _POS,
-    "ego_half_width": _POS,
+    p.name: (p.rule.ok, p.rule.text()) for p in table.TABLE
 }
 
 
 def check_params(params: EnvParams) -> EnvParams:
     """Checks every field of ``params`` (any batch shape); returns ``params``.
 
+    Each field against its rule in :data:`PARAM_RULES`, and each ``(lower, upper)`` pair of
+    :data:`jaxplan.params.ORDERED` (``v_des_lo <= v_des_hi``, ...) element by element.
+
     Raises:
         ValueError: ``EnvParams.FIELD=VALUE is invalid: must be ...`` for the first bad field
             (the first bad element of a batched field).
     """
+    values = {}
     for f in dataclasses.fields(params):
         value = np.asarray(jax.device_get(getattr(params, f.name)), np.float64)
-        rule, allowed = PARAM_RULES.get(f.name, (lambda x: True, "a finite number"))
-        flat = value.reshape(-1)
-        for x in flat:
+        rule, allowed = PARAM_RULES.get(f.name, (math.isfinite, "a finite number"))
+        for x in value.reshape(-1):
             if not math.isfinite(x) or not rule(float(x)):
                 where = "" if value.ndim == 0 else f" (an element of a {value.shape} array)"
                 raise ValueError(
                     f"EnvParams.{f.name}={float(x)!r}{where} is invalid: must be {allowed}"
                 )
+        values[f.name] = value
+    for lo, hi in table.ORDERED:
+        a, b = np.broadcast_arrays(values[lo], values[hi])
+        if (a > b).any():
+            k = np.argmax((a > b).reshape(-1))
+            x, y = float(a.reshape(-1)[k]), float(b.reshape(-1)[k])
+            raise ValueError(f"EnvParams.{lo}={x!r} is invalid: must be <= {hi}={y!r}")
     return params
 
 

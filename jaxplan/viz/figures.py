@@ -18,11 +18,12 @@ from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 
 from jaxplan.geometry import road as rd  # noqa: E402
+from jaxplan.params import STYLES  # noqa: E402
 from jaxplan.viz.traversal import draw_road  # noqa: E402
 
 DECISION_PERIOD = 0.5  # T_d [s]: time between two decisions of a trace
 STYLE_COLORS = {"cautious": "tab:blue", "moderate": "tab:green", "agile": "tab:red"}
-STYLE_WEIGHTS = {"cautious": (0.2, 0.8), "moderate": (0.5, 0.5), "agile": (0.7, 0.3)}  # Table 2
+STYLE_WEIGHTS = STYLES  # Table 2's (lambda_e, lambda_c), defined once in jaxplan.params
 PLANNER_COLORS = {"learned": "tab:blue", "rule-based": "tab:orange", "IDM+MOBIL": "tab:green"}
 FALLBACK_COLORS = ("tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:gray")
 LINESTYLES = ("-", "--", "-.", ":")
