@@ -7,6 +7,23 @@ returns an ``ml_collections.ConfigDict``. The configs ship inside the package
 installed wheel run outside a checkout); ``--config.a.b=VALUE`` overrides one field;
 ``--workdir=DIR`` picks the run directory. The config is locked (no new keys) and every bad input
 is a :class:`ConfigError` with a one-line message that names the key and what is allowed.
+
+The rules and comments of the keys that set ``EnvParams`` fields come from the table in
+:mod:`jaxplan.params`; ``python -m jaxplan.config [--config=NAME]`` prints every key with its
+value and its one-line comment (:func:`describe`).
+
+Why not ``ml_collections.config_flags`` with absl (the flax examples' pattern; tried for issue
+11 with ml_collections 1.x): it loses guarantees the tests hold. A duplicated option
+(``--config.train.num_envs=64 --config.train.num_envs=32``, or ``--workdir`` twice) silently
+takes the last value; an unknown key is a multi-line ``AttributeError`` / ``KeyError`` ("Did
+you mean ...") that does not name the ``--config.`` option; ``--config=smoke`` (a packaged
+name) is a multi-line ``OSError`` because it loads paths only; and it validates no value
+(``--config.env.lane_width=-1`` passes). Wrapping it to restore each of these would be more code
+than this module's parser. Why not ``flax.traverse_util.flatten_dict`` for :func:`_flatten`: a
+``ConfigDict`` is not a ``dict`` (it would need a ``to_dict()`` copy first), and importing flax
+pulls in jax (about 1.7 s here) into the layer that ``train.py`` / ``eval.py`` import first so
+that a bad option fails at once; the checkpoint code (:mod:`jaxplan.io.checkpoint`), which
+imports jax anyway, does use ``traverse_util``.
 """
 
 from __future__ import annotations
@@ -17,6 +34,7 @@ import importlib.util
 import json
 import math
 import pathlib
+import re
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -141,6 +159,7 @@ CROSS_RULES: list[tuple[Callable[[ml_collections.ConfigDict], bool], str]] = [
 
 
 def _flatten(cfg: ml_collections.ConfigDict, prefix: str = "") -> dict[str, Any]:
+    """``{"section.key": value}`` of a nested config (see the module docstring for why not flax)."""
     out = {}
     for k, v in cfg.items():
         key = f"{prefix}{k}"
@@ -371,6 +390,56 @@ def parse_args(
     return cfg, workdir, rest
 
 
+def comments() -> dict[str, str]:
+    """``{dotted key: one-line comment with its unit}`` for every key of the default config.
+
+    A key set in ``jaxplan/configs/default.py`` has the comment of its ``c.KEY = VALUE  #
+    comment`` line there (read from the file here); the other keys that set ``EnvParams``
+    fields have theirs in the table (``jaxplan/params.py``).
+    """
+    out = {}
+    for line in DEFAULT_CONFIG.read_text().splitlines():
+        m = re.match(r"\s*c\.([\w.]+)\s*=\s*([^#]*)#\s*(.+)$", line)
+        if m and not m.group(2).startswith("ml_collections"):  # not a section's line
+            out[m.group(1)] = m.group(3).strip()
+    for p in table.TABLE:
+        if p.key is not None:
+            out.setdefault(p.key, p.comment())
+    return out
+
+
+def describe(cfg: ml_collections.ConfigDict) -> str:
+    """Every key of ``cfg`` as ``--config.KEY=VALUE  # comment [unit]``, one per line."""
+    notes = comments()
+    lines = []
+    for key, value in _flatten(cfg).items():
+        note = notes.get(key)
+        lines.append(f"--config.{key}={value!r}" + (f"  # {note}" if note else ""))
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m jaxplan.config [--config=NAME] [--config.KEY=VALUE ...]``: print the keys.
+
+    Prints every key of the (overridden, validated) config with its value and comment; a bad
+    input is a one-line error and exit code 2.
+    """
+    import sys
+
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        cfg, _, rest = parse_args(argv)
+        if rest:
+            raise ConfigError(
+                f"unknown option --{sorted(rest)[0]}; this takes --config=, --config.KEY="
+            )
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(describe(cfg))
+    return 0
+
+
 def to_json(cfg: ml_collections.ConfigDict) -> str:
     """A canonical JSON text of the config (sorted keys), used for hashing and the workdir."""
     return json.dumps(cfg.to_dict(), sort_keys=True, indent=2, default=list)
@@ -407,3 +476,7 @@ def from_json(text: str) -> ml_collections.ConfigDict:
         return x
 
     return ml_collections.ConfigDict(fix(json.loads(text)))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

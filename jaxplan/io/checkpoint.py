@@ -16,6 +16,16 @@ A save writes everything into a temporary sibling directory, fsyncs the files an
 then ``os.replace``-s it into place, so a ``step_*`` directory is either complete or absent.
 Older checkpoints are pruned only after the new one is in place. A single writer per
 ``ckpt_root`` is assumed (``train.py`` holds the workdir lock, see ``jaxplan.io.workdir``).
+
+Why not orbax's ``CheckpointManager`` (orbax-checkpoint 0.12.13, tried for issue 11): it gives
+atomic step folders (``step_prefix="step"``, ``step_format_fixed_length=10`` even name them as
+here), keep-N and the latest step, but it cannot keep two guarantees. (1) A damaged checkpoint
+is not detected: with one byte of a ``StandardSave`` of a float32 array flipped in its OCDBT
+data file, ``restore`` returned the wrong numbers without an error (we verify a SHA-256 of
+``state.msgpack`` first, ``tests/test_io.py::test_error_flipped_byte``). (2) Its step folder
+holds ``_CHECKPOINT_METADATA``, ``commit_success.txt`` and an item folder of tensorstore files,
+so the layout the kill-and-resume and damaged-checkpoint tests check (``meta.json`` +
+``state.msgpack``) does not hold unchanged. Neither it nor this module ever unpickles.
 """
 
 from __future__ import annotations
