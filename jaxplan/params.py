@@ -92,7 +92,7 @@ class Rule:
             return f"{noun} {'>' if self.lo_open else '>='} {_num(self.lo)}"
         if self.hi is not None:
             return f"{noun} {'<' if self.hi_open else '<='} {_num(self.hi)}"
-        return noun
+        return "an integer" if self.integer else "a finite number"
 
 
 def _num(x: float) -> str:
