@@ -4,8 +4,9 @@ reading; docs/paper_notes.md says why each default departs from it).
 
 Every field has a one-line comment with its unit: here, or, for the fields that set
 ``EnvParams`` (``params.section``: dynamics, reward constants, road, traffic), in the table of
-``jaxplan/params.py``, the one place of their defaults, units and rules. ``jaxplan-train --help``
-lists every key with its value and comment. Override any field from the command line:
+``jaxplan/params.py``, the one place of their defaults, units and rules.
+``python -m jaxplan.config`` lists every key with its value and comment. Override any field
+from the command line:
 ``python train.py --config=configs/default.py --config.train.num_envs=256``.
 """
 
