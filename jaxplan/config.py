@@ -7,6 +7,23 @@ returns an ``ml_collections.ConfigDict``. The configs ship inside the package
 installed wheel run outside a checkout); ``--config.a.b=VALUE`` overrides one field;
 ``--workdir=DIR`` picks the run directory. The config is locked (no new keys) and every bad input
 is a :class:`ConfigError` with a one-line message that names the key and what is allowed.
+
+The rules and comments of the keys that set ``EnvParams`` fields come from the table in
+:mod:`jaxplan.params`; ``python -m jaxplan.config [--config=NAME]`` prints every key with its
+value and its one-line comment (:func:`describe`).
+
+Why not ``ml_collections.config_flags`` with absl (the flax examples' pattern; tried for issue
+11 with ml_collections 1.x): it loses guarantees the tests hold. A duplicated option
+(``--config.train.num_envs=64 --config.train.num_envs=32``, or ``--workdir`` twice) silently
+takes the last value; an unknown key is a multi-line ``AttributeError`` / ``KeyError`` ("Did
+you mean ...") that does not name the ``--config.`` option; ``--config=smoke`` (a packaged
+name) is a multi-line ``OSError`` because it loads paths only; and it validates no value
+(``--config.env.lane_width=-1`` passes). Wrapping it to restore each of these would be more code
+than this module's parser. Why not ``flax.traverse_util.flatten_dict`` for :func:`_flatten`: a
+``ConfigDict`` is not a ``dict`` (it would need a ``to_dict()`` copy first), and importing flax
+pulls in jax (about 1.7 s here) into the layer that ``train.py`` / ``eval.py`` import first so
+that a bad option fails at once; the checkpoint code (:mod:`jaxplan.io.checkpoint`), which
+imports jax anyway, does use ``traverse_util``.
 """
 
 from __future__ import annotations
@@ -17,10 +34,13 @@ import importlib.util
 import json
 import math
 import pathlib
+import re
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import ml_collections
+
+from jaxplan import params as table
 
 PACKAGED_CONFIGS = pathlib.Path(__file__).resolve().parent / "configs"  # jaxplan/configs/
 DEFAULT_CONFIG = PACKAGED_CONFIGS / "default.py"
@@ -32,6 +52,8 @@ class ConfigError(ValueError):
 
 # ---------------------------------------------------------------------------------------------
 # Validation rules: key -> (predicate, what is allowed). One place, used by train.py and eval.py.
+# The rules of the keys that set EnvParams fields come from the table (jaxplan/params.py), the
+# one place that states them; these are the rest (static sizes, the learner, the distribution).
 # ---------------------------------------------------------------------------------------------
 def _pos(x):
     return x > 0
@@ -50,13 +72,11 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
         lambda x: isinstance(x, int) and not isinstance(x, bool) and 0 <= x <= 2**32 - 1,
         "an integer in [0, 2**32 - 1]",
     ),
+    **table.config_rules(),
     "candidates.num_path": (_ge(1), "an integer >= 1 (C_p)"),
     "candidates.num_speed": (_ge(1), "an integer >= 1 (C_s)"),
     "candidates.horizon_steps": (_ge(2), "an integer >= 2 (N_p)"),
     "candidates.dt": (_pos, "a number > 0 (T_p, seconds)"),
-    "candidates.accel": (_pos, "a number > 0 (a_e, m/s^2)"),
-    "candidates.decel": (lambda x: x < 0, "a number < 0 (d_e, m/s^2)"),
-    "candidates.min_path_length": (_pos, "a number > 0 (metres)"),
     "candidates.speed_profile": (
         lambda x: x in ("paper", "start_accel"),
         "one of 'start_accel', 'paper'",
@@ -67,38 +87,15 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
         lambda x: x in ("relative", "absolute"),
         "one of 'relative', 'absolute'",
     ),
-    "candidates.max_lat_accel": (_pos, "a number > 0 (m/s^2)"),
-    "env.num_lanes": (_ge(1), "an integer >= 1"),
-    "env.ped_cross_prob": (lambda x: 0 <= x <= 1, "a number in [0, 1]"),
-    "env.hard": (lambda x: isinstance(x, bool), "true or false"),
-    "env.road_curvature": (lambda x: isinstance(x, bool), "true or false"),
     "env.curve_prob": (lambda x: 0 <= x <= 1, "a number in [0, 1]"),
     "env.min_radius": (_pos, "a number > 0 (metres)"),
-    "reward.comfort_lat_accel": (_nonneg, "a number >= 0 (m/s^2; 0 disables)"),
     "env.min_lanes": (_ge(1), "an integer >= 1"),
-    "env.parked_prob": (lambda x: 0 <= x <= 1, "a number in [0, 1]"),
-    "env.ped_prob": (lambda x: 0 <= x <= 1, "a number in [0, 1]"),
-    "env.lane_width": (_pos, "a number > 0 (metres)"),
-    "env.num_vehicles": (_ge(0), "an integer >= 0"),
-    "env.ring_length": (_pos, "a number > 0 (metres)"),
     "env.decision_steps": (_ge(1), "an integer >= 1"),
     "env.horizon": (_pos, "a number > 0 (seconds)"),
-    "env.v_ref": (_pos, "a number > 0 (m/s)"),
     "env.v_ref_lo": (_pos, "a number > 0 (m/s)"),
     "env.v_ref_hi": (_pos, "a number > 0 (m/s)"),
-    "env.v_des_lo": (_pos, "a number > 0 (m/s)"),
-    "env.v_des_hi": (_pos, "a number > 0 (m/s)"),
-    "env.ego_v_lo": (_nonneg, "a number >= 0 (m/s)"),
-    "env.ego_v_hi": (_nonneg, "a number >= 0 (m/s)"),
-    "reward.lambda_e": (_nonneg, "a number >= 0"),
-    "reward.lambda_c": (_nonneg, "a number >= 0"),
     "reward.style_lo": (_nonneg, "a number >= 0"),
     "reward.style_hi": (_nonneg, "a number >= 0"),
-    "reward.reaction_time": (_nonneg, "a number >= 0 (seconds)"),
-    "reward.max_decel": (_pos, "a number > 0 (m/s^2)"),
-    "reward.stop_gap": (_nonneg, "a number >= 0 (metres)"),
-    "reward.safety_floor": (lambda x: x < 1, "a number < 1"),
-    "reward.collision_penalty": (_nonneg, "a number >= 0"),
     "reward.split": (
         lambda x: x in ("paper", "full", "lc_full"),
         "one of 'paper', 'full', 'lc_full'",
@@ -137,20 +134,12 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
 # Relations between fields: (check, message).
 CROSS_RULES: list[tuple[Callable[[ml_collections.ConfigDict], bool], str]] = [
     (
-        lambda c: c.env.v_des_lo <= c.env.v_des_hi,
-        "env.v_des_lo must be <= env.v_des_hi",
-    ),
-    (
         lambda c: c.env.v_ref_lo <= c.env.v_ref_hi,
         "env.v_ref_lo must be <= env.v_ref_hi",
     ),
     (
         lambda c: c.env.min_lanes <= c.env.num_lanes,
         "env.min_lanes must be <= env.num_lanes",
-    ),
-    (
-        lambda c: c.env.ego_v_lo <= c.env.ego_v_hi,
-        "env.ego_v_lo must be <= env.ego_v_hi",
     ),
     (
         lambda c: c.reward.style_lo <= c.reward.style_hi,
@@ -188,10 +177,12 @@ CROSS_RULES: list[tuple[Callable[[ml_collections.ConfigDict], bool], str]] = [
         "seed + train.num_seeds - 1 must be <= 2**32 - 1 (seed s of a multi-seed run is "
         "seed + s, and PRNG seeds are 32-bit)",
     ),
+    *table.config_cross_rules(),  # v_des_lo <= v_des_hi, ... (jaxplan/params.py: ORDERED)
 ]
 
 
 def _flatten(cfg: ml_collections.ConfigDict, prefix: str = "") -> dict[str, Any]:
+    """``{"section.key": value}`` of a nested config (see the module docstring for why not flax)."""
     out = {}
     for k, v in cfg.items():
         key = f"{prefix}{k}"
@@ -422,6 +413,56 @@ def parse_args(
     return cfg, workdir, rest
 
 
+def comments() -> dict[str, str]:
+    """``{dotted key: one-line comment with its unit}`` for every key of the default config.
+
+    A key set in ``jaxplan/configs/default.py`` has the comment of its ``c.KEY = VALUE  #
+    comment`` line there (read from the file here); the other keys that set ``EnvParams``
+    fields have theirs in the table (``jaxplan/params.py``).
+    """
+    out = {}
+    for line in DEFAULT_CONFIG.read_text().splitlines():
+        m = re.match(r"\s*c\.([\w.]+)\s*=\s*([^#]*)#\s*(.+)$", line)
+        if m and not m.group(2).startswith("ml_collections"):  # not a section's line
+            out[m.group(1)] = m.group(3).strip()
+    for p in table.TABLE:
+        if p.key is not None:
+            out.setdefault(p.key, p.comment())
+    return out
+
+
+def describe(cfg: ml_collections.ConfigDict) -> str:
+    """Every key of ``cfg`` as ``--config.KEY=VALUE  # comment [unit]``, one per line."""
+    notes = comments()
+    lines = []
+    for key, value in _flatten(cfg).items():
+        note = notes.get(key)
+        lines.append(f"--config.{key}={value!r}" + (f"  # {note}" if note else ""))
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m jaxplan.config [--config=NAME] [--config.KEY=VALUE ...]``: print the keys.
+
+    Prints every key of the (overridden, validated) config with its value and comment; a bad
+    input is a one-line error and exit code 2.
+    """
+    import sys
+
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        cfg, _, rest = parse_args(argv)
+        if rest:
+            raise ConfigError(
+                f"unknown option --{sorted(rest)[0]}; this takes --config=, --config.KEY="
+            )
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(describe(cfg))
+    return 0
+
+
 def to_json(cfg: ml_collections.ConfigDict) -> str:
     """A canonical JSON text of the config (sorted keys), used for hashing and the workdir."""
     return json.dumps(cfg.to_dict(), sort_keys=True, indent=2, default=list)
@@ -458,3 +499,7 @@ def from_json(text: str) -> ml_collections.ConfigDict:
         return x
 
     return ml_collections.ConfigDict(fix(json.loads(text)))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
