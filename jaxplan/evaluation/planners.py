@@ -22,10 +22,10 @@ import jax.numpy as jnp
 from jaxplan.agents.a2c import Networks
 from jaxplan.planning.candidates import station_profile
 from jaxplan.sim import features, reward
-from jaxplan.sim.collision import ego_collision, off_road
+from jaxplan.sim.collision import ego_collision, off_road, wrap_ds
 from jaxplan.sim.env import EnvState, TrafficEnv
 from jaxplan.sim.features import Observation
-from jaxplan.sim.traffic import bend_speed, idm_accel, safe_distance
+from jaxplan.sim.traffic import bend_speed, idm_accel, safe_distance, traffic_step
 from jaxplan.sim.types import Ego, EnvParams, lane_centres, lateral_velocity, nearest_lane
 
 Planner = Callable[[jax.Array, Observation, EnvState, EnvParams], jax.Array]
@@ -41,37 +41,103 @@ def learned_planner(networks: Networks, net_params: dict) -> Planner:
     return plan
 
 
-def predict_others(state: EnvState, t: jax.Array, ring: jax.Array):
-    """Constant-velocity prediction of the others and pedestrians ``t`` seconds ahead."""
+RAW_FLOOR = -100.0  # eq. 23 as printed is unbounded; the planner ranks with this floor [-]
+COLLIDES = -1.0e6  # rank offset of a candidate that collides within its horizon [-]
+
+
+def predict_others(state: EnvState, params: EnvParams, dt: float):
+    """Prediction of the others over a candidate's horizon: a function ``t -> (others, peds)``.
+
+    Every moving vehicle keeps the acceleration the traffic model gives it now (its IDM
+    behind its leader, the ego included; MOBIL off: one step of ``traffic_step`` of ``dt``
+    seconds), stopping at speed 0, and keeps the lateral speed of a lane change in progress
+    until it reaches the target lane's centre. A vehicle ahead of the ego never accelerates in
+    the prediction (a braking leader keeps braking; a faster one is not assumed to pull away).
+    Parked vehicles stand; pedestrians keep their velocity (a waiting one waits).
+
+    Args:
+        state: the scene now; params: its params; dt: step used to read the accelerations [s].
+
+    Returns:
+        ``at(t)`` -> ``(others, peds)`` predicted ``t`` seconds ahead (``t`` a scalar [s]).
+    """
     o, p = state.others, state.peds
+    ring = params.ring_length
+    nxt = traffic_step(jax.random.PRNGKey(0), o, state.ego, params.replace(mobil_rate=0.0), dt, p)
     moves = o.active & ~o.parked
-    ds = jnp.where(moves, o.v * jnp.cos(o.yaw) * t, 0.0)
-    dl = jnp.where(moves, o.v * jnp.sin(o.yaw) * t, 0.0)
-    others = o.replace(s=jnp.mod(o.s + ds, ring), l=o.l + dl)
-    peds = p.replace(
-        s=p.s + jnp.where(p.active, p.vs * t, 0.0),
-        l=jnp.clip(p.l + jnp.where(p.active, lateral_velocity(p) * t, 0.0), p.l_lo, p.l_hi),
-    )
-    return others, peds
+    accel = jnp.where(moves, (nxt.v - o.v) / dt, 0.0)
+    ahead = wrap_ds(o.s - state.ego.s, ring) > 0.0
+    accel = jnp.where(ahead, jnp.minimum(accel, 0.0), accel)
+    lat_v = jnp.where(moves, (nxt.l - o.l) / dt, 0.0)
+    target_l = (0.5 * (params.num_lanes - 1.0) - o.target_lane) * params.lane_width
+    cos = jnp.cos(o.yaw)
+
+    def at(t):
+        t_move = jnp.where(accel < 0.0, jnp.minimum(t, o.v / jnp.maximum(-accel, 1e-6)), t)
+        travel = jnp.where(moves, o.v * t_move + 0.5 * accel * t_move**2, 0.0)
+        l = o.l + lat_v * t
+        l = jnp.where(lat_v > 0.0, jnp.minimum(l, target_l), l)
+        l = jnp.where(lat_v < 0.0, jnp.maximum(l, target_l), l)
+        others = o.replace(
+            s=jnp.mod(o.s + travel * cos, ring),
+            l=jnp.where(moves, l, o.l),
+            v=jnp.where(moves, jnp.maximum(o.v + accel * t, 0.0), o.v),
+        )
+        peds = p.replace(
+            s=p.s + jnp.where(p.active, p.vs * t, 0.0),
+            l=jnp.clip(p.l + jnp.where(p.active, lateral_velocity(p) * t, 0.0), p.l_lo, p.l_hi),
+        )
+        return others, peds
+
+    return at
+
+
+def _rear_contact(me: Ego, others, params: EnvParams) -> jax.Array:
+    """(N,) bool: a contact with vehicle k would be k running into the ego's rear.
+
+    As :func:`jaxplan.sim.env.collision_kind` decides *rear*: the bodies overlap less along the
+    road than across it and k is behind.
+    """
+    ds = wrap_ds(others.s - me.s, params.ring_length)
+    pen_s = 0.5 * (params.ego_length + others.length) - jnp.abs(ds)
+    pen_l = params.ego_half_width + others.half_width - jnp.abs(others.l - me.l)
+    return (pen_s <= pen_l) & (ds < 0.0)
 
 
 def candidate_scores(env: TrafficEnv, state: EnvState, params: EnvParams) -> dict:
     """Eq. 21 for every candidate, with safety checked along the whole candidate.
 
+    The candidate is followed over its horizon against :func:`predict_others`:
+
+    * F: the worst eq. 23 over the candidate's samples, as printed (unbounded; floored at
+      ``RAW_FLOOR`` only to stay finite), of the front object and, during the rear vehicle's
+      reaction time ``t_r`` only, of the rear vehicle in the lanes the ego occupies and its
+      target lane. Eq. 22's rear safe distance already assumes the follower brakes after
+      ``t_r``; a follower held at its speed beyond it would make every braking candidate look
+      as unsafe as driving into the leader (docs/paper_notes.md, rule-based planner);
+    * collides: any contact (vehicle, pedestrian, off the road) within the horizon, except a
+      vehicle running into the ego's rear after ``t_r`` (it brakes by then);
+    * E: eq. 24 of the candidate's speed at the end of its horizon (docs/paper_notes.md);
+    * C: eq. 25 exactly as the environment rewards the decision (:meth:`TrafficEnv.comfort`).
+
     Returns:
-        dict of ``(C_p, C_s)`` arrays: ``total`` (masked candidates -inf), ``safety`` (min of
-        eq. 23 over the candidate's samples), ``efficiency`` (eq. 24 after one decision, as the
-        environment rewards it), ``comfort`` (eq. 25), ``collides`` (bool).
+        dict of ``(C_p, C_s)`` arrays: ``total`` (eq. 21 with that F; masked candidates -inf),
+        ``rank`` (what the planner maximises: ``total``, or ``COLLIDES`` plus the time to the
+        first contact and F for a candidate that collides; -inf where masked), ``safety`` (F
+        floored at ``params.safety_floor`` as the environment reports it), ``safety_raw``,
+        ``efficiency``, ``comfort``, ``collides`` (bool), ``t_collide`` [s] (horizon if none).
     """
     cfg = env.cfg
     spec = cfg.spec
     grid = env.candidates(state, params)  # (Cp, Cs, K)
-    k_idx = jnp.arange(spec.horizon_steps + 1)
-    times = k_idx * spec.dt
+    k_idx = jnp.arange(1, spec.horizon_steps + 1)
     ego = state.ego
+    at = predict_others(state, params, spec.dt)
 
     def at_time(k):
-        others, peds = predict_others(state, times[k], params.ring_length)
+        t = k * spec.dt
+        others, peds = at(t)
+        rear_counts = t <= params.reaction_time + 1e-6
 
         def one(s, l, v, yaw, end_l):
             me = ego.replace(
@@ -84,39 +150,57 @@ def candidate_scores(env: TrafficEnv, state: EnvState, params: EnvParams) -> dic
             sur = features.surroundings(me, others, peds, params, cfg.max_lanes)
             _, own = features.ego_lanes(me, params, cfg.max_lanes)
             fr = features.front_rear(sur, own, params.ego_length)
-            f = reward.safety(fr, v, params)
-            hit, _, _ = ego_collision(me, others, peds, params)
+            f_front = reward.safety_score(fr.gap_f, safe_distance(v, fr.v_f, params), RAW_FLOOR)
+            f_rear = reward.safety_score(fr.gap_r, safe_distance(fr.v_r, v, params), RAW_FLOOR)
+            f = jnp.minimum(
+                jnp.where(fr.has_f, f_front, 1.0),
+                jnp.where(fr.has_r & rear_counts, f_rear, 1.0),
+            )
+            _, with_v, with_p = ego_collision(me, others, peds, params)
+            with_v = with_v & (rear_counts | ~_rear_contact(me, others, params))
             out = off_road(l, yaw, params.ego_length, params.ego_half_width, params)
-            return f, hit | out
+            return f, jnp.any(with_v) | jnp.any(with_p) | out
 
         return jax.vmap(jax.vmap(one))(
             grid.s[..., k], grid.l[..., k], grid.v[..., k], grid.yaw[..., k], grid.end_l
         )
 
-    f_k, crash_k = jax.vmap(at_time)(k_idx[1:])  # (K-1, Cp, Cs)
-    safety = jnp.min(f_k, axis=0)
+    f_k, crash_k = jax.vmap(at_time)(k_idx)  # (K-1, Cp, Cs)
+    safety_raw = jnp.min(f_k, axis=0)
     collides = jnp.any(crash_k, axis=0)
-    efficiency = reward.efficiency(grid.v[..., cfg.decision_steps], params.v_ref)
+    first = jnp.argmax(crash_k, axis=0)
+    t_collide = jnp.where(collides, (first + 1) * spec.dt, spec.horizon)
+    efficiency = reward.efficiency(grid.v[..., -1], params.v_ref)
     comfort = env.comfort(ego, grid.end_s, grid.end_l, params, env.bend_accel(grid))
-    total = reward.combine(safety, efficiency, comfort, collides, params, "full").total
+    total = safety_raw + params.lambda_e * efficiency + params.lambda_c * comfort
+    rank = jnp.where(collides, COLLIDES + 10.0 * t_collide + safety_raw, total)
     path_ok, speed_ok = env.action_masks(ego, params)
-    total = jnp.where(path_ok[:, None] & speed_ok[None, :], total, -jnp.inf)
+    ok = path_ok[:, None] & speed_ok[None, :]
     return {
-        "total": total,
-        "safety": safety,
+        "total": jnp.where(ok, total, -jnp.inf),
+        "rank": jnp.where(ok, rank, -jnp.inf),
+        "safety": jnp.maximum(safety_raw, params.safety_floor),
+        "safety_raw": safety_raw,
         "efficiency": efficiency,
         "comfort": comfort,
         "collides": collides,
+        "t_collide": t_collide,
     }
 
 
 def rule_based_planner(env: TrafficEnv) -> Planner:
-    """The paper's rule-based baseline: the argmax of :func:`candidate_scores`."""
+    """The paper's rule-based baseline: the best candidate of :func:`candidate_scores`.
+
+    The largest ``rank``; of candidates within ``1e-6`` of it (a tie) the safer (larger
+    ``safety_raw``), then the lowest index.
+    """
 
     def plan(key, obs, state, params):
         del key, obs
-        total = candidate_scores(env, state, params)["total"]
-        flat = jnp.argmax(total.reshape(-1))
+        sc = candidate_scores(env, state, params)
+        rank = sc["rank"].reshape(-1)
+        tie = rank >= jnp.max(rank) - 1e-6
+        flat = jnp.argmax(jnp.where(tie, sc["safety_raw"].reshape(-1), -jnp.inf))
         cs = env.cfg.spec.num_speed_total
         return jnp.stack([flat // cs, flat % cs]).astype(jnp.int32)
 
