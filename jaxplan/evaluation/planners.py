@@ -105,50 +105,62 @@ def _rear_contact(me: Ego, others, params: EnvParams) -> jax.Array:
 
 
 def candidate_scores(env: TrafficEnv, state: EnvState, params: EnvParams) -> dict:
-    """Eq. 21 for every candidate, with safety checked along the whole candidate.
+    """Eq. 21 of every candidate over its horizon, with safety checked along the whole candidate.
 
-    The candidate is followed over its horizon against :func:`predict_others`:
+    The candidate is followed over its horizon ``T`` against :func:`predict_others`, and scored
+    by the reward the environment would pay over the ``n_d = T / T_d`` decisions it spans if it
+    were executed (docs/paper_notes.md, "The rule-based planner"):
+    ``sum_d (F_d + lambda_e E_d) + lambda_c C``, where
 
-    * F: the worst eq. 23 over the candidate's samples, as printed (unbounded; floored at
+    * ``F_d``: the worst eq. 23 over decision ``d``'s samples, as printed (unbounded; floored at
       ``RAW_FLOOR`` only to stay finite), of the front object and, during the rear vehicle's
-      reaction time ``t_r`` only, of the rear vehicle in the lanes the ego occupies and its
-      target lane. Eq. 22's rear safe distance already assumes the follower brakes after
-      ``t_r``; a follower held at its speed beyond it would make every braking candidate look
-      as unsafe as driving into the leader (docs/paper_notes.md, rule-based planner);
+      reaction time ``t_r`` only, of the rear vehicle, in the lanes the candidate ends in (its
+      target lane and the lanes it occupies at its end). Eq. 22's rear safe distance already
+      assumes the follower brakes after ``t_r``; holding it at its speed beyond that made every
+      braking candidate look as unsafe as driving into the leader. Objects in the lane a lane
+      change leaves are the collision check's business (eq. 22 on them would forbid steering
+      away from a parked car that the ego could not stop for);
+    * ``E_d``: eq. 24 of the candidate's speed at the end of decision ``d``;
+    * ``C``: eq. 25 exactly as the environment charges the decision (:meth:`TrafficEnv.comfort`),
+      once;
     * collides: any contact (vehicle, pedestrian, off the road) within the horizon, except a
-      vehicle running into the ego's rear after ``t_r`` (it brakes by then);
-    * E: eq. 24 of the candidate's speed at the end of its horizon (docs/paper_notes.md);
-    * C: eq. 25 exactly as the environment rewards the decision (:meth:`TrafficEnv.comfort`).
+      vehicle running into the ego's rear after ``t_r`` (it brakes by then). A colliding
+      candidate ranks below every other.
 
     Returns:
-        dict of ``(C_p, C_s)`` arrays: ``total`` (eq. 21 with that F; masked candidates -inf),
-        ``rank`` (what the planner maximises: ``total``, or ``COLLIDES`` plus the time to the
-        first contact and F for a candidate that collides; -inf where masked), ``safety`` (F
-        floored at ``params.safety_floor`` as the environment reports it), ``safety_raw``,
-        ``efficiency``, ``comfort``, ``collides`` (bool), ``t_collide`` [s] (horizon if none).
+        dict of ``(C_p, C_s)`` arrays: ``total`` (the score above; masked candidates -inf),
+        ``rank`` (what the planner maximises: ``total``, or ``COLLIDES`` plus 10 x the time to
+        the first contact plus the worst F for a candidate that collides; -inf where masked),
+        ``safety`` (the worst F over the horizon floored at ``params.safety_floor``),
+        ``safety_raw`` (unfloored), ``efficiency`` (mean of ``E_d``), ``comfort``,
+        ``collides`` (bool), ``t_collide`` [s] (the horizon if none).
     """
     cfg = env.cfg
     spec = cfg.spec
+    d = cfg.decision_steps
+    n_d = spec.horizon_steps // d
     grid = env.candidates(state, params)  # (Cp, Cs, K)
-    k_idx = jnp.arange(1, spec.horizon_steps + 1)
+    k_idx = jnp.arange(1, n_d * d + 1)
     ego = state.ego
     at = predict_others(state, params, spec.dt)
+    end = ego.replace(l=grid.l[..., -1], yaw=grid.yaw[..., -1])
+
+    def lanes_of(l_end, end_l):
+        me = ego.replace(
+            l=l_end, target_lane=nearest_lane(end_l, params.num_lanes, params.lane_width)
+        )
+        return features.ego_lanes(me, params, cfg.max_lanes)[1]
+
+    lanes = jax.vmap(jax.vmap(lanes_of))(end.l, grid.end_l)  # (Cp, Cs, max_lanes)
 
     def at_time(k):
         t = k * spec.dt
         others, peds = at(t)
         rear_counts = t <= params.reaction_time + 1e-6
 
-        def one(s, l, v, yaw, end_l):
-            me = ego.replace(
-                s=s,
-                l=l,
-                v=v,
-                yaw=yaw,
-                target_lane=nearest_lane(end_l, params.num_lanes, params.lane_width),
-            )
+        def one(s, l, v, yaw, own):
+            me = ego.replace(s=s, l=l, v=v, yaw=yaw)
             sur = features.surroundings(me, others, peds, params, cfg.max_lanes)
-            _, own = features.ego_lanes(me, params, cfg.max_lanes)
             fr = features.front_rear(sur, own, params.ego_length)
             f_front = reward.safety_score(fr.gap_f, safe_distance(v, fr.v_f, params), RAW_FLOOR)
             f_rear = reward.safety_score(fr.gap_r, safe_distance(fr.v_r, v, params), RAW_FLOOR)
@@ -162,17 +174,19 @@ def candidate_scores(env: TrafficEnv, state: EnvState, params: EnvParams) -> dic
             return f, jnp.any(with_v) | jnp.any(with_p) | out
 
         return jax.vmap(jax.vmap(one))(
-            grid.s[..., k], grid.l[..., k], grid.v[..., k], grid.yaw[..., k], grid.end_l
+            grid.s[..., k], grid.l[..., k], grid.v[..., k], grid.yaw[..., k], lanes
         )
 
-    f_k, crash_k = jax.vmap(at_time)(k_idx)  # (K-1, Cp, Cs)
-    safety_raw = jnp.min(f_k, axis=0)
+    f_k, crash_k = jax.vmap(at_time)(k_idx)  # (n_d d, Cp, Cs)
+    f_dec = jnp.min(f_k.reshape((n_d, d) + f_k.shape[1:]), axis=1)  # (n_d, Cp, Cs)
     collides = jnp.any(crash_k, axis=0)
     first = jnp.argmax(crash_k, axis=0)
-    t_collide = jnp.where(collides, (first + 1) * spec.dt, spec.horizon)
-    efficiency = reward.efficiency(grid.v[..., -1], params.v_ref)
+    t_collide = jnp.where(collides, (first + 1) * spec.dt, n_d * d * spec.dt)
+    v_dec = jnp.moveaxis(grid.v[..., d : n_d * d + 1 : d], -1, 0)  # (n_d, Cp, Cs)
+    e_dec = reward.efficiency(v_dec, params.v_ref)
     comfort = env.comfort(ego, grid.end_s, grid.end_l, params, env.bend_accel(grid))
-    total = safety_raw + params.lambda_e * efficiency + params.lambda_c * comfort
+    total = jnp.sum(f_dec + params.lambda_e * e_dec, axis=0) + params.lambda_c * comfort
+    safety_raw = jnp.min(f_dec, axis=0)
     rank = jnp.where(collides, COLLIDES + 10.0 * t_collide + safety_raw, total)
     path_ok, speed_ok = env.action_masks(ego, params)
     ok = path_ok[:, None] & speed_ok[None, :]
@@ -181,7 +195,7 @@ def candidate_scores(env: TrafficEnv, state: EnvState, params: EnvParams) -> dic
         "rank": jnp.where(ok, rank, -jnp.inf),
         "safety": jnp.maximum(safety_raw, params.safety_floor),
         "safety_raw": safety_raw,
-        "efficiency": efficiency,
+        "efficiency": jnp.mean(e_dec, axis=0),
         "comfort": comfort,
         "collides": collides,
         "t_collide": t_collide,
