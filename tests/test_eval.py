@@ -102,25 +102,34 @@ def _empty_scene(env, base, v=13.0, parked_at=None):
     return scen, scen.state.replace(ego=ego, others=o.replace(active=active))
 
 
+def _paper_speeds(v, a):
+    """Speed of the "paper" profile at the ends of the 4 decisions of its 2 s horizon, by hand.
+
+    The quartic with ``s'(0) = v``, ``s(T) = v T + A``, ``s'(T) = v + 2 A / T``, ``s''(T) = 0``
+    has ``s'(tau T) = v + (A / T) (6 tau^2 - 4 tau^3)``; decisions end at tau = 1/4, 1/2, 3/4, 1.
+    """
+    tau = np.array([0.25, 0.5, 0.75, 1.0])
+    return v + np.asarray(a)[..., None] / 2.0 * (6 * tau**2 - 4 * tau**3)
+
+
 def test_rule_based_picks_the_argmax_by_hand(paper_env_base):
     """Empty road, ego in the middle lane at v = v_ref = 13 m/s, moderate style.
 
-    Every candidate is safe (F = 1). By eqs. 8-9 the spans are 22, 27, 32 m (v T - 6, +-,
-    + 4); the speed after one decision (tau = 1/4) is v + A/T (6 tau^2 - 4 tau^3) with
-    A = span - v T, E = 1 - |v' - 13| / 13, and C = -sqrt((A / 10)^2 + (dl / 3.5)^2). The best
-    of 0.5 E + 0.5 C is worked out here in numpy; the planner must pick it.
+    Every candidate is safe (F = 1 at each of its 4 decisions). By eqs. 8-9 the spans are 20,
+    25, 30 m (v T - 6, -1, +4); the score is ``sum_d (F_d + 0.5 E_d) + 0.5 C`` with ``E_d`` of
+    the speed at the end of decision d (:func:`_paper_speeds`) and
+    ``C = -sqrt((A / 10)^2 + (dl / 3.5)^2)``. The best is worked out here in numpy; the planner
+    must pick it (lane keeping, the near-uniform candidate: 5.854 against 5.123 braking and
+    5.415 accelerating).
     """
     env, base = paper_env_base
     scen, state = _empty_scene(env, base)
-    v, t = 13.0, 2.0
-    spans = np.array([v * t - 6.0, v * t - 1.0, v * t + 4.0])
-    a = spans - v * t
-    tau = 0.25
-    v1 = v + a / t * (6 * tau**2 - 4 * tau**3)
-    e = 1 - np.abs(v1 - 13.0) / 13.0
+    a = np.array([-6.0, -1.0, 4.0])
+    e = np.sum(1 - np.abs(_paper_speeds(13.0, a) - 13.0) / 13.0, axis=-1)
     dl = np.array([3.5, 0.0, 3.5])
     c = -np.sqrt((a[None, :] / 10.0) ** 2 + (dl[:, None] / 3.5) ** 2)
-    total = 1.0 + 0.5 * e[None, :] + 0.5 * c
+    total = 4.0 + 0.5 * e[None, :] + 0.5 * c
+    np.testing.assert_allclose(total[1], [5.123, 5.854, 5.415], atol=2e-3)
     i, j = np.unravel_index(np.argmax(total), total.shape)
     plan = pl.rule_based_planner(scen.env)
     act = jax.jit(lambda st: plan(None, None, st, scen.params))(state)
@@ -130,31 +139,56 @@ def test_rule_based_picks_the_argmax_by_hand(paper_env_base):
     # than this station-only hand value, so for them only the comfort is checked.
     np.testing.assert_allclose(scores["total"][1], total[1], atol=2e-3)
     np.testing.assert_allclose(scores["comfort"], c, atol=2e-3)
+    assert not bool(np.any(scores["collides"]))
 
 
-def test_rule_based_brakes_for_a_parked_car(paper_env_base):
-    """A parked car 40 m ahead (centre distance) in the ego's lane at 13 m/s.
+def test_rule_based_passes_a_parked_car(paper_env_base):
+    """A parked car 40 m ahead (centre distance) in the ego's lane at 13 m/s, the other lanes free.
 
     Keeping the speed is unsafe along the candidate (the gap closes below the safe distance of
-    eq. 22, 30.4 m at 13 m/s); braking in lane (1, 0) and the braking lane changes (0, 0), (2, 0)
-    stay safe. With F = 1 for all three the comfort decides: braking in lane costs
-    0.5 * 0.6 (A = -6 m over a 10 m span), a braking lane change 0.5 * sqrt(0.6^2 + 1) = 0.58,
-    so the greedy planner brakes in lane.
+    eq. 22, 30.4 m at 13 m/s); braking in lane (1, 0) stays safe, F = 1, and scores
+    ``4 + 0.5 sum E_d - 0.5 * 0.6`` = 5.123 (speeds 12.06, 10, 7.94, 7 m/s). A near-uniform lane
+    change (0, 1) or (2, 1) ends in a free lane (F = 1), earns E close to 1 at every decision
+    and pays comfort once, ``0.5 sqrt(0.1^2 + 1) = 0.50``: about 5.4, so the planner steers
+    round the car instead of stopping behind it.
     """
     env, base = paper_env_base
     scen, state = _empty_scene(env, base, parked_at=40.0)
     scores = pl.candidate_scores(scen.env, state, scen.params)
     plan = pl.rule_based_planner(scen.env)
     i, j = (int(x) for x in jax.jit(lambda st: plan(None, None, st, scen.params))(state))
-    assert (i, j) == (1, 0)
+    assert i in (0, 2) and j == 1
     safety = np.asarray(scores["safety"])
-    assert safety[1, 0] == safety[0, 0] == safety[2, 0] == 1.0 and safety[1, 1:].max() < 1.0
-    np.testing.assert_allclose(scores["comfort"][[1, 0], [0, 0]], [-0.6, -np.sqrt(1.36)], atol=1e-3)
+    assert safety[1, 0] == safety[0, 1] == safety[2, 1] == 1.0 and safety[1, 1:].max() < 1.0
+    e = np.sum(1 - np.abs(_paper_speeds(13.0, -6.0) - 13.0) / 13.0)
+    np.testing.assert_allclose(float(scores["total"][1, 0]), 4 + 0.5 * e - 0.3, atol=2e-3)
+    assert float(scores["total"][i, j]) > float(scores["total"][1, 0]) + 0.2
 
 
-def _trace(a_tau, l, alive, crashed, gap, ttc, v):
+def test_rule_based_never_prefers_a_collision(env_base):
+    """Standing 1.5 m (bumper gap) behind a parked car on the default grid.
+
+    Accelerating in lane covers 4 m in the 2 s horizon (a_e T^2 / 2) and hits the car; the
+    planner's choice must be a candidate without contact, and its rank must be above every
+    colliding candidate's.
+    """
+    env, base = env_base
+    scen, state = _empty_scene(env, base, v=0.0, parked_at=6.0)
+    scores = pl.candidate_scores(scen.env, state, scen.params)
+    plan = pl.rule_based_planner(scen.env)
+    i, j = (int(x) for x in jax.jit(lambda st: plan(None, None, st, scen.params))(state))
+    keep = int(scen.env.keep_lane_action(state, scen.params))
+    fast = scen.env.cfg.spec.num_speed_total - 1
+    collides = np.asarray(scores["collides"])
+    assert collides[keep, fast] and not collides[i, j]
+    rank = np.asarray(scores["rank"])
+    assert rank[i, j] > rank[collides].max()
+
+
+def _trace(a_tau, l, alive, crashed, gap, ttc, v, a_tau_end=None, a_n=None, a_n_end=None):
     t = len(l)
     z = np.zeros(t, np.float32)
+    a_tau = np.asarray(a_tau, np.float32)
     return Trace(
         s=z,
         l=np.asarray(l, np.float32),
@@ -163,8 +197,10 @@ def _trace(a_tau, l, alive, crashed, gap, ttc, v):
         action=np.array([[1, 1], [1, 2], [0, 2], [0, 0]][:t], np.int32),
         end_s=z,
         end_l=z,
-        a_tau=np.asarray(a_tau, np.float32),
-        a_n=np.zeros((t, 5), np.float32),
+        a_tau=a_tau,
+        a_n=np.zeros((t, 5), np.float32) if a_n is None else np.asarray(a_n, np.float32),
+        a_tau_end=a_tau[:, -1] if a_tau_end is None else np.asarray(a_tau_end, np.float32),
+        a_n_end=z if a_n_end is None else np.asarray(a_n_end, np.float32),
         fan_s=z,
         fan_l=z,
         reward=np.ones(t, np.float32),
@@ -190,8 +226,10 @@ def test_metrics_on_a_hand_built_trace():
     """Four decisions with executed a_tau 0, 1, 1, -1 m/s^2 (5 samples each, T_p = 0.1 s).
 
     action increment = mean(|1-0|, |1-1|, |-1-1|) = 1; index increment = mean(1, 1, 2) = 4/3;
-    one lane change (l: 0 -> 3.5); jerk: the a_tau samples step by +1 and -2 once each over
-    19 differences of 0.1 s -> sqrt((10^2 + 20^2) / 19); min gap 3, min TTC 1.5.
+    one lane change (l: 0 -> 3.5); each candidate ends (T_d) at the acceleration it held, so the
+    boundary jumps are |1-0|, 0, |-1-1|: mean 1; jerk: 4 x 5 zero changes within the decisions
+    and the 3 boundary jumps over 0.1 s, 10, 0, -20 m/s^3 -> sqrt((10^2 + 20^2) / 23); min gap
+    3, min TTC 1.5.
     """
     a = np.repeat(np.array([0.0, 1.0, 1.0, -1.0])[:, None], 5, axis=1)
     tr = _trace(
@@ -207,7 +245,8 @@ def test_metrics_on_a_hand_built_trace():
     assert m["action_increment"] == pytest.approx(1.0)
     assert m["endpoint_increment"] == pytest.approx(4 / 3)
     assert m["lane_changes"] == 1.0
-    assert m["jerk"] == pytest.approx(np.sqrt((100 + 400) / 19), rel=1e-5)
+    assert m["boundary_jump"] == pytest.approx(1.0)
+    assert m["jerk"] == pytest.approx(np.sqrt((100 + 400) / 23), rel=1e-5)
     assert (m["min_gap"], m["min_ttc"], m["collision"]) == (3.0, 1.5, 0.0)
     assert m["mean_speed"] == pytest.approx(11.5) and m["comfort"] == pytest.approx(-0.25)
     # After a crash at decision 1 the frozen decisions 2-3 do not count.
@@ -223,6 +262,48 @@ def test_metrics_on_a_hand_built_trace():
     m = {k: float(v) for k, v in mt.scene_metrics(tr, 0.1, 3, 3.5).items()}
     assert m["collision"] == 1.0 and m["lane_changes"] == 0.0
     assert m["mean_speed"] == pytest.approx(10.5) and m["action_increment"] == pytest.approx(1.0)
+    # _trace marks a crash as kind 1, "front": the per-kind columns say so.
+    kinds = {k: m[k] for k in m if k.startswith("collision_") and k != "collision_kind"}
+    assert kinds == {
+        "collision_front": 1.0,
+        "collision_rear": 0.0,
+        "collision_side": 0.0,
+        "collision_pedestrian": 0.0,
+        "collision_parked": 0.0,
+        "collision_offroad": 0.0,
+    }
+
+
+def test_boundary_jump_counts_what_the_decision_means_hide():
+    """Every decision plans the same ramp a_tau = 2, 1.6, 1.2, 0.8, 0.4 and ends (T_d) at 0.
+
+    The decision means are equal (action increment 0), but at each of the 3 boundaries the
+    acceleration jumps from 0 back to 2 m/s^2; the normal acceleration also jumps from 0.5
+    (a_n_end) to 0, so boundary_jump = 2 + 0.5. Jerk: 4 x 5 changes of -0.4 m/s^2 within the
+    decisions (-4 m/s^3) and 3 jumps of +2 over 0.1 s (20 m/s^3): sqrt((20 * 16 + 3 * 400) / 23).
+    """
+    ramp = np.array([2.0, 1.6, 1.2, 0.8, 0.4])
+    a = np.tile(ramp, (4, 1))
+    tr = _trace(
+        a,
+        [0.0] * 4,
+        [True] * 4,
+        [False] * 4,
+        [50.0] * 4,
+        [np.inf] * 4,
+        [10.0] * 4,
+        a_tau_end=np.zeros(4),
+        a_n_end=np.full(4, 0.5),
+    )
+    m = {k: float(v) for k, v in mt.scene_metrics(tr, 0.1, 3, 3.5).items()}
+    assert m["action_increment"] == pytest.approx(0.0, abs=1e-6)
+    assert m["boundary_jump"] == pytest.approx(2.5, rel=1e-5)
+    assert m["jerk"] == pytest.approx(np.sqrt((20 * 16 + 3 * 400) / 23), rel=1e-5)
+    # A dead scene's boundaries do not count: only decision 0 -> 1 is a pair.
+    tr = tr.replace(alive=np.array([True, True, False, False]))
+    m = {k: float(v) for k, v in mt.scene_metrics(tr, 0.1, 3, 3.5).items()}
+    assert m["boundary_jump"] == pytest.approx(2.5, rel=1e-5)
+    assert m["jerk"] == pytest.approx(np.sqrt((10 * 16 + 400) / 11), rel=1e-5)
 
 
 def test_eval_py_end_to_end(tmp_path):

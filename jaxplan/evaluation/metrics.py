@@ -12,8 +12,19 @@ All are computed over the decisions where the scene was running (``trace.alive``
 * ``lane_changes``: times the lane nearest the ego changed;
 * ``action_increment`` [m/s^2]: Fig. 9(d), the mean change between consecutive decisions of the
   commanded accelerations, ``|d mean(a_tau)| + |d mean(a_n)|`` over each decision's executed part;
+* ``boundary_jump`` [m/s^2]: the mean jump of the acceleration at a decision boundary,
+  ``|a_tau_new(0) - a_tau_old(T_d)| + |a_n_new(0) - a_n_old(T_d)|``: the new candidate's planned
+  acceleration at its start against the old candidate's at the moment it was replaced (the
+  change of the means above can be 0 while the executed acceleration jumps at every boundary);
 * ``endpoint_increment`` [-]: the mean change of the chosen candidate indices, ``|di| + |dj|``;
-* ``jerk`` [m/s^3]: RMS of the tangential jerk over the executed planning periods.
+* ``jerk`` [m/s^3]: RMS of the jerk of the executed longitudinal motion: the tangential
+  acceleration is sampled at every planning period of each decision and at its end
+  (``a_tau_end``), giving ``D`` differences over ``T_p`` per decision, and each boundary jump
+  ``a_tau_new(0) - a_tau_old(T_d)`` counts as one more change over one ``T_p`` (a step of the
+  acceleration has no finite jerk; spread over one planning period it is what a controller
+  holding each period's command would feel);
+* ``collision_<kind>``: 1 if the scene's collision was of that kind (front, rear, side,
+  pedestrian, parked, offroad), so that their means are the rates per kind.
 """
 
 from __future__ import annotations
@@ -22,6 +33,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxplan.evaluation.rollout import Trace
+from jaxplan.sim.env import COLLISION_KINDS
 from jaxplan.sim.types import nearest_lane
 
 TTC_CAP = 60.0  # [s]
@@ -43,10 +55,22 @@ def scene_metrics(trace: Trace, dt: float, num_lanes, lane_width) -> dict[str, j
     idx_inc = jnp.sum(jnp.abs(jnp.diff(trace.action, axis=0)), axis=-1).astype(jnp.float32)
     lane = nearest_lane(trace.l, num_lanes, lane_width)
     changes = jnp.sum((jnp.diff(lane) != 0) & pair)
-    a_flat = trace.a_tau.reshape(-1)
-    alive_flat = jnp.repeat(alive, trace.a_tau.shape[-1])
-    jerk = jnp.diff(a_flat) / dt
-    jerk_ok = alive_flat[1:] & alive_flat[:-1]
+    jump = jnp.abs(trace.a_tau[1:, 0] - trace.a_tau_end[:-1])
+    jump = jump + jnp.abs(trace.a_n[1:, 0] - trace.a_n_end[:-1])
+    # Executed longitudinal jerk: D changes within each decision (to a_tau_end) ...
+    a_full = jnp.concatenate([trace.a_tau, trace.a_tau_end[:, None]], axis=-1)  # (T, D + 1)
+    within = jnp.diff(a_full, axis=-1) / dt  # (T, D)
+    w_ok = jnp.broadcast_to(alive[:, None], within.shape)
+    # ... and one per boundary: the jump spread over one planning period.
+    across = (trace.a_tau[1:, 0] - trace.a_tau_end[:-1]) / dt  # (T - 1,)
+    jerk_sq = jnp.concatenate([within.reshape(-1), across]) ** 2
+    jerk_ok = jnp.concatenate([w_ok.reshape(-1), pair])
+    kind = jnp.max(trace.collision_kind)
+    per_kind = {
+        f"collision_{name}": (jnp.any(trace.crashed) & (kind == code)).astype(jnp.float32)
+        for code, name in enumerate(COLLISION_KINDS)
+        if code > 0
+    }
     return {
         "collision": jnp.any(trace.crashed).astype(jnp.float32),
         "collision_kind": jnp.max(trace.collision_kind).astype(jnp.float32),
@@ -60,6 +84,8 @@ def scene_metrics(trace: Trace, dt: float, num_lanes, lane_width) -> dict[str, j
         "reward": _mean(trace.reward, alive),
         "lane_changes": changes.astype(jnp.float32),
         "action_increment": _mean(inc, pair),
+        "boundary_jump": _mean(jump, pair),
         "endpoint_increment": _mean(idx_inc, pair),
-        "jerk": jnp.sqrt(_mean(jerk**2, jerk_ok)),
+        "jerk": jnp.sqrt(_mean(jerk_sq, jerk_ok)),
+        **per_kind,
     }

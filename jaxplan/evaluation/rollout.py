@@ -29,6 +29,8 @@ class Trace:
     end_l: jax.Array  # (T,) chosen end lateral offset [m]
     a_tau: jax.Array  # (T, D) executed tangential accelerations over the decision [m/s^2]
     a_n: jax.Array  # (T, D) executed normal accelerations [m/s^2]
+    a_tau_end: jax.Array  # (T,) the chosen candidate's a_tau at T_d, when it is replaced [m/s^2]
+    a_n_end: jax.Array  # (T,) its a_n at T_d [m/s^2]
     fan_s: jax.Array  # (T, Cp, Cs, K) candidate stations (for the figures) [m]
     fan_l: jax.Array  # (T, Cp, Cs, K) candidate lateral offsets [m]
     reward: jax.Array  # (T,) eq. 21
@@ -88,6 +90,8 @@ def rollout(
             end_l=grid.end_l[i, j],
             a_tau=grid.a_tau[i, j, :d],
             a_n=grid.a_n[i, j, :d],
+            a_tau_end=grid.a_tau[i, j, d],
+            a_n_end=grid.a_n[i, j, d],
             fan_s=grid.s if record_fan else zero_fan,
             fan_l=grid.l if record_fan else zero_fan,
             reward=r,

@@ -38,8 +38,15 @@ METRIC_UNITS = {
     "reward": "-",
     "lane_changes": "-",
     "action_increment": "m/s^2",
+    "boundary_jump": "m/s^2",
     "endpoint_increment": "-",
     "jerk": "m/s^3",
+    "collision_front": "-",
+    "collision_rear": "-",
+    "collision_side": "-",
+    "collision_pedestrian": "-",
+    "collision_parked": "-",
+    "collision_offroad": "-",
 }
 
 
