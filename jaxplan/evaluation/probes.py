@@ -222,33 +222,37 @@ def judge(probe: str, trace, params: EnvParams, start: EnvState, dt_dec: float) 
     return out
 
 
-def run_probe(planner: Planner, env: TrafficEnv, base: EnvParams, probe: str, key=None) -> dict:
-    """One probe over its variant grid: ``{"passed": (V,) bool, ..., "variant": [Variant]}``."""
-    vs = variants(probe)
-    scenes = [build_scene(env, base, probe, v) for v in vs]
-    states = _stack([s for s, _ in scenes])
-    params = _stack([p for _, p in scenes])
-    dt_dec = env.cfg.decision_period
-    n_dec = int(round(DURATION[probe] / dt_dec))
-    key = jax.random.PRNGKey(0) if key is None else key
+SMALL = {  # (lanes, ego_lane, v0, v_ref, style, v_other) of the quick grid
+    "stopped_car": [(3, 1, 13.0, 13.0, "moderate", 0.0), (2, 1, 8.0, 10.0, "cautious", 0.0),
+                    (2, 0, 8.0, 10.0, "agile", 0.0)],
+    "occupied_lane": [(3, 1, 13.0, 13.0, "moderate", 13.0), (2, 1, 8.0, 10.0, "cautious", 8.0),
+                      (2, 0, 8.0, 10.0, "agile", 8.0)],
+    "slower_leader": [(3, 1, 10.0, 13.0, "moderate", 6.0), (2, 1, 10.0, 13.0, "cautious", 6.0),
+                      (2, 0, 10.0, 13.0, "agile", 6.0)],
+    "free_road": [(3, 1, 5.0, 10.0, "agile", 0.0), (2, 1, 15.0, 10.0, "agile", 0.0),
+                  (2, 0, 8.0, 13.0, "moderate", 0.0)],
+}  # fmt: skip
 
-    @jax.jit
-    def run(states, params):
-        def one(st, p):
-            tr = rollout(env, planner, st, p, key, n_dec, record_fan=False)
-            return judge(probe, tr, p, st, dt_dec)
 
-        return jax.vmap(one)(states, params)
-
-    out = {k: np.asarray(v) for k, v in jax.device_get(run(states, params)).items()}
-    out["variant"] = vs
-    return out
+def small_variants(probe: str) -> list[Variant]:
+    """Three variants of ``probe`` for quick checks (CI): both road widths, every style once."""
+    if probe not in SMALL:
+        raise ValueError(f"probe={probe!r} is invalid: must be one of {PROBES}")
+    return [Variant(*row) for row in SMALL[probe]]
 
 
 def run_probes(
-    planner: Planner, env: TrafficEnv, base: EnvParams, probes=PROBES, key=None
+    planner: Planner,
+    env: TrafficEnv,
+    base: EnvParams,
+    probes=PROBES,
+    key=None,
+    grid: str = "full",
 ) -> tuple[dict[str, float], dict[str, dict]]:
     """Every probe for ``planner``: ``({probe: pass rate}, {probe: per-variant detail})``.
+
+    All variants of all probes run in one jitted, ``vmap``-ed rollout (as long as the longest
+    probe); each probe then judges its variants over its own duration.
 
     Args:
         planner: ``plan(key, obs, state, params) -> (2,) int32`` for one scene, built for
@@ -257,9 +261,50 @@ def run_probes(
         base: params to start from (reward and traffic constants; the probe sets the rest).
         probes: which probes to run (names of :data:`PROBES`).
         key: PRNG key for the planner and the steps (the scenes themselves are deterministic).
+        grid: ``"full"`` (:func:`variants`) or ``"small"`` (:func:`small_variants`).
+
+    Returns:
+        rates: probe -> fraction of its variants passed; detail: probe -> dict of ``(V,)``
+        arrays (``passed`` and the numbers it was judged on) and ``variant`` (the list of
+        :class:`Variant`).
     """
-    detail = {p: run_probe(planner, env, base, p, key) for p in probes}
-    rates = {p: float(np.mean(d["passed"])) for p, d in detail.items()}
+    if grid not in ("full", "small"):
+        raise ValueError(f"grid={grid!r} is invalid: must be 'full' or 'small'")
+    pick = variants if grid == "full" else small_variants
+    per = {p: pick(p) for p in probes}
+    scenes = [build_scene(env, base, p, v) for p in probes for v in per[p]]
+    states = _stack([st for st, _ in scenes])
+    params = _stack([pa for _, pa in scenes])
+    dt_dec = env.cfg.decision_period
+    n_dec = {p: int(round(DURATION[p] / dt_dec)) for p in probes}
+    key = jax.random.PRNGKey(0) if key is None else key
+    longest = max(n_dec.values())
+    bounds, start = {}, 0
+    for probe in probes:
+        bounds[probe] = (start, start + len(per[probe]))
+        start += len(per[probe])
+
+    @jax.jit
+    def run(states, params):
+        traces = jax.vmap(
+            lambda st, p: rollout(env, planner, st, p, key, longest, record_fan=False)
+        )(states, params)
+        out = {}
+        for probe, (lo, hi) in bounds.items():
+            cut = jax.tree.map(lambda x, lo=lo, hi=hi, n=n_dec[probe]: x[lo:hi, :n], traces)
+            st, p = jax.tree.map(lambda x, lo=lo, hi=hi: x[lo:hi], (states, params))
+            out[probe] = jax.vmap(lambda tr, s0, q, probe=probe: judge(probe, tr, q, s0, dt_dec))(
+                cut, st, p
+            )
+        return out
+
+    judged = jax.device_get(run(states, params))
+    rates, detail = {}, {}
+    for probe in probes:
+        d = {k: np.asarray(v) for k, v in judged[probe].items()}
+        d["variant"] = per[probe]
+        detail[probe] = d
+        rates[probe] = float(np.mean(d["passed"]))
     return rates, detail
 
 
