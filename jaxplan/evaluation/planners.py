@@ -5,9 +5,10 @@ scenario (``jax.vmap`` it over scenarios):
 
 * :func:`learned_planner`: the two trained networks, argmax (section 3.3.1);
 * :func:`rule_based_planner`: the paper's rule-based method: at every decision it scores all
-  ``C_p x C_s`` coupled candidates with the reward of eq. 21, checking safety (eqs. 22-23) and
-  collisions along the whole candidate against a constant-velocity prediction of the others,
-  and takes the best (greedy: each moment optimal);
+  ``C_p x C_s`` coupled candidates with the reward of eq. 21 over the candidate's horizon,
+  checking safety (eqs. 22-23) and collisions along the whole candidate against a prediction
+  of the others (:func:`predict_others`), and takes the best that does not collide (greedy:
+  each moment optimal; docs/paper_notes.md, "The rule-based planner");
 * :func:`idm_mobil_planner`: the classic rule-based driver: IDM for the speed and MOBIL for the
   lane, mapped onto the nearest candidate so that it drives with the same kinematics.
 """
