@@ -4,7 +4,8 @@ Each planner (IDM + MOBIL mapped onto the candidates, and the greedy eq. 21 rule
 drives the same ``--scenes`` random 50 s scenes drawn by
 ``jaxplan.sim.scenarios.sample_training_params`` (2-3 lanes, bends, parked cars, crossing and
 footway pedestrians, sampled styles and reference speeds); the table counts the scenes that end
-in a collision by kind (``jaxplan.sim.env.COLLISION_KINDS``) and by who caused it.
+in a collision by kind (``jaxplan.sim.env.COLLISION_KINDS``) and by who caused it, and prints
+them as one table, a row per planner.
 
 Usage: ``python bench/collisions.py [--scenes=10000] [--planners=idm_mobil,rule_based]
 [--config.KEY=VALUE ...]`` (config overrides as for train.py, e.g. ``--config.env.hard=true``).
@@ -81,9 +82,12 @@ def main(argv: list[str]) -> int:
             f"mean speed {row['mean_speed']:.2f} m/s, reward {row['reward']:.3f}, "
             f"{row['wall_s']:.0f} s"
         )
-        for kind in COLLISION_KINDS[1:]:
-            if row[kind]:
-                print(f"  {kind:10s} {row[kind]:5d}  (ego at fault {row[f'{kind}_ego_at_fault']})")
+    kinds = COLLISION_KINDS[1:]
+    print(f"\n{'planner':12s} {'scenes':>7s} {'total':>6s} " + " ".join(f"{k:>10s}" for k in kinds))
+    for name, row in out.items():
+        cells = " ".join(f"{row[k]:>4d} ({row[k + '_ego_at_fault']:>3d})" for k in kinds)
+        print(f"{name:12s} {row['scenes']:7d} {row['collisions']:6d} {cells}")
+    print("(collisions by kind, in brackets those the ego caused)")
     print(json.dumps(out))
     return 0
 
