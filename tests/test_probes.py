@@ -57,7 +57,7 @@ def test_scenes_are_built_right(env_base):
     assert (float(st.ego.s), float(st.ego.l), float(st.ego.v)) == (50.0, -3.5, 13.0)
     assert int(st.ego.target_lane) == 2
     o = st.others
-    assert o.active.tolist() == [True] + [False] * (env.cfg.max_vehicles - 1)
+    assert o.active.tolist() == [True, False, False, False]
     assert (float(o.s[0]), float(o.l[0]), float(o.v[0]), bool(o.parked[0])) == (
         90.0,
         -3.5,

@@ -30,9 +30,11 @@ Usage (the API a test on a trained workdir needs)::
     rates["stopped_car"]  # pass rate in [0, 1]
     detail["stopped_car"]["passed"], detail["stopped_car"]["variant"]  # per variant
 
-All scenes use the environment's slot counts (``env.cfg.max_vehicles``, ``max_pedestrians``),
-so any planner built for ``env`` runs on them; the road is straight and does not wrap, and the
-other vehicles keep their lanes (``mobil_rate = 0``), so every run is deterministic.
+The scenes have ``SLOTS`` = 4 vehicle slots and 1 pedestrian slot (a probe needs at most 3
+other vehicles; fewer slots make the jitted rollout compile and run several times faster), and
+run on ``env`` with those slot counts (:func:`probe_env`); nothing in a planner depends on the
+slot counts, so one built for ``env`` drives them. The road is straight and does not wrap, and
+the other vehicles keep their lanes (``mobil_rate = 0``), so every run is deterministic.
 """
 
 from __future__ import annotations
@@ -61,6 +63,13 @@ SPEED_BAND = 0.3  # slower_leader: max - min speed over the window [m/s]
 VREF_TOL = 1.1  # free_road: |v - v_ref| over the window [m/s]
 DURATION = {"stopped_car": 15.0, "occupied_lane": 15.0, "slower_leader": 30.0, "free_road": 25.0}
 EGO_S = 50.0  # ego's start station (nothing wraps on the NO_WRAP road) [m]
+SLOTS = (4, 1)  # vehicle and pedestrian slots of the probe scenes [-]
+
+
+def probe_env(env: TrafficEnv) -> TrafficEnv:
+    """``env`` with the probe scenes' slot counts (its candidates, lanes and reward kept)."""
+    n, m = SLOTS
+    return TrafficEnv(dataclasses.replace(env.cfg, max_vehicles=n, max_pedestrians=m))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -129,7 +138,10 @@ def _vehicles(rows, n: int, params: EnvParams, max_lanes: int) -> Vehicles:
 
 
 def build_scene(env: TrafficEnv, base: EnvParams, probe: str, var: Variant):
-    """``(state, params)`` of one variant (see the module docstring for the layouts)."""
+    """``(state, params)`` of one variant (see the module docstring for the layouts).
+
+    ``env`` gives the lane slots and candidate settings; the scene has :data:`SLOTS` slots.
+    """
     if not 0 <= var.ego_lane < var.lanes <= env.cfg.max_lanes:
         raise ValueError(f"{var} does not fit a road of at most {env.cfg.max_lanes} lanes")
     lam_e, lam_c = STYLES[var.style]
@@ -159,10 +171,9 @@ def build_scene(env: TrafficEnv, base: EnvParams, probe: str, var: Variant):
         rows = []
     else:
         raise ValueError(f"probe={probe!r} is invalid: must be one of {PROBES}")
-    others = _vehicles(rows, env.cfg.max_vehicles, params, env.cfg.max_lanes)
-    m = env.cfg.max_pedestrians
-    z = jnp.zeros((m,), jnp.float32)
-    peds = Pedestrians.free(z, z + 100.0, z, z, z, z, z + 0.3, jnp.zeros((m,), bool))
+    others = _vehicles(rows, SLOTS[0], params, env.cfg.max_lanes)
+    z = jnp.zeros((SLOTS[1],), jnp.float32)
+    peds = Pedestrians.free(z, z + 100.0, z, z, z, z, z + 0.3, jnp.zeros((SLOTS[1],), bool))
     centre = lane_centres(params.num_lanes, params.lane_width, env.cfg.max_lanes)[var.ego_lane]
     zero = jnp.zeros((), jnp.float32)
     ego = Ego(
@@ -279,6 +290,7 @@ def run_probes(
     n_dec = {p: int(round(DURATION[p] / dt_dec)) for p in probes}
     key = jax.random.PRNGKey(0) if key is None else key
     longest = max(n_dec.values())
+    run_env = probe_env(env)
     bounds, start = {}, 0
     for probe in probes:
         bounds[probe] = (start, start + len(per[probe]))
@@ -287,7 +299,7 @@ def run_probes(
     @jax.jit
     def run(states, params):
         traces = jax.vmap(
-            lambda st, p: rollout(env, planner, st, p, key, longest, record_fan=False)
+            lambda st, p: rollout(run_env, planner, st, p, key, longest, record_fan=False)
         )(states, params)
         out = {}
         for probe, (lo, hi) in bounds.items():
