@@ -128,6 +128,7 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "train.updates_per_chunk": (_ge(1), "an integer >= 1"),
     "train.num_seeds": (_ge(1), "an integer >= 1"),
     "train.keep_checkpoints": (_ge(1), "an integer >= 1"),
+    "train.lc_keep_init": (lambda x: 0 <= x < 1, "a probability in [0, 1) (0: uniform)"),
     "train.init_params": (lambda x: isinstance(x, str), "a path to a params.msgpack, or ''"),
 }
 

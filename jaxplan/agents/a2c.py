@@ -31,6 +31,7 @@ training, its diagnostics (:func:`policy_rollout`) and the probes share.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -163,8 +164,15 @@ def _constrain(tree, mesh: Mesh | None):
 class Networks:
     """The four flax modules and their initialisation."""
 
-    def __init__(self, env: TrafficEnv, hidden: tuple[int, ...]):
+    def __init__(self, env: TrafficEnv, hidden: tuple[int, ...], keep_init: float = 0.0):
+        """``keep_init`` in ``[0, 1)``: with relative lane actions, the initial lane-change
+        policy keeps the lane with this probability when every path is allowed (the head's
+        bias on the keep action; 0: the usual near-uniform start)."""
         cp, cs = env.num_actions
+        self.keep_bias = 0.0
+        if keep_init > 0 and env.relative and cp > 1:
+            self.keep_bias = math.log(max(keep_init, 1.0 / cp) * (cp - 1) / (1.0 - keep_init))
+        self.keep_idx = (cp - 1) // 2
         self.num_actions = (cp, cs)
         self.lc_actor = nets.Actor(num_actions=cp, hidden=tuple(hidden))
         self.lk_actor = nets.Actor(num_actions=cs, hidden=tuple(hidden))
@@ -175,8 +183,13 @@ class Networks:
         k1, k2, k3, k4 = jax.random.split(key, 4)
         lc = jnp.zeros((1, self.lc_dim))
         lk = jnp.zeros((1, self.lk_dim))
+        lc_actor = self.lc_actor.init(k1, lc)
+        if self.keep_bias:
+            bias = lc_actor["params"]["mlp"]["head"]["bias"]
+            lc_actor = jax.tree.map(lambda x: x, lc_actor)  # a copy to write into
+            lc_actor["params"]["mlp"]["head"]["bias"] = bias.at[self.keep_idx].set(self.keep_bias)
         return {
-            "lc_actor": self.lc_actor.init(k1, lc),
+            "lc_actor": lc_actor,
             "lc_critic": self.critic.init(k2, lc),
             "lk_actor": self.lk_actor.init(k3, lk),
             "lk_critic": self.critic.init(k4, lk),
@@ -414,7 +427,7 @@ def make_train(config: ml_collections.ConfigDict, phase: str, mesh: Mesh | None 
     if algo not in losses.ALGOS:
         raise ValueError(f"train.algo={algo!r} is invalid: must be one of {losses.ALGOS}")
     env, base_params = env_from_config(config)
-    networks = Networks(env, tc.hidden)
+    networks = Networks(env, tc.hidden, tc.lc_keep_init)
     heads = PHASE_HEADS[phase]
     n_envs, n_steps = tc.num_envs, tc.num_steps
     steps_per_update = n_envs * n_steps

@@ -63,7 +63,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.train.clip_eps = 0.2  # PPO clip range of the probability ratio [-]
     c.train.num_epochs = 4  # PPO epochs over each rollout [-]
     c.train.num_minibatches = 4  # PPO minibatches per epoch [-]
-    c.train.normalize_advantages = True  # advantages to zero mean, unit std per update [-]
+    c.train.normalize_advantages = False  # advantages to zero mean, unit std per update [-]
     c.train.entropy_coef = 0.01  # entropy bonus on the actor loss at the phase's start [-]
     c.train.entropy_coef_end = 0.01  # ... annealed linearly to this at the phase's end [-]
     c.train.entropy_floor = 0.05  # warn when H / log(valid actions) falls below this [-]
@@ -73,5 +73,6 @@ def get_config() -> ml_collections.ConfigDict:
     c.train.updates_per_chunk = 10  # updates per jitted chunk (progress, log, checkpoint) [-]
     c.train.num_seeds = 1  # independent seeds trained at once with jax.vmap [-]
     c.train.keep_checkpoints = 3  # checkpoints kept in the workdir [-]
+    c.train.lc_keep_init = 0.0  # initial P(keep lane) of the lane-change policy; 0: uniform [-]
     c.train.init_params = ""  # params.msgpack to start the first phase from ("": fresh) [-]
     return c

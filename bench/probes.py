@@ -1,0 +1,40 @@
+"""Probe pass rates of trained workdirs (and optionally the baselines), side by side.
+
+    PYTHONPATH=. python bench/probes.py runs/default [more workdirs ...] [--baselines] [--small]
+
+For each workdir: its learned planner over :mod:`jaxplan.evaluation.probes` (the full grid by
+default), one line of pass rates and the failed variants. ``--baselines`` adds the rule-based
+and IDM+MOBIL planners on the first workdir's environment.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+from jaxplan.evaluation import planners as pl
+from jaxplan.evaluation import probes
+from jaxplan.evaluation.run import load_workdir
+
+
+def main(argv: list[str]) -> dict:
+    grid = "small" if "--small" in argv else "full"
+    wds = [a for a in argv if not a.startswith("--")]
+    out = {}
+    for i, wd in enumerate(wds):
+        _, env, base, nets, params = load_workdir(wd)
+        runs = {wd: pl.learned_planner(nets, params)}
+        if i == 0 and "--baselines" in argv:
+            runs["rule-based"] = pl.rule_based_planner(env)
+            runs["IDM+MOBIL"] = pl.idm_mobil_planner(env)
+        for name, planner in runs.items():
+            rates, detail = probes.run_probes(planner, env, base, grid=grid)
+            out[name] = rates
+            print(name, json.dumps({k: round(v, 2) for k, v in rates.items()}), flush=True)
+            if "--verbose" in argv:
+                print(probes.describe(detail))
+    return out
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
