@@ -49,7 +49,15 @@ def parse_args(argv=None):
         "--devices",
         type=int,
         default=0,
-        help="force N host (CPU) devices via XLA_FLAGS (0: leave as is)",
+        help="N host (CPU) devices via XLA_FLAGS (0: jaxplan.runtime.use_host_devices(), which "
+        "asks for 2 unless XLA_FLAGS or JAXPLAN_HOST_DEVICES say otherwise)",
+    )
+    ap.add_argument(
+        "--step",
+        choices=("batch", "vmap"),
+        default="batch",
+        help="batch: TrafficEnv.step_batch (reset only the scenes that ended); "
+        "vmap: jax.vmap(TrafficEnv.step) (a full reset every step)",
     )
     ap.add_argument("--highway_steps", type=int, default=200, help="highway-fast-v0 steps")
     ap.add_argument("--json", action="store_true", help="print only the final JSON line")
@@ -73,7 +81,7 @@ def set_host_devices(n: int) -> None:
     os.environ["XLA_FLAGS"] = " ".join(flags)
 
 
-def bench_jaxplan(batch: int, steps: int, repeats: int) -> dict:
+def bench_jaxplan(batch: int, steps: int, repeats: int, mode: str = "batch") -> dict:
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -91,7 +99,17 @@ def bench_jaxplan(batch: int, steps: int, repeats: int) -> dict:
     sharded = NamedSharding(mesh, PartitionSpec("batch"))
     replicated = NamedSharding(mesh, PartitionSpec())
 
-    step = jax.vmap(env.step, in_axes=(0, 0, 0, None))
+    if mode == "vmap":
+        step = jax.vmap(env.step, in_axes=(0, 0, 0, None))
+    else:  # each device resets its own ended scenes (shard_map over the batch)
+        spec = PartitionSpec("batch")
+        step = jax.shard_map(
+            env.step_batch,
+            mesh=mesh,
+            in_specs=(spec, spec, spec, PartitionSpec()),
+            out_specs=spec,
+            check_vma=False,
+        )
 
     @jax.jit
     def run(keys, state, params):
@@ -134,6 +152,7 @@ def bench_jaxplan(batch: int, steps: int, repeats: int) -> dict:
         "env_steps_per_s": steps_per_s,
         "vehicle_seconds_per_s": steps_per_s * env.cfg.decision_period * vehicles,
         "devices": len(devices),
+        "step": mode,
         "wall_s": wall,
         "compile_s": compile_s,
     }
@@ -170,6 +189,10 @@ def main(argv=None) -> dict:
     args = parse_args(argv)
     if args.devices:
         set_host_devices(args.devices)
+    else:
+        from jaxplan import runtime
+
+        runtime.use_host_devices()
     import jax
 
     say = (lambda *a, **k: None) if args.json else print
@@ -183,7 +206,7 @@ def main(argv=None) -> dict:
     )
     rows = []
     for batch in args.batches:
-        r = bench_jaxplan(batch, args.steps, args.repeats)
+        r = bench_jaxplan(batch, args.steps, args.repeats, args.step)
         rows.append(r)
         say(
             f"{r['batch']:>7} {r['devices']:>7} {r['env_steps_per_s']:>16.4g} "
@@ -209,7 +232,8 @@ def main(argv=None) -> dict:
                 f"{pick['vehicle_seconds_per_s'] / hw['vehicle_seconds_per_s']:.4g}x "
                 f"vehicle_seconds_per_s"
             )
-    summary = {k: pick[k] for k in ("batch", "env_steps_per_s", "vehicle_seconds_per_s", "devices")}
+    keys = ("batch", "env_steps_per_s", "vehicle_seconds_per_s", "devices", "step")
+    summary = {k: pick[k] for k in keys}
     print(json.dumps(summary))
     return summary
 

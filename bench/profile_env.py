@@ -124,10 +124,28 @@ def parts(env, batch: int, key):
         ks = jax.vmap(lambda kk: jax.random.split(kk, 20), out_axes=1)(keys)
         return jax.lax.scan(body, state, ks)
 
+    def scan20_batch(keys, state, action, params):
+        def body(st, k):
+            _, st, r, *_ = env.step_batch(k, st, action, params)
+            return st, r
+
+        ks = jax.vmap(lambda kk: jax.random.split(kk, 20), out_axes=1)(keys)
+        return jax.lax.scan(body, state, ks)
+
+    def masks(k, s, a, p):
+        return env.action_masks(s.ego, p)
+
+    def crossing(k, s, a, p):
+        from jaxplan.sim.traffic import crossing_clear
+
+        return crossing_clear(s.peds, s.others, s.ego, p)
+
     per = cfg.decision_steps // cfg.traffic_substeps
     rows = [
         ("step (auto-reset)", step, 1),
         ("step, 20 in a scan", jax.jit(scan20), 1 / 20),
+        ("step_batch", jax.jit(env.step_batch), 1),
+        ("step_batch, 20 in a scan", jax.jit(scan20_batch), 1 / 20),
         ("step_env", v(env.step_env), 1),
         ("reset_env", v(lambda k, s, a, p: env.reset_env(k, p)), 1),
         ("observe", v(lambda k, s, a, p: env.observe(s, p)), 2),
@@ -139,6 +157,8 @@ def parts(env, batch: int, key):
             cfg.traffic_substeps * per,
         ),
         ("couple (one trajectory)", v(trajectory), 1),
+        ("action_masks", v(masks), 1),
+        ("crossing_clear", v(crossing), cfg.traffic_substeps),
         ("reward safety (features)", v(rew), 1),
     ]
     return [(name, fn, (keys, state, action, params), calls) for name, fn, calls in rows]
@@ -169,18 +189,19 @@ def main(argv=None):
     table = []
     for name, fn, fargs, calls in parts(env, args.batch, jax.random.key(0)):
         ms = timeit(fn, *fargs, repeats=args.repeats)
-        if name == "step, 20 in a scan":
+        if ", 20 in a scan" in name:
             ms /= 20
         table.append((name, ms, calls))
     step_ms = table[0][1]
     print(f"{'part':<28} {'ms/call':>8} {'calls':>6} {'ms/step':>8} {'share':>6}")
     for name, ms, calls in table:
-        c = 1 if name.startswith("step, 20") else calls
+        c = 1 if ", 20 in a scan" in name else calls
         tot = ms * c
         print(f"{name:<28} {ms:>8.3f} {c:>6g} {tot:>8.3f} {100 * tot / step_ms:>5.0f}%")
     print(
         f"step: {args.batch / step_ms * 1e3:.3g} env steps/s alone, "
-        f"{args.batch / table[1][1] * 1e3:.3g} in a scan"
+        f"{args.batch / table[1][1] * 1e3:.3g} in a scan; step_batch "
+        f"{args.batch / table[3][1] * 1e3:.3g} in a scan"
     )
 
 

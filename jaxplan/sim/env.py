@@ -15,6 +15,7 @@ period. Then the reward (eqs. 21-25) and the next observation (section 3.2).
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
@@ -32,16 +33,8 @@ from jaxplan.planning.candidates import (
     station_profile,
 )
 from jaxplan.sim import features, reward
-from jaxplan.sim.collision import (
-    ego_collision,
-    off_road,
-    ring_mod,
-    rng_randint,
-    rng_split,
-    rng_uniform,
-    sin_cos,
-    wrap_ds,
-)
+from jaxplan.sim.collision import ego_collision, off_road
+from jaxplan.sim.fastmath import ring_mod, rng_randint, rng_split, rng_uniform, sin_cos, wrap_ds
 from jaxplan.sim.traffic import crossing_clear, pedestrians_step, safe_speed, traffic_step
 from jaxplan.sim.types import (
     Ego,
@@ -490,6 +483,78 @@ class TrafficEnv:
         info = dict(info, final_obs=final_obs, final_state=state_next)
         return obs_out, state_out, rew, terminated, truncated, info
 
+    def step_batch(
+        self,
+        keys: jax.Array,
+        state: EnvState,
+        action: jax.Array,
+        params: EnvParams,
+        params_axis: int | None = None,
+        refill: int | float = 1 / 16,
+    ):
+        """``jax.vmap(self.step, in_axes=(0, 0, 0, params_axis))`` with the reset amortised.
+
+        The same outputs as the vmapped :meth:`step` (the same keys, the same reset scene
+        ``reset_env(k_reset, params)`` for every scenario that ended, the same ``info``), but
+        ``reset_env`` and its observation run only for the scenarios that ended: at most ``K``
+        of them per call (``jnp.nonzero(done, size=K)``, gathered, then scattered back); when
+        more than ``K`` end in one call (a whole batch reaching the horizon together) every
+        scenario is reset as in :meth:`step` (``lax.cond``). One observation per scene and step
+        instead of two.
+
+        Call it at the top level of a jitted function or ``lax.scan``: under ``jax.vmap`` (several
+        seeds) the ``lax.cond`` becomes a select that computes both branches (correct, slower).
+        With the batch sharded over several devices, call it per device (``jax.shard_map`` over
+        the batch axis) so that each device gathers its own ended scenes.
+
+        Args:
+            keys: ``(B,)`` keys, one per scenario (as for the vmapped ``step``).
+            state: ``(B, ...)`` states.
+            action: ``(B, 2)`` int actions.
+            params: shared (``params_axis=None``) or per scenario (``params_axis=0``, ``(B,)``).
+            refill: ``K``, an int >= 1 or a fraction of B (rounded up; default 1/16).
+
+        Returns:
+            ``(obs, state, reward, terminated, truncated, info)``, each batched over B.
+        """
+        ax = params_axis
+        b = jax.tree.leaves(state)[0].shape[0]
+        k = refill if isinstance(refill, int) else math.ceil(refill * b)
+        k = max(1, min(int(k), b))
+        k_step, k_reset = jax.vmap(rng_split, out_axes=1)(keys)
+        nxt, rew, terminated, info = jax.vmap(self.step_env, in_axes=(0, 0, 0, ax))(
+            k_step, state, action, params
+        )
+        truncated = (nxt.t >= self.cfg.horizon) & ~terminated
+        done = terminated | truncated
+        final_obs = jax.vmap(self.observe, in_axes=(0, ax))(nxt, params)
+
+        def fresh(keys_r, p):
+            s = jax.vmap(self.reset_env, in_axes=(0, ax))(keys_r, p)
+            return s, jax.vmap(self.observe, in_axes=(0, ax))(s, p)
+
+        def every(_):
+            s, o = fresh(k_reset, params)
+            return _where_rows(done, s, nxt), _where_rows(done, o, final_obs)
+
+        def some(_):
+            (idx,) = jnp.nonzero(done, size=k, fill_value=b)  # b: out of range, dropped below
+            rows = jnp.minimum(idx, b - 1)
+            p = params if ax is None else jax.tree.map(lambda x: x[rows], params)
+            s, o = fresh(k_reset[rows], p)
+
+            def put(old, new):
+                return old.at[idx].set(new, mode="drop")
+
+            return jax.tree.map(put, nxt, s), jax.tree.map(put, final_obs, o)
+
+        if k >= b:
+            state_out, obs_out = every(None)
+        else:
+            state_out, obs_out = jax.lax.cond(jnp.sum(done) > k, every, some, None)
+        info = dict(info, final_obs=final_obs, final_state=nxt)
+        return obs_out, state_out, rew, terminated, truncated, info
+
     def step_env(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
         """One decision without reset: ``(state, reward, terminated, info)``.
 
@@ -653,6 +718,15 @@ class TrafficEnv:
             update, init, jnp.arange(cfg.traffic_substeps)
         )
         return others, peds, {"crashed": crashed, "kind": kind, "ego_fault": fault}
+
+
+def _where_rows(mask: jax.Array, a, b):
+    """``a`` where ``mask`` else ``b`` per leading (batch) index, over two pytrees."""
+
+    def pick(x, y):
+        return jnp.where(mask.reshape(mask.shape + (1,) * (x.ndim - 1)), x, y)
+
+    return jax.tree.map(pick, a, b)
 
 
 def collision_kind(

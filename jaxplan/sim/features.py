@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxplan.sim.collision import sin_cos, wrap_ds
+from jaxplan.sim.fastmath import sin_cos, wrap_ds
 from jaxplan.sim.traffic import occupied_lanes, ped_lane_range, safe_distance
 from jaxplan.sim.types import (
     Ego,

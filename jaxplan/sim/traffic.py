@@ -39,7 +39,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxplan.sim.collision import atan2, materialise, ring_mod, rng_uniform, wrap_ds
+from jaxplan.sim.fastmath import atan2, materialise, ring_mod, rng_uniform, wrap_ds
 from jaxplan.sim.types import (
     Ego,
     EnvParams,
