@@ -11,11 +11,13 @@ import pathlib
 import sys
 
 from jaxplan import config as cfglib
+from jaxplan import runtime
 
 
 def main(argv: list[str] | None = None) -> int:
     """Runs training on ``argv`` (default ``sys.argv[1:]``); returns the exit code."""
     argv = sys.argv[1:] if argv is None else list(argv)
+    runtime.use_compilation_cache()  # persistent XLA cache, see jaxplan.runtime (issue 10)
     config_arg = next((a.split("=", 1)[1] for a in argv if a.startswith("--config=")), None)
     name = pathlib.Path(config_arg).stem if config_arg else "default"
     try:

@@ -750,3 +750,40 @@ def test_random_rollout_shapes_and_bounds(rollout):
     assert (mask[:, two, 0] ^ mask[:, two, 2]).all()
     # The hardest braking candidate is never masked.
     assert out["obs"].speed_mask[..., 0].all()
+
+
+# ------------------------------------------------------------------------ amortised reset
+def test_step_batch_matches_vmapped_step():
+    # TrafficEnv.step_batch resets only the scenes that ended (at most K = 2 of 8 per call, all
+    # of them through the fallback when more end): the same outputs as jax.vmap(step), for
+    # per-scenario params, over steps where none, some (<= K) and more than K (horizon 3) scenes end.
+    env = TrafficEnv(EnvConfig(horizon=3))
+    b = 8
+    keys, params = _batch(b, jax.random.key(5))
+    params = params.replace(parked_prob=jnp.full((b,), 0.3, F32))
+    _, states = jax.vmap(env.reset)(keys, params)
+    # Scenes 0 and 1: a standing car 3 m ahead of the ego in its lane (a crash on the first step).
+    o, crash = states.others, jnp.arange(b)[:, None] < 2
+    first = crash & (jnp.arange(N)[None, :] == 0)
+    states = states.replace(
+        others=o.replace(
+            s=jnp.where(first, states.ego.s[:, None] + 3.0, o.s),
+            l=jnp.where(first, states.ego.l[:, None], o.l),
+            v=jnp.where(first, 0.0, o.v),
+            active=o.active | first,
+        )
+    )
+    ref = jax.jit(jax.vmap(env.step))
+    new = jax.jit(lambda k, s, a, p: env.step_batch(k, s, a, p, params_axis=0, refill=2))
+    ended = []
+    for t in range(7):
+        ka, ks = jax.random.split(jax.random.key(100 + t))
+        actions = jax.random.randint(ka, (b, 2), 0, 3)
+        step_keys = jax.random.split(ks, b)
+        want = ref(step_keys, states, actions, params)
+        got = new(step_keys, states, actions, params)
+        chex.assert_trees_all_close(got, want, rtol=1e-5, atol=1e-5)
+        ended.append(int(np.sum(np.asarray(want[3] | want[4]))))
+        states = want[1]
+    assert 0 in ended and max(ended) > 2, ended  # the fallback ran (> K ended at the horizon)
+    assert any(0 < e <= 2 for e in ended), ended  # the gather-scatter branch reset some
