@@ -12,11 +12,16 @@ Reported per batch:
   simulated vehicles including the ego, ``env_steps_per_s x T_d x (num_active + 1)`` (13 with the
   default 12 others; pedestrians are inactive by default and not counted).
 
-With several devices (for example ``--devices=2``, which sets
-``XLA_FLAGS=--xla_force_host_platform_device_count=2`` before JAX is imported, or several GPUs)
-the batch is sharded over ``jax.devices()`` with
+The step is ``TrafficEnv.step_batch`` (the reset drawn only for the scenes that ended;
+``--step=vmap``: ``jax.vmap(TrafficEnv.step)``, a full reset every step, as before issue 10).
+
+Devices: by default ``jaxplan.runtime.use_host_devices()`` asks for 2 host devices on a
+CPU-only machine (``JAXPLAN_HOST_DEVICES=1`` or an ``XLA_FLAGS`` with
+``--xla_force_host_platform_device_count`` overrides it; ``--devices=N`` sets N). With several
+devices the batch is sharded over ``jax.devices()`` with
 ``NamedSharding(Mesh(devices, ("batch",)), PartitionSpec("batch"))`` on the states and keys, the
-params replicated; a batch that does not divide evenly runs on one device.
+params replicated, and ``step_batch`` runs per device under ``jax.shard_map``; a batch that does
+not divide evenly runs on one device.
 
 If ``highway_env`` is importable (the optional ``bench`` extra), ``highway-fast-v0`` is timed for
 about 200 random-action steps in the same run and both figures and their ratio are printed
@@ -24,10 +29,11 @@ about 200 random-action steps in the same run and both figures and their ratio a
 says it was skipped.
 
 The last line printed is one JSON object for B = 4096 (or the largest batch run if 4096 was not
-requested) with keys ``batch``, ``env_steps_per_s``, ``vehicle_seconds_per_s``, ``devices``;
-``--json`` prints only that line.
+requested) with keys ``batch``, ``env_steps_per_s``, ``vehicle_seconds_per_s``, ``devices``,
+``step``; ``--json`` prints only that line.
 
-Usage: ``python bench/env_throughput.py [--batches=1,256,4096,16384] [--devices=N] [--json]``
+Usage: ``python bench/env_throughput.py [--batches=1,256,4096,16384] [--devices=N]
+[--step=batch|vmap] [--json]``
 """
 
 from __future__ import annotations

@@ -756,7 +756,7 @@ def test_random_rollout_shapes_and_bounds(rollout):
 def test_step_batch_matches_vmapped_step():
     # TrafficEnv.step_batch resets only the scenes that ended (at most K = 2 of 8 per call, all
     # of them through the fallback when more end): the same outputs as jax.vmap(step), for
-    # per-scenario params, over steps where none, some (<= K) and more than K (horizon 3) scenes end.
+    # per-scenario params, over steps where none, some (<= K) and more than K (horizon 3) end.
     env = TrafficEnv(EnvConfig(horizon=3))
     b = 8
     keys, params = _batch(b, jax.random.key(5))
