@@ -68,7 +68,7 @@ def test_grid_accelerations_by_hand():
 def test_moving_candidates_by_hand():
     """v = 10 m/s: S = v T + a T^2 / 2 = 10, 14, 20, 24 m; v_end = v + 5 a T / 6 = 1.67, 5, 10,
     13.33 m/s; the quartic (numpy solve) then starts with s''(0) = a exactly."""
-    tr = candidate_grid(0.0, 0.0, 10.0, 0.0, -3.5, 3.5, SPEC)
+    tr = GRID(0.0, 0.0, 10.0, 0.0)
     np.testing.assert_allclose(tr.end_s[1], [10.0, 14.0, 20.0, 24.0], atol=1e-4)
     np.testing.assert_allclose(tr.v[1, :, -1], [10 - 25 / 3, 5.0, 10.0, 10 + 10 / 3], atol=1e-4)
     t = np.arange(21) * 0.1
@@ -86,7 +86,7 @@ def test_stopping_candidates_by_hand():
     """v = 2 m/s. d_e = -3: v + 5 d_e T / 6 < 0, so it stops at T_s = min(T, 3 v / 3) = 2 s with
     S = v T_s / 2 + d_e T_s^2 / 12 = 1 m: s_dot = 2 (1 - tau)^3, s''(0) = -3. The emergency -5
     stops at T_s = 3 v / 5 = 1.2 s after S = 0.6 m with s_dot = 2 (1 - t / 1.2)^3, then rests."""
-    tr = candidate_grid(0.0, 0.0, 2.0, 0.0, -3.5, 3.5, SPEC)
+    tr = GRID(0.0, 0.0, 2.0, 0.0)
     t = np.arange(21) * 0.1
     np.testing.assert_allclose(tr.end_s[1, :2], [0.6, 1.0], atol=1e-5)
     np.testing.assert_allclose(tr.s_dot[1, 1], 2 * (1 - t / 2.0) ** 3, atol=1e-5)
@@ -94,9 +94,13 @@ def test_stopping_candidates_by_hand():
     np.testing.assert_allclose(tr.a_tau[1, :2, 0], [-5.0, -3.0], atol=1e-4)
     assert float(jnp.max(jnp.abs(tr.s[1, 0, 12:] - 0.6))) < 1e-5  # at rest after 1.2 s
     # At standstill nothing moves backwards and the accelerating candidate starts at a_e.
-    st = candidate_grid(0.0, 0.0, 0.0, 0.0, -3.5, 3.5, SPEC)
+    st = GRID(0.0, 0.0, 0.0, 0.0)
     np.testing.assert_allclose(st.s[1, :3], 0.0, atol=1e-6)
     np.testing.assert_allclose(st.a_tau[1, 3, 0], A_E, atol=1e-4)
+
+
+# Shared compiled grids: scalar states (the by-hand tests) and (n,) states (the random ones).
+GRID = jax.jit(lambda s, l, v, y: candidate_grid(s, l, v, y, -3.5, 3.5, SPEC))
 
 
 @pytest.fixture(scope="module")
@@ -107,7 +111,7 @@ def random_grid():
     v[:50] = 0.0
     l = rng.uniform(-3.5, 3.5, n).astype(np.float32)
     yaw = rng.uniform(-0.2, 0.2, n).astype(np.float32)
-    grid = jax.jit(lambda v, l, y: candidate_grid(0.0, l, v, y, -3.5, 3.5, SPEC))(v, l, yaw)
+    grid = GRID(0.0, l, v, yaw)
     return v, l, yaw, jax.device_get(grid)
 
 
@@ -135,11 +139,12 @@ def test_strongest_normal_candidate_reaches_its_deceleration(random_grid):
     assert mean[moving, 0].min() >= 0.8 * D_M
     # On a straight lane-keeping path the acceleration at t = 0 is the intended one, for every
     # candidate that moves (no ramp from zero).
-    vv = jnp.asarray(v[fast])
-    keep = jax.device_get(candidate_grid(0.0, 0.0, vv, 0.0, -3.5, 3.5, SPEC))
+    zero = np.zeros_like(v)  # lane keeping from the centre, straight: the (n,) grid again
+    keep = jax.device_get(GRID(0.0, zero, v, zero))
+    keep = jax.tree.map(lambda x: x[fast], keep)
     np.testing.assert_allclose(keep.a_tau[:, 1, 1, 0], D_E, atol=1e-3)
     np.testing.assert_allclose(
-        keep.a_tau[:, 1, 2:, 0], np.broadcast_to([0.0, A_E], (vv.size, 2)), atol=1e-3
+        keep.a_tau[:, 1, 2:, 0], np.broadcast_to([0.0, A_E], (int(fast.sum()), 2)), atol=1e-3
     )
 
 

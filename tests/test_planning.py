@@ -34,7 +34,7 @@ def _grid(s, l, v, yaw):
     return candidate_grid(s, l, v, yaw, L_MIN, L_MAX, SPEC, A_E, D_E, MIN_PATH)
 
 
-GRID = jax.jit(_grid)
+GRID = jax.jit(_grid)  # shared by every test of SPEC (one compile per input shape)
 
 
 def _default_grid(s, l, v, yaw):
@@ -244,7 +244,7 @@ def test_generator_traces_once_for_a_fixed_shape():
 
 def test_standstill_by_hand():
     """v = 0: s_min = max(d_e T^2/2, d_e T^2/12, 0) = 0, s_max = a_e T^2/2 = 4 m -> 0, 2, 4 m."""
-    tr = candidate_grid(10.0, 0.0, 0.0, 0.0, L_MIN, L_MAX, SPEC, A_E, D_E, MIN_PATH)
+    tr = GRID(10.0, 0.0, 0.0, 0.0)
     np.testing.assert_allclose(tr.end_s[1] - 10.0, [0.0, 2.0, 4.0], atol=1e-5)
     # Standing still (j = 0) keeps the vehicle where it is, whatever the path.
     np.testing.assert_allclose(tr.s[:, 0], 10.0, atol=1e-5)
@@ -259,7 +259,7 @@ def test_low_speed_braking_stops_by_hand():
     end), here (1 - tau)^2 (4 - 4 tau) / 2 = 2 (1 - tau)^3: the car stops after 2 s and 1 m,
     never reversing, and brakes at first with (12 S - 6 v T) / T^2 = -3 m/s^2 = d_e.
     """
-    tr = candidate_grid(0.0, 0.0, 2.0, 0.0, L_MIN, L_MAX, SPEC, A_E, D_E, MIN_PATH)
+    tr = GRID(0.0, 0.0, 2.0, 0.0)
     np.testing.assert_allclose(tr.end_s[1, 0], 1.0, atol=1e-5)
     tau = np.arange(21) / 20
     np.testing.assert_allclose(tr.s_dot[1, 0], 2 * (1 - tau) ** 3, atol=1e-5)
@@ -268,7 +268,7 @@ def test_low_speed_braking_stops_by_hand():
 
 def test_uniform_acceleration_end_speed_by_hand():
     """v = 10 m/s, T = 2 s: spans 14, 19, 24 m -> end speeds 4, 9, 14 m/s (v_end = 2S/T - v)."""
-    tr = candidate_grid(0.0, 0.0, 10.0, 0.0, L_MIN, L_MAX, SPEC, A_E, D_E, MIN_PATH)
+    tr = GRID(0.0, 0.0, 10.0, 0.0)
     np.testing.assert_allclose(tr.end_s[1], [14.0, 19.0, 24.0], atol=1e-4)
     np.testing.assert_allclose(tr.v[1, :, -1], [4.0, 9.0, 14.0], atol=1e-4)
     # Lane keeping on a straight path: speed is monotone from 10 to the end speed.

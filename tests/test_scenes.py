@@ -109,6 +109,7 @@ def state(e, vrows=(), prows=(), n=4, num_lanes=3):
 
 STEP4 = jax.jit(ENV4.step_env)
 OBS4 = jax.jit(ENV4.observe)
+TRAFFIC = jax.jit(traffic.traffic_step, static_argnums=4)  # dt static
 
 
 # ------------------------------------------------------------------------ relative lane actions
@@ -308,12 +309,12 @@ def test_mobil_respects_the_ego_unless_hard():
         [dict(s=10.0, l=3.5, v=12.0, v_des=14.0), dict(s=30.0, l=3.5, v=0.0, parked=True)]
     )
     e = ego(s=0.0, l=0.0, v=12.0, lane=1)
-    out = traffic.traffic_step(jax.random.key(0), car, e, p, 0.5)
+    out = TRAFFIC(jax.random.key(0), car, e, p, 0.5)
     assert int(out.target_lane[0]) == 0
-    out = traffic.traffic_step(jax.random.key(0), car, e, p.replace(hard=jnp.float32(1.0)), 0.5)
+    out = TRAFFIC(jax.random.key(0), car, e, p.replace(hard=jnp.float32(1.0)), 0.5)
     assert int(out.target_lane[0]) == 1
     # With the ego 40 m behind (gap 35.5 m > 12.5 m) it may go.
-    out = traffic.traffic_step(jax.random.key(0), car, ego(s=-30.0, v=12.0), p, 0.5)
+    out = TRAFFIC(jax.random.key(0), car, ego(s=-30.0, v=12.0), p, 0.5)
     assert int(out.target_lane[0]) == 1
 
 
@@ -347,12 +348,13 @@ def test_nothing_spawns_inside_a_safe_gap():
     env, base = env_from_config(cfg)
     n = 2000
     p = sample_training_params(jax.random.key(0), cfg, n, base)
-    st = jax.jit(jax.vmap(env.reset_env))(jax.random.split(jax.random.key(1), n), p)
+    reset = jax.jit(jax.vmap(env.reset_env))  # one compile for both draws
+    st = reset(jax.random.split(jax.random.key(1), n), p)
     pairs = _spawn_gaps(st, p, float(base.ring_length))
     moving = pairs[:, 2] > 0
     assert (pairs[moving, 0] >= pairs[moving, 1] - 1e-3).all()
     hard = p.replace(hard=jnp.ones((n,), F32))
-    st_h = jax.jit(jax.vmap(env.reset_env))(jax.random.split(jax.random.key(1), n), hard)
+    st_h = reset(jax.random.split(jax.random.key(1), n), hard)
     pairs_h = _spawn_gaps(st_h, hard, float(base.ring_length))
     assert (pairs_h[:, 0] < pairs_h[:, 1] - 1e-3).any()
     # Walkers are off the road, crossers wait on a kerb: no pedestrian starts in a lane.
