@@ -753,18 +753,18 @@ def test_random_rollout_shapes_and_bounds(rollout):
 
 
 # ------------------------------------------------------------------------ amortised reset
+STEP_BATCH = jax.jit(lambda k, s, a, p: ENV.step_batch(k, s, a, p, params_axis=0, refill=1))
+
+
 def test_step_batch_matches_vmapped_step():
-    # TrafficEnv.step_batch resets only the scenes that ended (at most K = 2 of 8 per call, all
-    # of them through the fallback when more end): the same outputs as jax.vmap(step), for
-    # per-scenario params, over steps where none, some (<= K) and more than K (horizon 3) end.
-    env = TrafficEnv(EnvConfig(horizon=3))
-    b = 8
+    # TrafficEnv.step_batch resets only the scenes that ended (at most K = 1 of 4 per call, all
+    # of them through the fallback when more end): the same outputs as jax.vmap(step) (STEP_V),
+    # for per-scenario params, over steps where none, one (<= K) and all (> K) scenes end.
+    b = 4
     keys, params = _batch(b, jax.random.key(5))
-    params = params.replace(parked_prob=jnp.full((b,), 0.3, F32))
-    _, states = jax.vmap(env.reset)(keys, params)
-    # Scenes 0 and 1: a standing car 3 m ahead of the ego in its lane (a crash on the first step).
-    o, crash = states.others, jnp.arange(b)[:, None] < 2
-    first = crash & (jnp.arange(N)[None, :] == 0)
+    states = RESET_V(keys, params)
+    # Scene 0: a standing car 3 m ahead of the ego in its lane (a crash on the first step).
+    o, first = states.others, (jnp.arange(b)[:, None] == 0) & (jnp.arange(N)[None, :] == 0)
     states = states.replace(
         others=o.replace(
             s=jnp.where(first, states.ego.s[:, None] + 3.0, o.s),
@@ -773,17 +773,16 @@ def test_step_batch_matches_vmapped_step():
             active=o.active | first,
         )
     )
-    ref = jax.jit(jax.vmap(env.step))
-    new = jax.jit(lambda k, s, a, p: env.step_batch(k, s, a, p, params_axis=0, refill=2))
     ended = []
-    for t in range(7):
+    for t in range(4):
+        if t == 2:  # every scene at its last decision: all are truncated (or crash)
+            states = states.replace(t=jnp.full((b,), CFG.horizon - 1, I32))
         ka, ks = jax.random.split(jax.random.key(100 + t))
         actions = jax.random.randint(ka, (b, 2), 0, 3)
         step_keys = jax.random.split(ks, b)
-        want = ref(step_keys, states, actions, params)
-        got = new(step_keys, states, actions, params)
+        want = STEP_V(step_keys, states, actions, params)
+        got = STEP_BATCH(step_keys, states, actions, params)
         chex.assert_trees_all_close(got, want, rtol=1e-5, atol=1e-5)
         ended.append(int(np.sum(np.asarray(want[3] | want[4]))))
         states = want[1]
-    assert 0 in ended and max(ended) > 2, ended  # the fallback ran (> K ended at the horizon)
-    assert any(0 < e <= 2 for e in ended), ended  # the gather-scatter branch reset some
+    assert ended[0] == 1 and ended[2] == b and 0 in ended, ended  # some, the fallback, none
