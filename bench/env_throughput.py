@@ -12,11 +12,16 @@ Reported per batch:
   simulated vehicles including the ego, ``env_steps_per_s x T_d x (num_active + 1)`` (13 with the
   default 12 others; pedestrians are inactive by default and not counted).
 
-With several devices (for example ``--devices=2``, which sets
-``XLA_FLAGS=--xla_force_host_platform_device_count=2`` before JAX is imported, or several GPUs)
-the batch is sharded over ``jax.devices()`` with
+The step is ``TrafficEnv.step_batch`` (the reset drawn only for the scenes that ended;
+``--step=vmap``: ``jax.vmap(TrafficEnv.step)``, a full reset every step, as before issue 10).
+
+Devices: by default ``jaxplan.runtime.use_host_devices()`` asks for 2 host devices on a
+CPU-only machine (``JAXPLAN_HOST_DEVICES=1`` or an ``XLA_FLAGS`` with
+``--xla_force_host_platform_device_count`` overrides it; ``--devices=N`` sets N). With several
+devices the batch is sharded over ``jax.devices()`` with
 ``NamedSharding(Mesh(devices, ("batch",)), PartitionSpec("batch"))`` on the states and keys, the
-params replicated; a batch that does not divide evenly runs on one device.
+params replicated, and ``step_batch`` runs per device under ``jax.shard_map``; a batch that does
+not divide evenly runs on one device.
 
 If ``highway_env`` is importable (the optional ``bench`` extra), ``highway-fast-v0`` is timed for
 about 200 random-action steps in the same run and both figures and their ratio are printed
@@ -24,10 +29,11 @@ about 200 random-action steps in the same run and both figures and their ratio a
 says it was skipped.
 
 The last line printed is one JSON object for B = 4096 (or the largest batch run if 4096 was not
-requested) with keys ``batch``, ``env_steps_per_s``, ``vehicle_seconds_per_s``, ``devices``;
-``--json`` prints only that line.
+requested) with keys ``batch``, ``env_steps_per_s``, ``vehicle_seconds_per_s``, ``devices``,
+``step``; ``--json`` prints only that line.
 
-Usage: ``python bench/env_throughput.py [--batches=1,256,4096,16384] [--devices=N] [--json]``
+Usage: ``python bench/env_throughput.py [--batches=1,256,4096,16384] [--devices=N]
+[--step=batch|vmap] [--json]``
 """
 
 from __future__ import annotations
@@ -49,7 +55,15 @@ def parse_args(argv=None):
         "--devices",
         type=int,
         default=0,
-        help="force N host (CPU) devices via XLA_FLAGS (0: leave as is)",
+        help="N host (CPU) devices via XLA_FLAGS (0: jaxplan.runtime.use_host_devices(), which "
+        "asks for 2 unless XLA_FLAGS or JAXPLAN_HOST_DEVICES say otherwise)",
+    )
+    ap.add_argument(
+        "--step",
+        choices=("batch", "vmap"),
+        default="batch",
+        help="batch: TrafficEnv.step_batch (reset only the scenes that ended); "
+        "vmap: jax.vmap(TrafficEnv.step) (a full reset every step)",
     )
     ap.add_argument("--highway_steps", type=int, default=200, help="highway-fast-v0 steps")
     ap.add_argument("--json", action="store_true", help="print only the final JSON line")
@@ -73,7 +87,7 @@ def set_host_devices(n: int) -> None:
     os.environ["XLA_FLAGS"] = " ".join(flags)
 
 
-def bench_jaxplan(batch: int, steps: int, repeats: int) -> dict:
+def bench_jaxplan(batch: int, steps: int, repeats: int, mode: str = "batch") -> dict:
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -91,7 +105,17 @@ def bench_jaxplan(batch: int, steps: int, repeats: int) -> dict:
     sharded = NamedSharding(mesh, PartitionSpec("batch"))
     replicated = NamedSharding(mesh, PartitionSpec())
 
-    step = jax.vmap(env.step, in_axes=(0, 0, 0, None))
+    if mode == "vmap":
+        step = jax.vmap(env.step, in_axes=(0, 0, 0, None))
+    else:  # each device resets its own ended scenes (shard_map over the batch)
+        spec = PartitionSpec("batch")
+        step = jax.shard_map(
+            env.step_batch,
+            mesh=mesh,
+            in_specs=(spec, spec, spec, PartitionSpec()),
+            out_specs=spec,
+            check_vma=False,
+        )
 
     @jax.jit
     def run(keys, state, params):
@@ -134,6 +158,7 @@ def bench_jaxplan(batch: int, steps: int, repeats: int) -> dict:
         "env_steps_per_s": steps_per_s,
         "vehicle_seconds_per_s": steps_per_s * env.cfg.decision_period * vehicles,
         "devices": len(devices),
+        "step": mode,
         "wall_s": wall,
         "compile_s": compile_s,
     }
@@ -170,6 +195,10 @@ def main(argv=None) -> dict:
     args = parse_args(argv)
     if args.devices:
         set_host_devices(args.devices)
+    else:
+        from jaxplan import runtime
+
+        runtime.use_host_devices()
     import jax
 
     say = (lambda *a, **k: None) if args.json else print
@@ -183,7 +212,7 @@ def main(argv=None) -> dict:
     )
     rows = []
     for batch in args.batches:
-        r = bench_jaxplan(batch, args.steps, args.repeats)
+        r = bench_jaxplan(batch, args.steps, args.repeats, args.step)
         rows.append(r)
         say(
             f"{r['batch']:>7} {r['devices']:>7} {r['env_steps_per_s']:>16.4g} "
@@ -209,7 +238,8 @@ def main(argv=None) -> dict:
                 f"{pick['vehicle_seconds_per_s'] / hw['vehicle_seconds_per_s']:.4g}x "
                 f"vehicle_seconds_per_s"
             )
-    summary = {k: pick[k] for k in ("batch", "env_steps_per_s", "vehicle_seconds_per_s", "devices")}
+    keys = ("batch", "env_steps_per_s", "vehicle_seconds_per_s", "devices", "step")
+    summary = {k: pick[k] for k in keys}
     print(json.dumps(summary))
     return summary
 

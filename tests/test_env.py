@@ -750,3 +750,39 @@ def test_random_rollout_shapes_and_bounds(rollout):
     assert (mask[:, two, 0] ^ mask[:, two, 2]).all()
     # The hardest braking candidate is never masked.
     assert out["obs"].speed_mask[..., 0].all()
+
+
+# ------------------------------------------------------------------------ amortised reset
+STEP_BATCH = jax.jit(lambda k, s, a, p: ENV.step_batch(k, s, a, p, params_axis=0, refill=1))
+
+
+def test_step_batch_matches_vmapped_step():
+    # TrafficEnv.step_batch resets only the scenes that ended (at most K = 1 of 4 per call, all
+    # of them through the fallback when more end): the same outputs as jax.vmap(step) (STEP_V),
+    # for per-scenario params, over steps where none, one (<= K) and all (> K) scenes end.
+    b = 4
+    keys, params = _batch(b, jax.random.key(5))
+    states = RESET_V(keys, params)
+    # Scene 0: a standing car 3 m ahead of the ego in its lane (a crash on the first step).
+    o, first = states.others, (jnp.arange(b)[:, None] == 0) & (jnp.arange(N)[None, :] == 0)
+    states = states.replace(
+        others=o.replace(
+            s=jnp.where(first, states.ego.s[:, None] + 3.0, o.s),
+            l=jnp.where(first, states.ego.l[:, None], o.l),
+            v=jnp.where(first, 0.0, o.v),
+            active=o.active | first,
+        )
+    )
+    ended = []
+    for t in range(4):
+        if t == 2:  # every scene at its last decision: all are truncated (or crash)
+            states = states.replace(t=jnp.full((b,), CFG.horizon - 1, I32))
+        ka, ks = jax.random.split(jax.random.key(100 + t))
+        actions = jax.random.randint(ka, (b, 2), 0, 3)
+        step_keys = jax.random.split(ks, b)
+        want = STEP_V(step_keys, states, actions, params)
+        got = STEP_BATCH(step_keys, states, actions, params)
+        chex.assert_trees_all_close(got, want, rtol=1e-5, atol=1e-5)
+        ended.append(int(np.sum(np.asarray(want[3] | want[4]))))
+        states = want[1]
+    assert ended[0] == 1 and ended[2] == b and 0 in ended, ended  # some, the fallback, none

@@ -40,7 +40,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxplan import params as table
-from jaxplan.sim.collision import atan2, materialise, ring_mod, rng_uniform, wrap_ds
+from jaxplan.sim.fastmath import atan2, materialise, ring_mod, rng_uniform, wrap_ds
 from jaxplan.sim.types import (
     Ego,
     EnvParams,
