@@ -41,7 +41,6 @@ def scene(env, base, gap: float, v: float = 0.0, beside: bool = False):
     rows = [(50.0 + gap + EGO_LEN, l_right, 0.0, 0.0, True, 0.0)]
     if beside:
         rows.append((50.0, l_left, 10.0, 10.0, False, 0.0))
-    others = sc._vehicles(rows, env.cfg.max_vehicles, 2, LW)
     m = env.cfg.max_pedestrians
     peds = Pedestrians.free(
         s=jnp.zeros(m),
@@ -53,13 +52,16 @@ def scene(env, base, gap: float, v: float = 0.0, beside: bool = False):
         radius=jnp.full(m, 0.3),
         active=jnp.zeros(m, bool),
     )
-    state = EnvState(ego=sc._ego(50.0, l_right, v, 1), others=others, peds=peds, t=jnp.int32(0))
     params = base.replace(
         num_lanes=jnp.float32(2),
+        lane_width=jnp.float32(LW),
+        ego_length=jnp.float32(EGO_LEN),
         ring_length=jnp.float32(sc.NO_WRAP),
         num_active=jnp.float32(len(rows)),
         road_kappa=jnp.zeros_like(base.road_kappa),
     )
+    others = sc._vehicles(rows, env.cfg.max_vehicles, 2, params)
+    state = EnvState(ego=sc._ego(50.0, l_right, v, 1), others=others, peds=peds, t=jnp.int32(0))
     return state, params
 
 
