@@ -93,19 +93,26 @@ class Transition(NamedTuple):
 
 
 @struct.dataclass
+class RolloutCarry:
+    """The part of :class:`Runner` a rollout advances."""
+
+    env_state: EnvState
+    obs: Observation
+    key: jax.Array
+    ep_return: jax.Array
+    ep_total: jax.Array
+    ep_len: jax.Array
+
+
+@struct.dataclass
 class Runner:
     """Everything one phase of training carries from update to update (a pytree)."""
 
     states: dict  # TrainState of each network trained in this phase, by name ("lk_actor", ...)
     frozen: dict  # params of the networks not trained in this phase
-    env_state: EnvState  # (B,) scenarios
-    obs: Observation  # (B,) current observations
+    carry: RolloutCarry  # (B,) scenarios, observations, PRNG key, running episode statistics
     env_params: EnvParams  # (B,) per-scenario params (style weights differ)
-    key: jax.Array  # PRNG key
     update: jax.Array  # int32 updates done in this phase
-    ep_return: jax.Array  # (B,) return of the running episodes (phase reward)
-    ep_total: jax.Array  # (B,) eq. 21 return of the running episodes
-    ep_len: jax.Array  # (B,) decisions in the running episodes
 
     @property
     def params(self) -> dict:
@@ -132,24 +139,17 @@ def shard_runner(runner: Runner, mesh: Mesh | None) -> Runner:
         return runner
     batch = NamedSharding(mesh, PartitionSpec("batch"))
     repl = NamedSharding(mesh, PartitionSpec())
-    b = runner.ep_len.shape[0]
+    b = runner.carry.ep_len.shape[0]
 
     def put(x):
         x = jnp.asarray(x)
         return jax.device_put(x, batch if (x.ndim >= 1 and x.shape[0] == b) else repl)
 
-    sharded = runner.replace(
-        env_state=jax.tree.map(put, runner.env_state),
-        obs=jax.tree.map(put, runner.obs),
+    return runner.replace(
+        carry=jax.tree.map(put, runner.carry).replace(key=jax.device_put(runner.carry.key, repl)),
         env_params=jax.tree.map(put, runner.env_params),
-        ep_return=put(runner.ep_return),
-        ep_total=put(runner.ep_total),
-        ep_len=put(runner.ep_len),
-    )
-    return sharded.replace(
         states=jax.device_put(runner.states, repl),
         frozen=jax.device_put(runner.frozen, repl),
-        key=jax.device_put(runner.key, repl),
         update=jax.device_put(runner.update, repl),
     )
 
@@ -232,18 +232,6 @@ def lk_input(obs: Observation, path: jax.Array) -> jax.Array:
 # ---------------------------------------------------------------------------------------------
 # act(key, obs, env_state, env_params) -> (action (B, 2) int32, logp (B, 2), entropy (B, 2))
 ActFn = Callable[[jax.Array, Observation, EnvState, EnvParams], tuple]
-
-
-@struct.dataclass
-class RolloutCarry:
-    """The part of :class:`Runner` a rollout advances."""
-
-    env_state: EnvState
-    obs: Observation
-    key: jax.Array
-    ep_return: jax.Array
-    ep_total: jax.Array
-    ep_len: jax.Array
 
 
 def collect(
@@ -465,14 +453,9 @@ def make_train(config: ml_collections.ConfigDict, phase: str, mesh: Mesh | None 
         return Runner(
             states=states,
             frozen=frozen,
-            env_state=env_state,
-            obs=obs,
+            carry=RolloutCarry(env_state, obs, key, z, z, z),
             env_params=env_params,
-            key=key,
             update=jnp.zeros((), jnp.int32),
-            ep_return=z,
-            ep_total=z,
-            ep_len=z,
         )
 
     def entropy_coef(update: jax.Array) -> jax.Array:
@@ -526,15 +509,7 @@ def make_train(config: ml_collections.ConfigDict, phase: str, mesh: Mesh | None 
     def update(runner: Runner, _):
         params = runner.params
         act = behaviour(env, networks, params, phase, "sample")
-        carry = RolloutCarry(
-            runner.env_state,
-            runner.obs,
-            runner.key,
-            runner.ep_return,
-            runner.ep_total,
-            runner.ep_len,
-        )
-        carry, traj = collect(env, act, carry, runner.env_params, n_steps, reward_of, mesh)
+        carry, traj = collect(env, act, runner.carry, runner.env_params, n_steps, reward_of, mesh)
         tg = targets_of(params, traj, carry.obs)
         ent_coef = entropy_coef(runner.update)
         flat = lambda x: x.reshape((steps_per_update,) + x.shape[2:])  # noqa: E731
@@ -567,14 +542,7 @@ def make_train(config: ml_collections.ConfigDict, phase: str, mesh: Mesh | None 
             epoch, runner.states, jax.random.split(k_epochs, epochs)
         )
         runner = runner.replace(
-            states=states,
-            env_state=carry.env_state,
-            obs=carry.obs,
-            key=key,
-            ep_return=carry.ep_return,
-            ep_total=carry.ep_total,
-            ep_len=carry.ep_len,
-            update=runner.update + 1,
+            states=states, carry=carry.replace(key=key), update=runner.update + 1
         )
         return runner, _update_metrics(traj, tg, aux, norms, ent_coef)
 
