@@ -1,13 +1,17 @@
 """Does a lane change pay where the ego stands blocked? (the probe behind RESULTS.md, "Learning")
 
-    PYTHONPATH=. python bench/forced_change.py runs/WORKDIR [--n=256] [--seed=3]
+    PYTHONPATH=. python bench/forced_change.py runs/WORKDIR [--n=256] [--seed=3] [--delays=0,4,8]
+        [--config.KEY=VALUE ...]
 
 Runs the workdir's greedy planner over 512 scenes of its training distribution for 100
 decisions, picks up to ``n`` decisions in which the ego is slower than 2 m/s behind a standing
 object within 25 m with a lane beside it, and from each runs 30 decisions twice: keeping the lane,
 and changing to the neighbouring lane at the first decision (then keeping the new lane); the
 lane-keep network decides the speed in both. Prints the discounted (gamma 0.9) eq. 21 return of
-each, its F / E / C parts and the share of states in which the change is better.
+each, its F / E / C parts and the share of states in which the change is better. With
+``--delays`` the change is also tried after waiting that many decisions in the lane (a driver
+who waits for a gap), and the best delay is compared with keeping the lane. ``--config.KEY``
+overrides the workdir's config (scenes and reward, not the networks' shapes).
 """
 
 from __future__ import annotations
@@ -18,11 +22,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxplan import config as cfglib
 from jaxplan.agents import a2c
 from jaxplan.agents import networks as nn
 from jaxplan.evaluation.run import load_workdir
 from jaxplan.sim.features import LK_LAYOUT, V_SCALE
-from jaxplan.sim.scenarios import sample_training_params
+from jaxplan.sim.scenarios import env_from_config, sample_training_params
 
 SCENES, STEPS, HORIZON, GAMMA = 512, 100, 30, 0.9
 
@@ -31,7 +36,13 @@ def main(argv: list[str]) -> dict:
     opts = dict(a[2:].split("=", 1) for a in argv if a.startswith("--"))
     wd = next(a for a in argv if not a.startswith("--"))
     n_pick, seed = int(opts.get("n", 256)), int(opts.get("seed", 3))
+    delays = [int(d) for d in opts.get("delays", "0").split(",")]
     cfg, env, base, nets, params = load_workdir(wd)
+    overrides = {k[len("config.") :]: v for k, v in opts.items() if k.startswith("config.")}
+    if overrides:
+        cfglib.apply_overrides(cfg, overrides)
+        cfg = cfglib.validate(cfg)
+        env, base = env_from_config(cfg)
     ep = sample_training_params(jax.random.PRNGKey(seed), cfg, SCENES, base)
     obs, st = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(seed + 1), SCENES), ep)
     z = jnp.zeros(SCENES)
@@ -61,14 +72,14 @@ def main(argv: list[str]) -> dict:
     st0 = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[idx[:, 0], idx[:, 1]]), est)
     ep0 = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[idx[:, 1]]), ep)
 
-    def run(force, state, p):
+    def run(delay, state, p):
         obs = env.observe(state, p)
         _, valid = env.path_lanes(state.ego, p)
         side = jnp.where(valid[0], 0, valid.shape[0] - 1)
 
         def step(c, k):
             obs, s, t = c
-            path = jnp.where((t == 0) & force, side, env.keep_lane_action(s, p))
+            path = jnp.where(t == delay, side, env.keep_lane_action(s, p))
             a = jnp.stack([path, nn.greedy(nets.lk_logits(params, obs, path))])
             obs, s, _, _, _, info = env.step(k, s, a, p)
             r = info["reward"]
@@ -80,21 +91,26 @@ def main(argv: list[str]) -> dict:
     g = GAMMA ** np.arange(HORIZON)
     out = {}
     print(f"{wd}: {blocked.mean():.3f} of the decisions are blocked; {len(idx)} probed")
-    for force in (False, True):
+    for delay in [-1, *delays]:
         tot, f, e, c, cr = map(
-            np.asarray, jax.jit(jax.vmap(lambda a, b, force=force: run(force, a, b)))(st0, ep0)
+            np.asarray, jax.jit(jax.vmap(lambda a, b, d=delay: run(d, a, b)))(st0, ep0)
         )
-        out[force] = (tot * g).sum(1)
+        out[delay] = (tot * g).sum(1)
+        name = "keep     " if delay < 0 else f"change@{delay:<2d}"
         print(
-            f"{'change' if force else 'keep  '}: return {out[force].mean():.2f} "
+            f"{name}: return {out[delay].mean():.2f} "
             f"(F {(f * g).sum(1).mean():.2f}, E {(e * g).sum(1).mean():.2f}, "
             f"C {(c * g).sum(1).mean():.2f}), F < 0 in {(f < 0).mean():.2f} of the decisions, "
             f"collided {cr.any(1).mean():.2f}"
         )
-    better = float((out[True] > out[False]).mean())
-    gain = float((out[True] - out[False]).mean())
-    print(f"change better in {better:.2f} of the states, mean gain {gain:.2f}")
-    return {"better": better, "gain": gain}
+    better = float((out[delays[0]] > out[-1]).mean())
+    gain = float((out[delays[0]] - out[-1]).mean())
+    best = np.max([out[d] for d in delays], axis=0)
+    better_any = float((best > out[-1]).mean())
+    print(f"change@{delays[0]} better in {better:.2f} of the states, mean gain {gain:.2f}")
+    if len(delays) > 1:
+        print(f"the best of the delays {delays} is better in {better_any:.2f} of the states")
+    return {"better": better, "gain": gain, "better_any_delay": better_any}
 
 
 if __name__ == "__main__":

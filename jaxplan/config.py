@@ -90,6 +90,7 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "env.curve_prob": (lambda x: 0 <= x <= 1, "a number in [0, 1]"),
     "env.min_radius": (_pos, "a number > 0 (metres)"),
     "env.min_lanes": (_ge(1), "an integer >= 1"),
+    "env.density_lo": (lambda x: 0 < x <= 1, "a number in (0, 1]"),
     "env.decision_steps": (_ge(1), "an integer >= 1"),
     "env.horizon": (_pos, "a number > 0 (seconds)"),
     "env.v_ref_lo": (_pos, "a number > 0 (m/s)"),

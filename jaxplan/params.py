@@ -189,6 +189,8 @@ TABLE: tuple[Param, ...] = (
        "a body may overhang the outer lane edge by this (off-road test)", 2),
     _p("comfort_normalise", True, "-", SWITCH, "reward.comfort_normalise",
        "eq. 25 per candidate span and lane width (false: in metres)", 2),
+    _p("comfort_fixed_scale", True, "-", SWITCH, "reward.comfort_fixed_scale",
+       "eq. 25's station scale is the at-speed span (a_e - d_e) T^2 / 2 (false: at v)", 2),
     _p("comfort_lat_accel", 2.0, "m/s^2", NONNEG, "reward.comfort_lat_accel",
        "C also drops per |a_n| above this; 0 disables"),
     _p("max_lat_accel", 4.0, "m/s^2", POS, "candidates.max_lat_accel",
@@ -344,7 +346,17 @@ def hash_view(obj: Mapping[str, Any]) -> dict[str, Any]:
         node = out.get(sec)
         if isinstance(node, dict) and leaf in node and _same(node[leaf], p.default):
             del node[leaf]
+    for key, default in LATER_KEYS.items():
+        sec, leaf = key.split(".", 1)
+        node = out.get(sec)
+        if isinstance(node, dict) and leaf in node and _same(node[leaf], default):
+            del node[leaf]
     return out
+
+
+# Config keys outside the table that were added after the first release, with their defaults:
+# left out of the hash at their default like the table's ``since >= 2`` keys.
+LATER_KEYS: dict[str, Any] = {"env.density_lo": 1.0}
 
 
 def _same(value: Any, default: Any) -> bool:

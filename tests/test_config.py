@@ -48,6 +48,8 @@ def test_override_types():
         ("--config.reward.split=half", ["reward.split='half'", "'paper', 'full', 'lc_full'"]),
         ("--config.candidates.decel=3", ["candidates.decel=3.0", "< 0"]),
         ("--config.candidates.dt=nan", ["candidates.dt=nan"]),
+        ("--config.env.density_lo=0", ["env.density_lo=0.0", "(0, 1]"]),
+        ("--config.env.density_lo=1.5", ["env.density_lo=1.5", "(0, 1]"]),
     ],
 )
 def test_invalid_values(arg, words):

@@ -471,6 +471,22 @@ def test_step_lane_change_uniform_speed_comfort(normalise, expected):
     )
 
 
+@pytest.mark.parametrize(
+    "fixed, v, expected", [(1.0, 0.0, -0.4), (0.0, 0.0, -1.0), (1.0, 10.0, -0.4), (0.0, 10.0, -0.4)]
+)
+def test_comfort_station_scale_at_standstill(fixed, v, expected):
+    """Eq. 25's station scale: the at-speed span unless ``comfort_fixed_scale`` is off.
+
+    a_e = 2, d_e = -3, T = 2 s. At 10 m/s the spans run from max(20 - 6, 10 - 1, 5) = 14 to
+    20 + 4 = 24 m, a spread of 10 = (2 + 3) T^2 / 2, and the fastest candidate ends 4 m past
+    uniform motion: C = -0.4 either way. At standstill the spans run from 0 to 4 m: the fixed
+    scale keeps C = -4 / 10 = -0.4 for the same acceleration; the spread at v (4 m) makes it -1.
+    """
+    params = P(accel=2.0, decel=-3.0, comfort_fixed_scale=fixed)
+    _, _, _, _, _, info = STEP(KEY, make_state(make_ego(v=v)), act(1, 2), params)
+    np.testing.assert_allclose(info["reward"].comfort, expected, atol=1e-4)
+
+
 def test_comfort_reference_is_the_lane_being_kept():
     """Eq. 25's L_r is the lane the ego's last decision ended in (``ego.target_lane``).
 

@@ -44,6 +44,7 @@ SETTABLE = {
     "reward.collision_penalty": ("collision_penalty", "5", 5.0),
     "env.offroad_margin": ("offroad_margin", "0.25", 0.25),
     "reward.comfort_normalise": ("comfort_normalise", "false", 0.0),
+    "reward.comfort_fixed_scale": ("comfort_fixed_scale", "false", 0.0),
     "reward.comfort_lat_accel": ("comfort_lat_accel", "1.5", 1.5),
     "candidates.max_lat_accel": ("max_lat_accel", "3", 3.0),
     "env.road_curvature": ("road_curvature", "false", 0.0),
@@ -83,6 +84,7 @@ DEFAULTS = {
     "ring_length": 400.0, "accel": 2.0, "decel": -3.0, "min_path_length": 15.0,
     "reaction_time": 1.0, "max_decel": 5.0, "stop_gap": 0.5, "safety_floor": -3.0,
     "collision_penalty": 10.0, "offroad_margin": 0.0, "comfort_normalise": 1.0,
+    "comfort_fixed_scale": 1.0,
     "comfort_lat_accel": 2.0, "max_lat_accel": 4.0, "road_ds": 400.0 / 64,
     "road_curvature": 1.0, "hard": 0.0, "num_active": 12.0, "v_des_lo": 8.0, "v_des_hi": 16.0,
     "idm_a": 1.5, "idm_b": 2.0, "idm_T": 1.2, "idm_s0": 2.0, "idm_b_max": 8.0,
@@ -112,6 +114,7 @@ BAD_CONFIG = {
     "reward.collision_penalty": ("-10", ">= 0"),
     "env.offroad_margin": ("inf", "a finite number (m)"),
     "reward.comfort_normalise": ("2", "expected bool"),
+    "reward.comfort_fixed_scale": ("3", "expected bool"),
     "reward.comfort_lat_accel": ("-2", ">= 0 (m/s^2)"),
     "candidates.max_lat_accel": ("0", "> 0 (m/s^2)"),
     "env.road_curvature": ("maybe", "expected bool"),
@@ -162,6 +165,7 @@ BAD_PARAMS = {
     "collision_penalty": (-10.0, "a finite number >= 0"),
     "offroad_margin": (np.nan, "a finite number"),
     "comfort_normalise": (2.0, "a number in [0, 1]"),
+    "comfort_fixed_scale": (-1.0, "a number in [0, 1]"),
     "comfort_lat_accel": (-2.0, "a finite number >= 0"),
     "max_lat_accel": (0.0, "a finite number > 0"),
     "road_ds": (0.0, "a finite number > 0"),
@@ -289,6 +293,8 @@ def test_config_json_without_the_new_keys_loads_and_keeps_its_hash(tmp_path):
     for leaf in added:
         del old["env"][leaf]
     del old["reward"]["comfort_normalise"]
+    del old["reward"]["comfort_fixed_scale"]
+    del old["env"]["density_lo"]  # a config key outside the table (params.LATER_KEYS)
     path = tmp_path / "config.json"
     path.write_text(json.dumps(old, sort_keys=True, indent=2, default=list))
     back = cfglib.read_json(path)

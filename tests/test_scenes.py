@@ -341,6 +341,25 @@ def _spawn_gaps(st, p, ring):
     return np.asarray(pairs)
 
 
+def test_density_draw_sets_the_vehicle_count_per_scene():
+    """``env.density_lo = 0.25`` with 12 vehicles: each scene keeps round(u 12), u ~ U[0.25, 1],
+    so counts 3..12 with mean 7.5 (the rounding is symmetric inside the range; 3 and 12 get
+    half-width bins: E = (3 * 0.5 + 4 + ... + 11 + 12 * 0.5) / 9 = 7.5); the reset activates
+    exactly that many. The default (1.0) keeps all 12."""
+    cfg = cfglib.parse_args(["--config.env.density_lo=0.25"])[0]
+    env, base = env_from_config(cfg)
+    n = 4000
+    p = sample_training_params(jax.random.key(0), cfg, n, base)
+    counts = np.asarray(p.num_active)
+    assert set(np.unique(counts)) == set(range(3, 13))
+    np.testing.assert_allclose(counts.mean(), 7.5, atol=0.1)
+    first = jax.tree.map(lambda x: x[:64], p)
+    st = jax.jit(jax.vmap(env.reset_env))(jax.random.split(jax.random.key(1), 64), first)
+    np.testing.assert_array_equal(np.asarray(st.others.active).sum(1), counts[:64])
+    default = sample_training_params(jax.random.key(0), cfglib.parse_args([])[0], 8, base)
+    np.testing.assert_array_equal(np.asarray(default.num_active), 12.0)
+
+
 def test_nothing_spawns_inside_a_safe_gap():
     """2000 resets of the training distribution: every vehicle and the ego start at least the
     safe distance of eq. 22 behind whatever is ahead in their lane; hard mode does not."""

@@ -37,6 +37,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.env.horizon = 50.0  # H_d, episode length before truncation [s]
     c.env.v_ref_lo = 7.0  # training scenes draw v_ref uniformly from [v_ref_lo, v_ref_hi] [m/s]
     c.env.v_ref_hi = 16.0  # upper bound of that draw [m/s]
+    c.env.density_lo = 1.0  # training scenes keep U[density_lo, 1] of env.num_vehicles [-]
     c.env.parked_prob = 0.05  # training scenes: 5% of the cars parked (EnvParams: none) [-]
     c.env.ped_prob = 0.25  # training scenes: each of the 2 pedestrian slots walks w.p. this [-]
     c.env.curve_prob = 0.5  # chance that a training road has bends (else straight) [-]

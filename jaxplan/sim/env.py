@@ -327,14 +327,24 @@ class TrafficEnv:
         return jnp.max(traj.v[..., :d] ** 2 * jnp.abs(k) / q, axis=-1)
 
     def comfort_scales(self, ego: Ego, params: EnvParams) -> tuple[jax.Array, jax.Array]:
-        """Station and lateral scales of eq. 25 (1 m each when not normalised)."""
+        """Station and lateral scales of eq. 25 (1 m each when not normalised).
+
+        The station scale is the spread of the speed candidates' end stations. With
+        ``comfort_fixed_scale`` (default) it is the spread at speed, ``(a_e - d_e) T^2 / 2``, at
+        every speed, so one acceleration costs the same comfort at standstill as at speed;
+        without it, the spread at the ego's speed, which shrinks to ``a_e T^2 / 2`` at
+        standstill (where the braking candidates cannot brake) and so makes moving off 2.5x as
+        uncomfortable as the same acceleration at speed (docs/paper_notes.md, eq. 25).
+        """
         spec = self.cfg.spec
         t = spec.horizon
         vs = ego.v * sin_cos(ego.yaw)[1]
         s_max = vs * t + 0.5 * params.accel * t**2
         s_min = min_span(vs, t, params.decel)
+        at_speed = 0.5 * (params.accel - params.decel) * t**2
+        spread = jnp.where(params.comfort_fixed_scale > 0.5, at_speed, s_max - s_min)
         on = params.comfort_normalise > 0.5
-        s_scale = jnp.where(on, jnp.maximum(s_max - s_min, 1e-3), 1.0)
+        s_scale = jnp.where(on, jnp.maximum(spread, 1e-3), 1.0)
         l_scale = jnp.where(on, params.lane_width, 1.0)
         return s_scale, l_scale
 

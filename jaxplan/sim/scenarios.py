@@ -62,7 +62,8 @@ def sample_training_params(
     From the config's base params: the style weights from ``U[style_lo, style_hi]`` each (or the
     config's fixed pair with ``reward.sample_styles = False``), the lane count from
     ``[env.min_lanes, env.num_lanes]``, ``v_ref`` from ``U[v_ref_lo, v_ref_hi]`` and a road with
-    bends with probability ``env.curve_prob`` (:func:`sample_roads`).
+    bends with probability ``env.curve_prob`` (:func:`sample_roads`), and with
+    ``env.density_lo < 1`` a vehicle count per scene (:func:`sample_density`).
     """
     if base is None:
         _, base = env_from_config(cfg)
@@ -74,7 +75,22 @@ def sample_training_params(
         params = with_styles(base, jnp.full((n,), r.lambda_e), jnp.full((n,), r.lambda_c))
     params = sample_lanes(k_lanes, params, e.min_lanes, e.num_lanes)
     params = sample_v_ref(k_vref, params, e.v_ref_lo, e.v_ref_hi)
-    return sample_roads(k_road, params, e.curve_prob, e.min_radius)
+    params = sample_roads(k_road, params, e.curve_prob, e.min_radius)
+    density_lo = e.get("density_lo", 1.0)  # absent from configs made before it
+    if density_lo < 1.0:
+        params = sample_density(jax.random.fold_in(k_road, 1), params, density_lo)
+    return params
+
+
+def sample_density(key: jax.Array, params: EnvParams, lo: float) -> EnvParams:
+    """Batched ``params`` with each scene's vehicle count ``round(u num_active)``, u ~ U[lo, 1].
+
+    Sparse scenes are where an overtaking manoeuvre has room: with parked cars, the
+    neighbouring lane then often has the gap that a lane change needs.
+    """
+    n = params.lambda_e.shape[0]
+    frac = jax.random.uniform(key, (n,), jnp.float32, lo, 1.0)
+    return params.replace(num_active=jnp.round(frac * params.num_active).astype(jnp.float32))
 
 
 def with_styles(params: EnvParams, lambda_e: jax.Array, lambda_c: jax.Array) -> EnvParams:

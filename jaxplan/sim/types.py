@@ -172,6 +172,7 @@ class EnvParams:
     collision_penalty: jax.Array = _param("collision_penalty")
     offroad_margin: jax.Array = _param("offroad_margin")
     comfort_normalise: jax.Array = _param("comfort_normalise")
+    comfort_fixed_scale: jax.Array = _param("comfort_fixed_scale")
     comfort_lat_accel: jax.Array = _param("comfort_lat_accel")
     max_lat_accel: jax.Array = _param("max_lat_accel")
     # Road curvature: kappa(s) sampled every road_ds metres from s = 0 (periodic when the table
