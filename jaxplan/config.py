@@ -98,8 +98,8 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "reward.style_lo": (_nonneg, "a number >= 0"),
     "reward.style_hi": (_nonneg, "a number >= 0"),
     "reward.split": (
-        lambda x: x in ("paper", "full", "lc_full"),
-        "one of 'paper', 'full', 'lc_full'",
+        lambda x: x in ("paper", "full", "lc_full", "modular"),
+        "one of 'paper', 'full', 'lc_full', 'modular'",
     ),
     "train.num_envs": (_ge(1), "an integer >= 1"),
     "train.num_steps": (_ge(1), "an integer >= 1 (N_d)"),

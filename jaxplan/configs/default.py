@@ -48,7 +48,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.reward.style_lo = 0.1  # training samples lambda_e, lambda_c uniformly from [lo, hi] [-]
     c.reward.style_hi = 0.9  # upper bound of that draw [-]
     c.reward.sample_styles = True  # train style-conditioned networks over sampled weights [-]
-    c.reward.split = "paper"  # per-network rewards: paper (LK F+E, LC F+C), full, lc_full [-]
+    c.reward.split = "paper"  # per-network rewards: paper, full, lc_full, modular [-]
 
     # Learner: A2C (Algorithm 1, Table 1) or PPO.
     c.train = ml_collections.ConfigDict()

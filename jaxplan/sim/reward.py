@@ -16,7 +16,9 @@
 Per-network rewards (section 3.3.1): the paper gives the lane-keep network "safety and
 efficiency" and the lane-change network "safety and comfort" (``split = "paper"``); ``"full"``
 gives both eq. 21 whole; ``"lc_full"`` keeps the paper's lane-keep reward and gives the
-lane-change network eq. 21 whole (without efficiency it has no reason to leave a slow lane).
+lane-change network eq. 21 whole (without efficiency it has no reason to leave a slow lane);
+``"modular"`` gives each network F + lambda_e E and lambda_c times the part of C its own choice
+decides: the station part (and the bend term) to lane keeping, the lateral part to lane changing.
 A collision or leaving the road subtracts ``collision_penalty`` from all.
 """
 
@@ -74,13 +76,25 @@ def comfort(
     return -jnp.sqrt(((end_s - ref_s) / s_scale) ** 2 + ((end_l - ref_l) / l_scale) ** 2)
 
 
-SPLITS = ("paper", "full", "lc_full")
+SPLITS = ("paper", "full", "lc_full", "modular")
 
 
 def combine(
-    f: jax.Array, e: jax.Array, c: jax.Array, crashed: jax.Array, params, split: str
+    f: jax.Array,
+    e: jax.Array,
+    c: jax.Array,
+    crashed: jax.Array,
+    params,
+    split: str,
+    c_lon: jax.Array | None = None,
+    c_lat: jax.Array | None = None,
 ) -> RewardTerms:
-    """Eq. 21 and the per-network rewards of section 3.3.1."""
+    """Eq. 21 and the per-network rewards of section 3.3.1.
+
+    ``"modular"`` needs ``c_lon`` and ``c_lat``, the parts of C that the speed and the path
+    choice cost on their own (``TrafficEnv.comfort_parts``): each network gets F, lambda_e E
+    and lambda_c times its own part.
+    """
     penalty = jnp.where(crashed, params.collision_penalty, 0.0)
     total = f + params.lambda_e * e + params.lambda_c * c - penalty
     if split == "paper":
@@ -91,6 +105,11 @@ def combine(
     elif split == "lc_full":
         lk = f + params.lambda_e * e - penalty
         lc = total
+    elif split == "modular":
+        if c_lon is None or c_lat is None:
+            raise ValueError('reward split "modular" needs the comfort parts c_lon and c_lat')
+        lk = f + params.lambda_e * e + params.lambda_c * c_lon - penalty
+        lc = f + params.lambda_e * e + params.lambda_c * c_lat - penalty
     else:
         raise ValueError(f"reward split {split!r} is invalid: must be one of {SPLITS}")
     return RewardTerms(f, e, c, total, lk, lc, crashed)
