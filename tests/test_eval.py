@@ -249,6 +249,8 @@ def test_metrics_on_a_hand_built_trace():
     assert m["jerk"] == pytest.approx(np.sqrt((100 + 400) / 23), rel=1e-5)
     assert (m["min_gap"], m["min_ttc"], m["collision"]) == (3.0, 1.5, 0.0)
     assert m["mean_speed"] == pytest.approx(11.5) and m["comfort"] == pytest.approx(-0.25)
+    stations = jnp.asarray([0.0, 5.0, 11.0, 17.0])
+    assert float(mt.scene_metrics(tr.replace(s=stations), 0.1, 3, 3.5)["final_s"]) == 17.0
     # After a crash at decision 1 the frozen decisions 2-3 do not count.
     tr = _trace(
         a,
@@ -261,6 +263,8 @@ def test_metrics_on_a_hand_built_trace():
     )
     m = {k: float(v) for k, v in mt.scene_metrics(tr, 0.1, 3, 3.5).items()}
     assert m["collision"] == 1.0 and m["lane_changes"] == 0.0
+    # The last running decision is decision 1: final_s is its station.
+    assert float(mt.scene_metrics(tr.replace(s=stations), 0.1, 3, 3.5)["final_s"]) == 5.0
     assert m["mean_speed"] == pytest.approx(10.5) and m["action_increment"] == pytest.approx(1.0)
     # _trace marks a crash as kind 1, "front": the per-kind columns say so.
     kinds = {k: m[k] for k in m if k.startswith("collision_") and k != "collision_kind"}

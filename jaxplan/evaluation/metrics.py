@@ -9,6 +9,8 @@ All are computed over the decisions where the scene was running (``trace.alive``
   ``TTC_CAP`` = 60 s and ``GAP_CAP`` = 100 m (no threat / nobody ahead);
 * ``mean_speed`` [m/s], ``efficiency``, ``comfort``, ``safety``, ``reward``: means of eq. 24,
   eq. 25, eq. 23 and eq. 21 per decision;
+* ``final_s`` [m]: the ego's station at the last running decision (how far along an open road
+  of section 4 it got; on the ring of random scenes it wraps);
 * ``lane_changes``: times the lane nearest the ego changed;
 * ``action_increment`` [m/s^2]: Fig. 9(d), the mean change between consecutive decisions of the
   commanded accelerations, ``|d mean(a_tau)| + |d mean(a_n)|`` over each decision's executed part;
@@ -78,6 +80,7 @@ def scene_metrics(trace: Trace, dt: float, num_lanes, lane_width) -> dict[str, j
         "min_ttc": jnp.min(jnp.where(alive, jnp.minimum(trace.ttc, TTC_CAP), TTC_CAP)),
         "min_gap": jnp.min(jnp.where(alive, jnp.minimum(trace.gap_front, GAP_CAP), GAP_CAP)),
         "mean_speed": _mean(trace.v, alive),
+        "final_s": trace.s[jnp.maximum(jnp.sum(alive) - 1, 0)],
         "efficiency": _mean(trace.efficiency, alive),
         "comfort": _mean(trace.comfort, alive),
         "safety": _mean(trace.safety, alive),
