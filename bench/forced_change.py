@@ -1,11 +1,12 @@
 """Does a lane change pay where the ego stands blocked? (the probe behind RESULTS.md, "Learning")
 
     PYTHONPATH=. python bench/forced_change.py runs/WORKDIR [--n=256] [--seed=3] [--delays=0,4,8]
-        [--config.KEY=VALUE ...]
+        [--states=blocked|approach] [--config.KEY=VALUE ...]
 
 Runs the workdir's greedy planner over 512 scenes of its training distribution for 100
 decisions, picks up to ``n`` decisions in which the ego is slower than 2 m/s behind a standing
-object within 25 m with a lane beside it, and from each runs 30 decisions twice: keeping the lane,
+object within 25 m with a lane beside it (``--states=approach``: faster than 4 m/s with a standing
+object 15-60 m ahead), and from each runs 30 decisions twice: keeping the lane,
 and changing to the neighbouring lane at the first decision (then keeping the new lane); the
 lane-keep network decides the speed in both. Prints the discounted (gamma 0.9) eq. 21 return of
 each, its F / E / C parts and the share of states in which the change is better. With
@@ -63,7 +64,11 @@ def main(argv: list[str]) -> dict:
     col = lambda k: lk[..., names.index(k)]  # noqa: E731
     v = col("ego.v") * V_SCALE
     v_front = v + col("front.dv") * V_SCALE
-    blocked = (col("front") > 0.5) & (col("front.gap") * 50.0 < 25.0) & (v_front < 0.5) & (v < 2)
+    gap = col("front.gap") * 50.0
+    if opts.get("states", "blocked") == "approach":  # moving towards a standing object
+        blocked = (col("front") > 0.5) & (gap > 15.0) & (gap < 60.0) & (v_front < 0.5) & (v > 4)
+    else:
+        blocked = (col("front") > 0.5) & (gap < 25.0) & (v_front < 0.5) & (v < 2)
     mask = np.asarray(obs_t.path_mask)
     blocked &= mask[..., 0] | mask[..., -1]
     idx = np.argwhere(blocked)
@@ -83,31 +88,35 @@ def main(argv: list[str]) -> dict:
             a = jnp.stack([path, nn.greedy(nets.lk_logits(params, obs, path))])
             obs, s, _, _, _, info = env.step(k, s, a, p)
             r = info["reward"]
-            return (obs, s, t + 1), (r.total, r.safety, r.efficiency, r.comfort, info["crashed"])
+            out = (r.total, r.safety, r.efficiency, r.comfort, info["crashed"], r.lane_change)
+            return (obs, s, t + 1), out
 
         keys = jax.random.split(jax.random.PRNGKey(0), HORIZON)
         return jax.lax.scan(step, (obs, state, 0), keys)[1]
 
     g = GAMMA ** np.arange(HORIZON)
-    out = {}
+    out, lc_ret = {}, {}
     print(f"{wd}: {blocked.mean():.3f} of the decisions are blocked; {len(idx)} probed")
     for delay in [-1, *delays]:
-        tot, f, e, c, cr = map(
+        tot, f, e, c, cr, lc = map(
             np.asarray, jax.jit(jax.vmap(lambda a, b, d=delay: run(d, a, b)))(st0, ep0)
         )
         out[delay] = (tot * g).sum(1)
+        lc_ret[delay] = (lc * g).sum(1)
         name = "keep     " if delay < 0 else f"change@{delay:<2d}"
         print(
             f"{name}: return {out[delay].mean():.2f} "
             f"(F {(f * g).sum(1).mean():.2f}, E {(e * g).sum(1).mean():.2f}, "
             f"C {(c * g).sum(1).mean():.2f}), F < 0 in {(f < 0).mean():.2f} of the decisions, "
-            f"collided {cr.any(1).mean():.2f}"
+            f"collided {cr.any(1).mean():.2f}; lane-change reward {lc_ret[delay].mean():.2f}"
         )
     better = float((out[delays[0]] > out[-1]).mean())
     gain = float((out[delays[0]] - out[-1]).mean())
     best = np.max([out[d] for d in delays], axis=0)
     better_any = float((best > out[-1]).mean())
     print(f"change@{delays[0]} better in {better:.2f} of the states, mean gain {gain:.2f}")
+    lc_better = float((lc_ret[delays[0]] > lc_ret[-1]).mean())
+    print(f"by the lane-change network's own reward ({cfg.reward.split}): {lc_better:.2f}")
     if len(delays) > 1:
         print(f"the best of the delays {delays} is better in {better_any:.2f} of the states")
     return {"better": better, "gain": gain, "better_any_delay": better_any}

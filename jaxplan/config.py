@@ -127,6 +127,7 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "train.entropy_coef_end": (_nonneg, "a number >= 0"),
     "train.entropy_floor": (lambda x: 0 <= x < 1, "a number in [0, 1)"),
     "train.updates_per_chunk": (_ge(1), "an integer >= 1"),
+    "train.lc_explore": (lambda x: 0 <= x < 1, "a number in [0, 1)"),
     "train.num_seeds": (_ge(1), "an integer >= 1"),
     "train.keep_checkpoints": (_ge(1), "an integer >= 1"),
     "train.lc_keep_init": (lambda x: 0 <= x < 1, "a probability in [0, 1) (0: uniform)"),

@@ -356,7 +356,7 @@ def hash_view(obj: Mapping[str, Any]) -> dict[str, Any]:
 
 # Config keys outside the table that were added after the first release, with their defaults:
 # left out of the hash at their default like the table's ``since >= 2`` keys.
-LATER_KEYS: dict[str, Any] = {"env.density_lo": 1.0}
+LATER_KEYS: dict[str, Any] = {"env.density_lo": 1.0, "train.lc_explore": 0.0}
 
 
 def _same(value: Any, default: Any) -> bool:

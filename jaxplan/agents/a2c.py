@@ -164,15 +164,25 @@ def _constrain(tree, mesh: Mesh | None):
 class Networks:
     """The four flax modules and their initialisation."""
 
-    def __init__(self, env: TrafficEnv, hidden: tuple[int, ...], keep_init: float = 0.0):
+    def __init__(
+        self,
+        env: TrafficEnv,
+        hidden: tuple[int, ...],
+        keep_init: float = 0.0,
+        lc_explore: float = 0.0,
+    ):
         """``keep_init`` in ``[0, 1)``: with relative lane actions, the initial lane-change
         policy keeps the lane with this probability when every path is allowed (the head's
-        bias on the keep action; 0: the usual near-uniform start)."""
+        bias on the keep action; 0: the usual near-uniform start). ``lc_explore`` in
+        ``[0, 1)``: the lane-change policy is the mixture with this much uniform mass
+        (:func:`jaxplan.agents.networks.explore_floor`), so it never stops trying lane
+        changes; the greedy decision is unchanged."""
         cp, cs = env.num_actions
         self.keep_bias = 0.0
         if keep_init > 0 and env.relative and cp > 1:
             self.keep_bias = math.log(max(keep_init, 1.0 / cp) * (cp - 1) / (1.0 - keep_init))
         self.keep_idx = (cp - 1) // 2
+        self.lc_explore = float(lc_explore)
         self.num_actions = (cp, cs)
         self.lc_actor = nets.Actor(num_actions=cp, hidden=tuple(hidden))
         self.lk_actor = nets.Actor(num_actions=cs, hidden=tuple(hidden))
@@ -196,7 +206,12 @@ class Networks:
         }
 
     def lc_logits(self, params: dict, obs: Observation) -> jax.Array:
-        return nets.masked_logits(self.lc_actor.apply(params["lc_actor"], obs.lc), obs.path_mask)
+        """Lane-change logits; with ``lc_explore > 0`` those of the exploration-floor mixture
+        (:func:`jaxplan.agents.networks.explore_floor`: the same greedy action)."""
+        logits = nets.masked_logits(self.lc_actor.apply(params["lc_actor"], obs.lc), obs.path_mask)
+        if self.lc_explore > 0.0:
+            logits = nets.explore_floor(logits, obs.path_mask, self.lc_explore)
+        return logits
 
     def lk_logits(self, params: dict, obs: Observation, path: jax.Array | None = None):
         """Lane-keep logits given the chosen path (None: the lane-keeping path)."""
@@ -415,7 +430,7 @@ def make_train(config: ml_collections.ConfigDict, phase: str, mesh: Mesh | None 
     if algo not in losses.ALGOS:
         raise ValueError(f"train.algo={algo!r} is invalid: must be one of {losses.ALGOS}")
     env, base_params = env_from_config(config)
-    networks = Networks(env, tc.hidden, tc.lc_keep_init)
+    networks = Networks(env, tc.hidden, tc.lc_keep_init, tc.get("lc_explore", 0.0))
     heads = PHASE_HEADS[phase]
     n_envs, n_steps = tc.num_envs, tc.num_steps
     steps_per_update = n_envs * n_steps

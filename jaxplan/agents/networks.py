@@ -160,6 +160,26 @@ def masked_logits(logits: jax.Array, mask: jax.Array) -> jax.Array:
     return jnp.where(mask, logits, jnp.asarray(_mask_value(logits.dtype), logits.dtype))
 
 
+def explore_floor(logits: jax.Array, mask: jax.Array, eps: float) -> jax.Array:
+    """Logits of the mixture ``(1 - eps) softmax(logits) + eps uniform(valid actions)``.
+
+    An exploration floor that learning cannot remove: every valid action keeps a probability of
+    at least ``eps / n_valid``, and the policy gradient flows through the mixture's
+    log-probability. The mixture is increasing in each probability, so the greedy action is the
+    same as that of ``logits``. Invalid actions keep the masked logit.
+
+    Args:
+        logits: ``(..., A)`` logits, already masked with ``mask``.
+        mask: bool broadcastable to ``logits``, ``True`` = valid action.
+        eps: the floor's total mass, in ``[0, 1)``.
+    """
+    mask = jnp.broadcast_to(mask, logits.shape)
+    p = jax.nn.softmax(logits, axis=-1)
+    n = jnp.maximum(jnp.sum(mask, axis=-1, keepdims=True), 1).astype(p.dtype)
+    mix = (1.0 - eps) * p + eps * mask.astype(p.dtype) / n
+    return masked_logits(jnp.log(jnp.maximum(mix, jnp.finfo(p.dtype).tiny)), mask)
+
+
 def log_prob(logits: jax.Array, action: jax.Array) -> jax.Array:
     """Log-probability of ``action`` under the categorical distribution ``softmax(logits)``.
 

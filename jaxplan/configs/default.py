@@ -75,5 +75,6 @@ def get_config() -> ml_collections.ConfigDict:
     c.train.num_seeds = 1  # independent seeds trained at once with jax.vmap [-]
     c.train.keep_checkpoints = 3  # checkpoints kept in the workdir [-]
     c.train.lc_keep_init = 0.0  # initial P(keep lane) of the lane-change policy; 0: uniform [-]
+    c.train.lc_explore = 0.0  # uniform mass mixed into the lane-change policy in training [-]
     c.train.init_params = ""  # params.msgpack to start the first phase from ("": fresh) [-]
     return c
