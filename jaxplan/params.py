@@ -246,6 +246,8 @@ TABLE: tuple[Param, ...] = (
        "minimum centre distance between vehicles at reset", 2),
     _p("parked_prob", 0.0, "-", PROB, "env.parked_prob",
        "chance that a vehicle of a random scene is parked"),
+    _p("obstacle_prob", 0.0, "-", PROB, "env.obstacle_prob",
+       "chance that a random scene has a parked car 2-5 slots ahead in the ego's lane", 2),
     _p("ped_prob", 0.0, "-", PROB, "env.ped_prob",
        "chance that each pedestrian slot of a random scene walks"),
     _p("ped_speed", 1.2, "m/s", NONNEG, "env.ped_speed",

@@ -45,6 +45,7 @@ SETTABLE = {
     "env.offroad_margin": ("offroad_margin", "0.25", 0.25),
     "reward.comfort_normalise": ("comfort_normalise", "false", 0.0),
     "reward.comfort_fixed_scale": ("comfort_fixed_scale", "false", 0.0),
+    "env.obstacle_prob": ("obstacle_prob", "0.5", 0.5),
     "reward.comfort_lat_accel": ("comfort_lat_accel", "1.5", 1.5),
     "candidates.max_lat_accel": ("max_lat_accel", "3", 3.0),
     "env.road_curvature": ("road_curvature", "false", 0.0),
@@ -91,7 +92,7 @@ DEFAULTS = {
     "mobil_politeness": 0.3, "mobil_threshold": 0.2, "mobil_b_safe": 3.0, "mobil_rate": 0.2,
     "lane_change_time": 4.0, "coop_lo": 0.0, "coop_hi": 1.0, "others_lat_accel": 2.0,
     "ego_v_lo": 5.0, "ego_v_hi": 15.0, "min_spawn_gap": 12.0,
-    "parked_prob": 0.05, "ped_prob": 0.25,  # the default config's training scenes
+    "parked_prob": 0.05, "obstacle_prob": 0.0, "ped_prob": 0.25,  # the training scenes
     "ped_speed": 1.2, "ped_cross_prob": 0.5, "ped_dwell": 6.0, "ego_length": 4.5,
     "ego_half_width": 0.95,
 }  # fmt: skip
@@ -115,6 +116,7 @@ BAD_CONFIG = {
     "env.offroad_margin": ("inf", "a finite number (m)"),
     "reward.comfort_normalise": ("2", "expected bool"),
     "reward.comfort_fixed_scale": ("3", "expected bool"),
+    "env.obstacle_prob": ("1.5", "[0, 1]"),
     "reward.comfort_lat_accel": ("-2", ">= 0 (m/s^2)"),
     "candidates.max_lat_accel": ("0", "> 0 (m/s^2)"),
     "env.road_curvature": ("maybe", "expected bool"),
@@ -166,6 +168,7 @@ BAD_PARAMS = {
     "offroad_margin": (np.nan, "a finite number"),
     "comfort_normalise": (2.0, "a number in [0, 1]"),
     "comfort_fixed_scale": (-1.0, "a number in [0, 1]"),
+    "obstacle_prob": (2.0, "a number in [0, 1]"),
     "comfort_lat_accel": (-2.0, "a finite number >= 0"),
     "max_lat_accel": (0.0, "a finite number > 0"),
     "road_ds": (0.0, "a finite number > 0"),
@@ -294,6 +297,7 @@ def test_config_json_without_the_new_keys_loads_and_keeps_its_hash(tmp_path):
         del old["env"][leaf]
     del old["reward"]["comfort_normalise"]
     del old["reward"]["comfort_fixed_scale"]
+    del old["env"]["obstacle_prob"]
     del old["env"]["density_lo"]  # a config key outside the table (params.LATER_KEYS)
     path = tmp_path / "config.json"
     path.write_text(json.dumps(old, sort_keys=True, indent=2, default=list))

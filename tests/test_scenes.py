@@ -360,6 +360,29 @@ def test_density_draw_sets_the_vehicle_count_per_scene():
     np.testing.assert_array_equal(np.asarray(default.num_active), 12.0)
 
 
+def test_obstacle_scene_parks_a_car_ahead_in_the_ego_lane():
+    """``env.obstacle_prob = 1``: vehicle 0 is parked in the ego's lane 2-5 slots (of 400 / 24 =
+    16.7 m, jitter +-2.3 m) ahead, i.e. 31-86 m; 0.0 leaves vehicle 0 to the usual draw."""
+    cfg = cfglib.parse_args(["--config.env.obstacle_prob=1.0"])[0]
+    env, base = env_from_config(cfg)
+    n = 256
+    p = sample_training_params(jax.random.key(0), cfg, n, base)
+    st = jax.jit(jax.vmap(env.reset_env))(jax.random.split(jax.random.key(1), n), p)
+    o = st.others
+    ego_lane = np.asarray(st.ego.target_lane)
+    s0 = np.asarray(o.s)[:, 0]
+    assert np.asarray(o.parked)[:, 0].all() and (np.asarray(o.lane)[:, 0] == ego_lane).all()
+    spacing, jitter = 400.0 / 24, 0.5 * (400.0 / 24 - 12.0)
+    assert (s0 >= 2 * spacing - jitter - 1e-3).all() and (s0 <= 5 * spacing + jitter + 1e-3).all()
+    pairs = _spawn_gaps(st, p, 400.0)
+    moving = pairs[:, 2] > 0
+    assert (pairs[moving, 0] >= pairs[moving, 1] - 1e-3).all()
+    base_cfg = cfglib.parse_args([])[0]
+    q = sample_training_params(jax.random.key(0), base_cfg, n, env_from_config(base_cfg)[1])
+    st0 = jax.jit(jax.vmap(env.reset_env))(jax.random.split(jax.random.key(1), n), q)
+    assert np.asarray(st0.others.parked)[:, 0].mean() < 0.2  # 5% parked by default
+
+
 def test_nothing_spawns_inside_a_safe_gap():
     """2000 resets of the training distribution: every vehicle and the ego start at least the
     safe distance of eq. 22 behind whatever is ahead in their lane; hard mode does not."""

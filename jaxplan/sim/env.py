@@ -376,6 +376,8 @@ class TrafficEnv:
         """Random dense traffic on the ring: the ego at station 0, the others in random slots.
 
         Each vehicle is parked (static, in its lane) with probability ``params.parked_prob``.
+        With probability ``params.obstacle_prob`` vehicle 0 is parked in the ego's lane, 2-5
+        spawn slots ahead of it (an obstacle to overtake).
         Speeds are drawn, then capped so that every vehicle and the ego start at least the safe
         distance of eq. 22 behind whatever is ahead in their lane, as if it stood still (outside
         hard mode). Each pedestrian slot is used with probability ``params.ped_prob``: a
@@ -402,6 +404,12 @@ class TrafficEnv:
         # Uniform sampling without replacement among the allowed slots: the n largest of
         # uniform noise (blocked slots can never win).
         noise = jnp.where(p > 0, rng_uniform(k_slot, p.shape), -1.0)
+        # An obstacle scene (probability obstacle_prob): vehicle 0 is parked in the ego's lane,
+        # 2-5 slots ahead, so the ego comes up behind it at speed (an overtaking decision).
+        k_on, k_at = rng_split(rng_split(key, 15)[14], 2)
+        obstacle = (rng_uniform(k_on, ()) < params.obstacle_prob) & (params.num_active >= 1)
+        obstacle_id = ego_lane * slots + rng_randint(k_at, (), 2, 6)
+        noise = jnp.where(obstacle & (ids == obstacle_id), 2.0, noise)  # chosen first
         _, chosen = jax.lax.top_k(noise, n)
         spacing = params.ring_length / slots
         jitter = 0.5 * jnp.maximum(spacing - params.min_spawn_gap, 0.0)
@@ -413,6 +421,7 @@ class TrafficEnv:
         v_des = rng_uniform(k_des, (n,), params.v_des_lo, params.v_des_hi)
         active = jnp.arange(n) < params.num_active
         parked = active & (rng_uniform(k_park, (n,)) < params.parked_prob)
+        parked = parked | (active & obstacle & (jnp.arange(n) == 0))
         v_des = jnp.where(parked, 0.0, v_des)
         v = v_des * rng_uniform(k_frac, (n,), 0.7, 1.0)
         ego_v = rng_uniform(k_v, (), params.ego_v_lo, params.ego_v_hi)

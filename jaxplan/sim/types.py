@@ -203,6 +203,7 @@ class EnvParams:
     ego_v_hi: jax.Array = _param("ego_v_hi")
     min_spawn_gap: jax.Array = _param("min_spawn_gap")
     parked_prob: jax.Array = _param("parked_prob")
+    obstacle_prob: jax.Array = _param("obstacle_prob")
     ped_prob: jax.Array = _param("ped_prob")
     ped_speed: jax.Array = _param("ped_speed")
     ped_cross_prob: jax.Array = _param("ped_cross_prob")
