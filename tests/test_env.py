@@ -493,7 +493,7 @@ def test_comfort_parts_and_the_modular_split():
     Ego at s = 0, 10 m/s, lane 1 (centre 0); a_e = 2, d_e = -3, T = 2 s: S_r = 20 m and the
     station scale is 10 m. End-point (24, 3.5): C_lon = -4 / 10 = -0.4, C_lat = -3.5 / 3.5 =
     -1, C = -sqrt(0.16 + 1) = -1.07703. With F = 1, E = 0.5, lambda_e = lambda_c = 0.5: lane
-    keeping gets 1 + 0.25 - 0.2 = 1.05, lane changing 1 + 0.25 - 0.5 = 0.75, eq. 21 is
+    keeping gets the paper's 1 + 0.25 = 1.25, lane changing 1 + 0.25 - 0.5 = 0.75, eq. 21 is
     1 + 0.25 - 0.53852 = 0.71148.
     """
     params = P(accel=2.0, decel=-3.0)
@@ -504,7 +504,7 @@ def test_comfort_parts_and_the_modular_split():
         jnp.float32(1.0), jnp.float32(0.5), c, jnp.bool_(False), params, "modular", c_lon, c_lat
     )
     np.testing.assert_allclose(
-        [terms.lane_keep, terms.lane_change, terms.total], [1.05, 0.75, 0.71148], atol=1e-4
+        [terms.lane_keep, terms.lane_change, terms.total], [1.25, 0.75, 0.71148], atol=1e-4
     )
     with pytest.raises(ValueError, match="modular"):
         reward.combine(1.0, 0.5, c, False, params, "modular")

@@ -17,8 +17,9 @@ Per-network rewards (section 3.3.1): the paper gives the lane-keep network "safe
 efficiency" and the lane-change network "safety and comfort" (``split = "paper"``); ``"full"``
 gives both eq. 21 whole; ``"lc_full"`` keeps the paper's lane-keep reward and gives the
 lane-change network eq. 21 whole (without efficiency it has no reason to leave a slow lane);
-``"modular"`` gives each network F + lambda_e E and lambda_c times the part of C its own choice
-decides: the station part (and the bend term) to lane keeping, the lateral part to lane changing.
+``"modular"`` keeps the paper's lane-keep reward and gives the lane-change network F + lambda_e E
++ lambda_c C_lat, the lateral part of C that its own choice decides (not the lane-keep
+network's accelerations, which eq. 25's station part charges).
 A collision or leaving the road subtracts ``collision_penalty`` from all.
 """
 
@@ -91,9 +92,10 @@ def combine(
 ) -> RewardTerms:
     """Eq. 21 and the per-network rewards of section 3.3.1.
 
-    ``"modular"`` needs ``c_lon`` and ``c_lat``, the parts of C that the speed and the path
-    choice cost on their own (``TrafficEnv.comfort_parts``): each network gets F, lambda_e E
-    and lambda_c times its own part.
+    ``"modular"`` needs ``c_lat``, the part of C that the path choice costs on its own
+    (``TrafficEnv.comfort_parts``): lane keeping gets the paper's F + lambda_e E, lane changing
+    F + lambda_e E + lambda_c C_lat. (Giving lane keeping lambda_c C_lon as well was tried: it
+    then held its initial speed instead of v_ref, RESULTS.md.)
     """
     penalty = jnp.where(crashed, params.collision_penalty, 0.0)
     total = f + params.lambda_e * e + params.lambda_c * c - penalty
@@ -108,7 +110,7 @@ def combine(
     elif split == "modular":
         if c_lon is None or c_lat is None:
             raise ValueError('reward split "modular" needs the comfort parts c_lon and c_lat')
-        lk = f + params.lambda_e * e + params.lambda_c * c_lon - penalty
+        lk = f + params.lambda_e * e - penalty
         lc = f + params.lambda_e * e + params.lambda_c * c_lat - penalty
     else:
         raise ValueError(f"reward split {split!r} is invalid: must be one of {SPLITS}")
