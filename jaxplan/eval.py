@@ -1,10 +1,15 @@
 """Evaluate a trained workdir on the paper's experiments (section 4) and write DIR/eval/.
 
     jaxplan-eval --workdir=DIR [--only=curved,interaction,random,sweep,figures]
-                 [--num_scenes=10000] [--sweep_scenes=1000] [--no_gif]
+                 [--num_scenes=10000] [--sweep_scenes=1000] [--no_gif] [--no_progress]
+                 [--random_decisions=N] [--sweep_grid=10] [--sweep_decisions=40] [--seed=0]
 
 Writes metrics.json, metrics.md and the figures (Fig. 3, 6, 7, 9, the style Pareto plot and
-GIFs of both paper scenarios). ``python -m jaxplan.eval`` and ``python eval.py`` run the same
+GIFs of both paper scenarios), reporting each stage on stderr (``--no_progress``: silent).
+``--random_decisions`` (default: the training horizon), ``--sweep_grid`` and
+``--sweep_decisions`` shrink the random-scene and sweep experiments for quick checks. The
+persistent compilation cache is on (``jaxplan.runtime``), so a second evaluation of the same
+workdir compiles little. ``python -m jaxplan.eval`` and ``python eval.py`` run the same
 main. This file is intentionally kept short.
 """
 
@@ -12,16 +17,31 @@ import sys
 
 USAGE = (
     "usage: python eval.py --workdir=DIR [--only=curved,interaction,random,sweep,figures] "
-    "[--num_scenes=N] [--sweep_scenes=N] [--no_gif]"
+    "[--num_scenes=N] [--sweep_scenes=N] [--no_gif] [--no_progress] [--random_decisions=N] "
+    "[--sweep_grid=N] [--sweep_decisions=N] [--seed=N]"
 )
 
 
-OPTIONS = ("workdir", "only", "num_scenes", "sweep_scenes", "no_gif", "seed")
+OPTIONS = (
+    "workdir",
+    "only",
+    "num_scenes",
+    "sweep_scenes",
+    "no_gif",
+    "no_progress",
+    "seed",
+    "random_decisions",
+    "sweep_grid",
+    "sweep_decisions",
+)
 # Integer options: (smallest, largest) allowed value and how the message says it.
 INTS = {
     "num_scenes": (1, None, "an integer >= 1"),
     "sweep_scenes": (1, None, "an integer >= 1"),
     "seed": (0, 2**32 - 1, "an integer in [0, 2**32 - 1]"),
+    "random_decisions": (1, None, "an integer >= 1"),
+    "sweep_grid": (1, None, "an integer >= 1"),
+    "sweep_decisions": (1, None, "an integer >= 1"),
 }
 
 
@@ -56,12 +76,21 @@ def main(argv: list[str] | None = None) -> int:
     if not opts.get("workdir"):
         print(f"error: --workdir is required\n{USAGE}", file=sys.stderr)
         return 2
+    from jaxplan import runtime
+
+    runtime.use_compilation_cache()  # persistent XLA cache, as for train.py (jaxplan.runtime)
     from jaxplan.evaluation import run
 
     only = tuple(opts["only"].split(",")) if "only" in opts else run.EXPERIMENTS
     try:
         ints = _ints(opts)
-        res = run.evaluate(opts["workdir"], only=only, gif="no_gif" not in opts, **ints)
+        res = run.evaluate(
+            opts["workdir"],
+            only=only,
+            gif="no_gif" not in opts,
+            progress="no_progress" not in opts,
+            **ints,
+        )
     except (ValueError, OSError) as e:  # ConfigError, WorkdirError, FileNotFoundError, ...
         print(f"error: {e}".replace("\n", " "), file=sys.stderr)
         return 2

@@ -306,8 +306,27 @@ def test_boundary_jump_counts_what_the_decision_means_hide():
     assert m["jerk"] == pytest.approx(np.sqrt((10 * 16 + 400) / 11), rel=1e-5)
 
 
+# A tiny workdir (8 scenes x 2 decisions per update, 8-unit networks, both phases) and a tiny
+# evaluation: every experiment, figure and file of eval.py, in a fraction of the default sizes.
+TINY_TRAIN = (
+    f"--config={SMOKE}",
+    "--config.train.num_envs=8",
+    "--config.train.num_steps=2",
+    "--config.train.total_env_steps=64",
+    "--config.train.updates_per_chunk=2",
+    "--config.train.hidden=(8,)",
+)
+TINY_EVAL = (
+    "--num_scenes=4",
+    "--sweep_scenes=2",
+    "--sweep_grid=3",
+    "--random_decisions=6",
+    "--sweep_decisions=6",
+)
+
+
 def test_eval_py_end_to_end(tmp_path):
-    """train.py then eval.py on the smoke config write every file of the issue."""
+    """train.py then eval.py (tiny sizes) write every file of the issue, reporting progress."""
     env = dict(__import__("os").environ)
     env["JAX_COMPILATION_CACHE_DIR"] = str(tmp_path.parent / "jax_cache")
     env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
@@ -321,13 +340,7 @@ def test_eval_py_end_to_end(tmp_path):
     )
     assert res.returncode == 2 and "not a train.py workdir" in res.stderr.decode()
     subprocess.run(
-        [
-            sys.executable,
-            str(ROOT / "train.py"),
-            f"--config={SMOKE}",
-            f"--workdir={wd}",
-            "--no_progress",
-        ],
+        [sys.executable, str(ROOT / "train.py"), *TINY_TRAIN, f"--workdir={wd}", "--no_progress"],
         check=True,
         cwd=ROOT,
         env=env,
@@ -335,19 +348,17 @@ def test_eval_py_end_to_end(tmp_path):
         timeout=300,
     )
     res = subprocess.run(
-        [
-            sys.executable,
-            str(ROOT / "eval.py"),
-            f"--workdir={wd}",
-            "--num_scenes=16",
-            "--sweep_scenes=4",
-        ],
+        [sys.executable, str(ROOT / "eval.py"), f"--workdir={wd}", *TINY_EVAL],
         capture_output=True,
         cwd=ROOT,
         env=env,
         timeout=900,
     )
     assert res.returncode == 0, res.stderr.decode()[-3000:]
+    err = res.stderr.decode()
+    for i, stage in enumerate(("interaction", "curved", "random", "sweep", "files"), 1):
+        assert f"eval [{i}/5] {stage}: done in " in err, (stage, err[-2000:])
+    assert "eval: finished in " in err
     out = wd / "eval"
     for name in (
         "metrics.json",
@@ -365,5 +376,11 @@ def test_eval_py_end_to_end(tmp_path):
     res_json = json.loads((out / "metrics.json").read_text())
     for scen in ("interaction", "curved_cautious", "curved_moderate", "curved_agile", "random"):
         assert set(res_json["metrics"][scen]) == {"learned", "rule-based", "IDM+MOBIL"}
-    assert len(res_json["sweep"]["lambda_e"]) == 100
+    # The sweep covers the sweep_grid x sweep_grid style pairs; the random scenes ran the asked
+    # number of decisions.
+    assert len(res_json["sweep"]["lambda_e"]) == len(res_json["sweep"]["efficiency"]) == 9
+    sweep = res_json["sweep"]
+    assert len(set(zip(sweep["lambda_e"], sweep["lambda_c"], strict=True))) == 9
+    assert res_json["random_scenes"]["num_scenes"] == 4
+    assert res_json["random_scenes"]["decisions"] == 6
     assert res_json["timing"]["rule_over_learned"] > 0

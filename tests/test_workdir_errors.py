@@ -69,8 +69,9 @@ def run_train(capsys, *args):
 
 
 def run_eval(capsys, *args):
+    """eval.main in process, without its progress lines: (exit code, stderr)."""
     capsys.readouterr()
-    rc = eval_py.main(list(args))
+    rc = eval_py.main([*args, "--no_progress"])
     return rc, capsys.readouterr().err.strip()
 
 

@@ -1,7 +1,9 @@
 """The host side of evaluation: load a trained workdir, run the paper's experiments, write files.
 
-Everything heavy is one jitted call per experiment (rollouts ``vmap``-ed over scenes, styles
-and planners' scenes); this module only wires them, times decisions, and writes
+Everything heavy is a jitted program (rollouts ``vmap``-ed over scenes and styles), built once
+per environment and planner by :class:`Programs` and shared by the experiments that run on the
+same environment (the three curved-road styles, the random scenes' chunks); this module only
+wires them, times decisions, reports progress on stderr (:class:`Progress`), and writes
 ``DIR/eval/``: ``metrics.json``, ``metrics.md`` and the figures. It checks that ``DIR/eval`` can be
 written before running anything, and holds the workdir lock (``jaxplan.io.workdir``) while it
 writes; ``metrics.json`` is replaced atomically, and a damaged one is reported and started afresh.
@@ -9,6 +11,7 @@ writes; ``metrics.json`` is replaced atomically, and a damaged one is reported a
 
 from __future__ import annotations
 
+import contextlib
 import json
 import pathlib
 import sys
@@ -33,6 +36,7 @@ from jaxplan.sim.types import EnvParams
 
 PLANNERS = ("learned", "rule-based", "IDM+MOBIL")
 EXPERIMENTS = ("curved", "interaction", "random", "sweep", "figures")
+RUN_ORDER = ("interaction", "curved", "random", "sweep")  # as _run_experiments runs them
 
 
 def load_workdir(workdir: str | pathlib.Path):
@@ -64,6 +68,137 @@ def make_planners(env: TrafficEnv, nets: Networks, params: dict) -> dict:
     }
 
 
+class Programs:
+    """The jitted programs of one evaluation, each traced and compiled once.
+
+    A program is keyed by the environment's static settings (``env.cfg``) and what it runs;
+    states, params and keys are its arguments, never constants closed over, so every call on the
+    same environment reuses it: the three curved-road styles share one rollout per planner, the
+    random scenes' chunks one program per planner, the style sweep's chunks of pairs one.
+
+    Args:
+        nets: the two networks; net_params: their trained parameters (the learned planner).
+    """
+
+    def __init__(self, nets: Networks, net_params: dict):
+        self.nets, self.net_params = nets, net_params
+        self._cache: dict[tuple, Any] = {}
+
+    def _get(self, key: tuple, build):
+        if key not in self._cache:
+            self._cache[key] = build()
+        return self._cache[key]
+
+    def planners(self, env: TrafficEnv) -> dict:
+        """The three planners of :data:`PLANNERS` on ``env``."""
+        return self._get(
+            ("planners", env.cfg), lambda: make_planners(env, self.nets, self.net_params)
+        )
+
+    def rollout(self, env: TrafficEnv, name: str, num_decisions: int):
+        """``f(state, params, key) -> Trace``: planner ``name``, ``num_decisions`` (one scene)."""
+
+        def build():
+            plan = self.planners(env)[name]
+            return jax.jit(lambda st, p, k: rollout(env, plan, st, p, k, num_decisions))
+
+        return self._get(("rollout", env.cfg, name, num_decisions), build)
+
+    def decide(self, env: TrafficEnv, name: str):
+        """``f(state, params, key) -> (2,) action``: one decision, observation included."""
+
+        def build():
+            plan = self.planners(env)[name]
+            return jax.jit(lambda st, p, k: plan(k, env.observe(st, p), st, p))
+
+        return self._get(("decide", env.cfg, name), build)
+
+    def decide_batch(self, env: TrafficEnv, name: str):
+        """``f(states, params) -> (B, 2) actions``: one decision of each of a batch of scenes."""
+
+        def build():
+            plan = self.planners(env)[name]
+            one = lambda st, p: plan(None, env.observe(st, p), st, p)  # noqa: E731
+            return jax.jit(jax.vmap(one))
+
+        return self._get(("decide_batch", env.cfg, name), build)
+
+    def _scenes(self, env: TrafficEnv, name: str, num_decisions: int):
+        """``f(keys (B,), params (B, ...)) -> metrics (B,)`` of random scenes (not jitted)."""
+        plan, dt = self.planners(env)[name], env.cfg.spec.dt
+
+        def one(scene_key, p):
+            k0, k1 = jax.random.split(scene_key)
+            state = env.reset_env(k0, p)
+            tr = rollout(env, plan, state, p, k1, num_decisions, record_fan=False)
+            return mt.scene_metrics(tr, dt, p.num_lanes, p.lane_width)
+
+        return jax.vmap(one)
+
+    def scene_metrics(self, env: TrafficEnv, name: str, num_decisions: int):
+        """Jitted ``f(keys (B,), params (B, ...)) -> metrics (B,)``: random scenes from
+        ``reset_env``, planner ``name`` for ``num_decisions`` each."""
+        key = ("scene_metrics", env.cfg, name, num_decisions)
+        return self._get(key, lambda: jax.jit(self._scenes(env, name, num_decisions)))
+
+    def sweep_pairs(self, env: TrafficEnv, num_scenes: int, num_decisions: int):
+        """Jitted ``f(lam_e (P,), lam_c (P,), base, key) -> metrics (P,)``: per style pair, the
+        learned planner's mean over ``num_scenes`` scenes (the same scenes for every pair)."""
+
+        def build():
+            scenes = self._scenes(env, "learned", num_decisions)
+
+            def pair(le, lc, base, key):
+                styles = (jnp.full((num_scenes,), le), jnp.full((num_scenes,), lc))
+                m = scenes(jax.random.split(key, num_scenes), with_styles(base, *styles))
+                return jax.tree.map(jnp.mean, m)
+
+            return jax.jit(jax.vmap(pair, in_axes=(0, 0, None, None)))
+
+        return self._get(("sweep", env.cfg, num_scenes, num_decisions), build)
+
+
+class Progress:
+    """Progress on stderr: a line when a stage starts and ends, a bar for its chunks.
+
+    ``eval [2/5] curved: 3 styles x 3 planners`` ... ``eval [2/5] curved: done in 9.1 s``; the
+    bars (tqdm, on stderr) count the chunks of the long stages. ``enabled=False`` prints nothing.
+    """
+
+    def __init__(self, stages: tuple[str, ...], enabled: bool = True):
+        self.stages, self.enabled = stages, enabled
+        self.t0 = time.perf_counter()
+
+    def _print(self, msg: str) -> None:
+        if self.enabled:
+            print(msg, file=sys.stderr, flush=True)
+
+    @contextlib.contextmanager
+    def stage(self, name: str, what: str):
+        i = self.stages.index(name) + 1
+        head = f"eval [{i}/{len(self.stages)}] {name}"
+        self._print(f"{head}: {what}")
+        t0 = time.perf_counter()
+        yield
+        self._print(f"{head}: done in {time.perf_counter() - t0:.1f} s")
+
+    def bar(self, total: int, desc: str):
+        from tqdm import tqdm
+
+        return tqdm(
+            total=total,
+            desc=f"  {desc}",
+            unit="chunk",
+            file=sys.stderr,
+            disable=not self.enabled,
+            leave=False,
+            dynamic_ncols=True,
+        )
+
+    def done(self) -> None:
+        self._print(f"eval: finished in {time.perf_counter() - self.t0:.1f} s")
+
+
 def _host(tree):
     return jax.tree.map(np.asarray, tree)
 
@@ -73,18 +208,18 @@ def _metrics(trace: Trace, params: EnvParams, dt: float) -> dict[str, float]:
     return {k: float(v) for k, v in m.items()}
 
 
-def run_scenario(scen: sc.Scenario, planners: dict, key: jax.Array) -> dict[str, Trace]:
+def run_scenario(scen: sc.Scenario, programs: Programs, key: jax.Array) -> dict[str, Trace]:
     """One rollout per planner of a paper scenario (deterministic scenario, one scene)."""
     out = {}
-    for name, plan in planners.items():
-        f = jax.jit(
-            lambda st, k, plan=plan: rollout(scen.env, plan, st, scen.params, k, scen.num_decisions)
-        )
-        out[name] = _host(f(scen.state, key))
+    for name in PLANNERS:
+        f = programs.rollout(scen.env, name, scen.num_decisions)
+        out[name] = _host(f(scen.state, scen.params, key))
     return out
 
 
-def decision_times(scen: sc.Scenario, planners: dict, trace: Trace, names, repeats: int = 5):
+def decision_times(
+    scen: sc.Scenario, programs: Programs, trace: Trace, names, repeats: int = 5
+) -> dict[str, np.ndarray]:
     """Wall time per decision of each planner on the states of ``trace`` (Fig. 9e).
 
     Each planner's decision (observation or candidate scoring included) is jitted and compiled
@@ -93,10 +228,7 @@ def decision_times(scen: sc.Scenario, planners: dict, trace: Trace, names, repea
     """
     env, params = scen.env, scen.params
     state = scen.state
-    fns = {}
-    for n in names:
-        plan = planners[n]
-        fns[n] = jax.jit(lambda st, k, plan=plan: plan(k, env.observe(st, params), st, params))
+    fns = {n: programs.decide(env, n) for n in names}
     n_dec = int(np.sum(trace.alive))
     states = []
     for t in range(n_dec):
@@ -115,14 +247,14 @@ def decision_times(scen: sc.Scenario, planners: dict, trace: Trace, names, repea
         states.append(state.replace(ego=ego, others=o))
     key = jax.random.PRNGKey(0)
     for f in fns.values():
-        jax.block_until_ready(f(states[0], key))
+        jax.block_until_ready(f(states[0], params, key))
     times = {n: np.zeros(n_dec) for n in names}
     for t, st in enumerate(states):
         for n, f in fns.items():
             ts = []
             for _ in range(repeats):
                 t0 = time.perf_counter()
-                jax.block_until_ready(f(st, key))
+                jax.block_until_ready(f(st, params, key))
                 ts.append(time.perf_counter() - t0)
             times[n][t] = np.median(ts)
     return times
@@ -131,7 +263,7 @@ def decision_times(scen: sc.Scenario, planners: dict, trace: Trace, names, repea
 def batched_decision_times(
     env: TrafficEnv,
     base: EnvParams,
-    planners: dict,
+    programs: Programs,
     names,
     key: jax.Array,
     batch: int = 1024,
@@ -145,11 +277,9 @@ def batched_decision_times(
     """
     params = with_styles(base, jnp.full((batch,), base.lambda_e), jnp.full((batch,), base.lambda_c))
     states = jax.vmap(env.reset_env)(jax.random.split(key, batch), params)
-    fns = {}
-    for n in names:
-        plan = planners[n]
-        fns[n] = jax.jit(jax.vmap(lambda st, p, plan=plan: plan(None, env.observe(st, p), st, p)))
-        jax.block_until_ready(fns[n](states, params))
+    fns = {n: programs.decide_batch(env, n) for n in names}
+    for f in fns.values():
+        jax.block_until_ready(f(states, params))
     times = {n: [] for n in names}
     for _ in range(repeats):
         for n, f in fns.items():
@@ -162,72 +292,71 @@ def batched_decision_times(
 def random_scenes(
     env: TrafficEnv,
     base: EnvParams,
-    planners: dict,
+    programs: Programs,
     key: jax.Array,
     num_scenes: int,
     num_decisions: int,
     batch: int = 1000,
+    progress: Progress | None = None,
 ) -> dict:
-    """Metrics of each planner over ``num_scenes`` random dense-traffic scenes (same scenes)."""
-    dt = env.cfg.spec.dt
+    """Metrics of each planner over ``num_scenes`` random dense-traffic scenes (same scenes).
+
+    Chunks of ``batch`` scenes (the last one padded to ``batch`` and cut, so that every chunk
+    runs the same compiled program); chunk ``c``'s scenes come from ``fold_in(key, c)``.
+    """
+    batch = min(batch, num_scenes)
     params = with_styles(base, jnp.full((batch,), base.lambda_e), jnp.full((batch,), base.lambda_c))
+    chunks = -(-num_scenes // batch)
+    bar = (progress or Progress((), enabled=False)).bar(chunks * len(PLANNERS), "random scenes")
     results = {}
-    for name, plan in planners.items():
-
-        def scenes(keys, plan=plan):
-            def one(scene_key, p):
-                k0, k1 = jax.random.split(scene_key)
-                state = env.reset_env(k0, p)
-                tr = rollout(env, plan, state, p, k1, num_decisions, record_fan=False)
-                return mt.scene_metrics(tr, dt, p.num_lanes, p.lane_width)
-
-            return jax.vmap(one)(keys, params)
-
-        f = jax.jit(scenes)
-        chunks = []
-        for c in range(-(-num_scenes // batch)):
-            keys = jax.random.split(jax.random.fold_in(key, c), batch)
-            chunks.append(_host(f(keys)))
-        cat = {k: np.concatenate([c[k] for c in chunks])[:num_scenes] for k in chunks[0]}
-        results[name] = cat
+    with bar:
+        for name in PLANNERS:
+            f = programs.scene_metrics(env, name, num_decisions)
+            out = []
+            for c in range(chunks):
+                keys = jax.random.split(jax.random.fold_in(key, c), batch)
+                out.append(_host(f(keys, params)))
+                bar.update()
+            results[name] = {k: np.concatenate([o[k] for o in out])[:num_scenes] for k in out[0]}
     return results
 
 
 def style_sweep(
     env: TrafficEnv,
     base: EnvParams,
-    nets: Networks,
-    net_params: dict,
+    programs: Programs,
     key: jax.Array,
     grid: int = 10,
     num_scenes: int = 1000,
     num_decisions: int = 40,
+    pairs_per_call: int = 10,
+    progress: Progress | None = None,
 ) -> dict[str, np.ndarray]:
     """The learned planner over ``grid x grid`` (lambda_e, lambda_c) pairs x ``num_scenes``.
 
-    One jitted call ``vmap``s over pairs and scenes (the same scenes for every pair).
+    Each jitted call ``vmap``s over ``pairs_per_call`` pairs and the scenes (the same scenes for
+    every pair); the last call is padded with repeats of the last pair, cut from the result.
     """
-    dt = env.cfg.spec.dt
     lam = jnp.linspace(0.1, 0.9, grid)
     lam_e, lam_c = [a.reshape(-1) for a in jnp.meshgrid(lam, lam, indexing="ij")]
-    plan = pl.learned_planner(nets, net_params)
-
-    def pair(le, lc):
-        params = with_styles(base, jnp.full((num_scenes,), le), jnp.full((num_scenes,), lc))
-
-        def one(k, p):
-            k0, k1 = jax.random.split(k)
-            tr = rollout(env, plan, env.reset_env(k0, p), p, k1, num_decisions, record_fan=False)
-            return mt.scene_metrics(tr, dt, p.num_lanes, p.lane_width)
-
-        m = jax.vmap(one)(jax.random.split(key, num_scenes), params)
-        return jax.tree.map(jnp.mean, m)
-
+    n = int(lam_e.shape[0])
+    per = min(pairs_per_call, n)
+    calls = -(-n // per)
+    f = programs.sweep_pairs(env, num_scenes, num_decisions)
+    pad = lambda a: jnp.concatenate([a, jnp.full((calls * per - n,), a[-1])])  # noqa: E731
+    le, lc = pad(lam_e), pad(lam_c)
     t0 = time.perf_counter()
-    out = _host(jax.jit(jax.vmap(pair))(lam_e, lam_c))
-    out["wall_s"] = np.asarray(time.perf_counter() - t0)
-    out["lambda_e"], out["lambda_c"] = np.asarray(lam_e), np.asarray(lam_c)
-    return out
+    out = []
+    with (progress or Progress((), enabled=False)).bar(calls, "style pairs") as bar:
+        for c in range(calls):
+            out.append(
+                _host(f(le[c * per : (c + 1) * per], lc[c * per : (c + 1) * per], base, key))
+            )
+            bar.update()
+    res = {k: np.concatenate([o[k] for o in out])[:n] for k in out[0]}
+    res["wall_s"] = np.asarray(time.perf_counter() - t0)
+    res["lambda_e"], res["lambda_c"] = np.asarray(lam_e), np.asarray(lam_c)
+    return res
 
 
 def _summ(values: np.ndarray) -> dict[str, float]:
@@ -241,8 +370,25 @@ def evaluate(
     sweep_scenes: int = 1000,
     seed: int = 0,
     gif: bool = True,
+    random_decisions: int | None = None,
+    sweep_grid: int = 10,
+    sweep_decisions: int = 40,
+    progress: bool = True,
 ) -> dict[str, Any]:
-    """Runs the selected experiments and writes ``workdir/eval/`` (see module docstring)."""
+    """Runs the selected experiments and writes ``workdir/eval/`` (see module docstring).
+
+    Args:
+        workdir: a train.py workdir.
+        only: the experiments to run (of :data:`EXPERIMENTS`).
+        num_scenes: random dense-traffic scenes per planner.
+        sweep_scenes: scenes per style pair of the sweep.
+        seed: of every random draw.
+        gif: write the GIFs of both paper scenarios.
+        random_decisions: decisions per random scene (None: the training horizon).
+        sweep_grid: the sweep's pairs are ``sweep_grid x sweep_grid`` (lambda_e, lambda_c).
+        sweep_decisions: decisions per scene of the sweep.
+        progress: report the stages and chunks on stderr (:class:`Progress`).
+    """
     bad = [o for o in only if o not in EXPERIMENTS]
     if bad:
         raise ValueError(f"unknown experiment {bad[0]!r}: choose from {', '.join(EXPERIMENTS)}")
@@ -250,12 +396,24 @@ def evaluate(
     cfg, env, base, nets, params = load_workdir(wd)
     out_dir = wd / "eval"
     _check_out_dir(out_dir)
+    sizes = {
+        "num_scenes": num_scenes,
+        "sweep_scenes": sweep_scenes,
+        "random_decisions": env.cfg.horizon if random_decisions is None else random_decisions,
+        "sweep_grid": sweep_grid,
+        "sweep_decisions": sweep_decisions,
+    }
+    stages = tuple(o for o in RUN_ORDER if o in only) + ("files",)
+    prog = Progress(stages, enabled=progress)
     with WorkdirLock(wd):
         out_dir.mkdir(exist_ok=True)
         results, figs = _run_experiments(
-            out_dir, env, base, nets, params, only, num_scenes, sweep_scenes, seed
+            out_dir, env, base, Programs(nets, params), only, sizes, seed, prog
         )
-        _write_outputs(out_dir, wd, figs, results, gif, "figures" in only)
+        what = "figures, tables" + (" and GIFs" if gif else "")
+        with prog.stage("files", what):
+            _write_outputs(out_dir, wd, figs, results, gif, "figures" in only)
+    prog.done()
     return results
 
 
@@ -285,61 +443,64 @@ def _load_results(mpath: pathlib.Path) -> dict[str, Any]:
     return old
 
 
-def _run_experiments(out_dir, env, base, nets, params, only, num_scenes, sweep_scenes, seed):
+def _run_experiments(out_dir, env, base, programs, only, sizes, seed, prog):
     """Runs the selected experiments and writes metrics.json; returns (results, figures' data)."""
     key = jax.random.PRNGKey(seed)
     mpath = out_dir / "metrics.json"
     results = _load_results(mpath)
     figs: dict[str, Any] = {}
+    dt = env.cfg.spec.dt
 
     if "interaction" in only:
-        scen = sc.interaction(env, base)
-        planners = make_planners(scen.env, nets, params)
-        traces = run_scenario(scen, planners, key)
-        times = decision_times(scen, planners, traces["learned"], ["learned", "rule-based"])
-        results["metrics"]["interaction"] = {
-            n: _metrics(tr, scen.params, env.cfg.spec.dt) for n, tr in traces.items()
-        }
-        ratio = np.median(times["rule-based"]) / np.median(times["learned"])
-        batched = batched_decision_times(
-            env, base, make_planners(env, nets, params), ["learned", "rule-based"], key
-        )
-        results["timing"] = {
-            "learned_ms_median": 1e3 * float(np.median(times["learned"])),
-            "rule_based_ms_median": 1e3 * float(np.median(times["rule-based"])),
-            "rule_over_learned": float(ratio),
-            "batched_learned_us_per_decision": 1e6 * batched["learned"],
-            "batched_rule_based_us_per_decision": 1e6 * batched["rule-based"],
-            "batched_rule_over_learned": batched["rule-based"] / batched["learned"],
-        }
-        figs["interaction"] = (scen, traces, times)
-    if "curved" in only:
-        curved = {}
-        for style in sc.STYLES:
-            scen = sc.curved_overtaking(env, base, style)
-            planners = make_planners(scen.env, nets, params)
-            traces = run_scenario(scen, planners, key)
-            curved[style] = (scen, traces)
-            results["metrics"][f"curved_{style}"] = {
-                n: _metrics(tr, scen.params, env.cfg.spec.dt) for n, tr in traces.items()
+        with prog.stage("interaction", "Table 3, 3 planners; decision times"):
+            scen = sc.interaction(env, base)
+            traces = run_scenario(scen, programs, key)
+            timed = ["learned", "rule-based"]
+            times = decision_times(scen, programs, traces["learned"], timed)
+            results["metrics"]["interaction"] = {
+                n: _metrics(tr, scen.params, dt) for n, tr in traces.items()
             }
-        figs["curved"] = curved
+            ratio = np.median(times["rule-based"]) / np.median(times["learned"])
+            batched = batched_decision_times(env, base, programs, timed, key)
+            results["timing"] = {
+                "learned_ms_median": 1e3 * float(np.median(times["learned"])),
+                "rule_based_ms_median": 1e3 * float(np.median(times["rule-based"])),
+                "rule_over_learned": float(ratio),
+                "batched_learned_us_per_decision": 1e6 * batched["learned"],
+                "batched_rule_based_us_per_decision": 1e6 * batched["rule-based"],
+                "batched_rule_over_learned": batched["rule-based"] / batched["learned"],
+            }
+            figs["interaction"] = (scen, traces, times)
+    if "curved" in only:
+        with prog.stage("curved", f"Table 2, {len(sc.STYLES)} styles x {len(PLANNERS)} planners"):
+            curved = {}
+            for style in sc.STYLES:
+                scen = sc.curved_overtaking(env, base, style)
+                traces = run_scenario(scen, programs, key)
+                curved[style] = (scen, traces)
+                results["metrics"][f"curved_{style}"] = {
+                    n: _metrics(tr, scen.params, dt) for n, tr in traces.items()
+                }
+            figs["curved"] = curved
     if "random" in only:
-        planners = make_planners(env, nets, params)
-        t0 = time.perf_counter()
-        rnd = random_scenes(env, base, planners, key, num_scenes, env.cfg.horizon)
-        results["metrics"]["random"] = {
-            n: {k: _summ(v) for k, v in m.items()} for n, m in rnd.items()
-        }
-        results["random_scenes"] = {
-            "num_scenes": num_scenes,
-            "decisions": env.cfg.horizon,
-            "wall_s": time.perf_counter() - t0,
-        }
+        n, n_dec = sizes["num_scenes"], sizes["random_decisions"]
+        with prog.stage("random", f"{n} scenes x {n_dec} decisions x {len(PLANNERS)} planners"):
+            t0 = time.perf_counter()
+            rnd = random_scenes(env, base, programs, key, n, n_dec, progress=prog)
+            results["metrics"]["random"] = {
+                name: {k: _summ(v) for k, v in m.items()} for name, m in rnd.items()
+            }
+            results["random_scenes"] = {
+                "num_scenes": n,
+                "decisions": n_dec,
+                "wall_s": time.perf_counter() - t0,
+            }
     if "sweep" in only:
-        sw = style_sweep(env, base, nets, params, key, num_scenes=sweep_scenes)
-        results["sweep"] = {k: np.asarray(v).tolist() for k, v in sw.items()}
-        figs["sweep"] = sw
+        g, n, n_dec = sizes["sweep_grid"], sizes["sweep_scenes"], sizes["sweep_decisions"]
+        with prog.stage("sweep", f"{g}x{g} styles x {n} scenes x {n_dec} decisions, learned"):
+            sw = style_sweep(env, base, programs, key, g, n, n_dec, progress=prog)
+            results["sweep"] = {k: np.asarray(v).tolist() for k, v in sw.items()}
+            figs["sweep"] = sw
 
     atomic_write(mpath, json.dumps(results, indent=2) + "\n")
     return results, figs
