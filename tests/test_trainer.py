@@ -43,11 +43,14 @@ def _changed(before: dict, after: dict) -> dict[str, bool]:
 
 @pytest.fixture(scope="module")
 def ppo_runs():
-    """One chunk of each phase with PPO (2 epochs x 2 minibatches), entropy 0.1 -> 0."""
+    """One chunk of each phase with PPO (2 epochs x 4 minibatches), entropy 0.1 -> 0.
+
+    Also returns the Adam step count of the lane-keep actor after the lane-keep chunk.
+    """
     cfg = cfg_of(
         "--config.train.algo=ppo",
         "--config.train.num_epochs=2",
-        "--config.train.num_minibatches=2",
+        "--config.train.num_minibatches=4",
         "--config.train.entropy_coef=0.1",
         "--config.train.entropy_coef_end=0.0",
     )
@@ -59,12 +62,14 @@ def ppo_runs():
         before = runner.params
         runner, m = jax.jit(tr.update_chunk)(runner)
         out[phase] = (tr, before, runner.params, jax.device_get(m))
+        if phase == "lane_keep":
+            lk_steps = int(runner.states["lk_actor"].step)
         params = runner.params
-    return cfg, out
+    return cfg, out, lk_steps
 
 
 def test_each_phase_trains_exactly_its_networks(ppo_runs):
-    _, out = ppo_runs
+    _, out, _ = ppo_runs
     want = {
         "lane_keep": {"lk_actor", "lk_critic"},
         "lane_change": {"lc_actor", "lc_critic"},
@@ -77,7 +82,7 @@ def test_each_phase_trains_exactly_its_networks(ppo_runs):
 
 
 def test_diagnostics_per_network(ppo_runs):
-    _, out = ppo_runs
+    _, out, _ = ppo_runs
     for phase, (tr, _, _, m) in out.items():
         for k, v in m.items():
             if k not in experiment.EPISODE_MEANS:
@@ -101,22 +106,20 @@ def test_diagnostics_per_network(ppo_runs):
 
 def test_entropy_schedule_by_hand(ppo_runs):
     # 3 updates, coef 0.1 -> 0 linearly over update 0..2: 0.1, 0.05, 0.0; the chunk mean 0.05.
-    _, out = ppo_runs
+    _, out, _ = ppo_runs
     assert out["lane_keep"][3]["entropy_coef"] == pytest.approx(0.05, rel=1e-5)
 
 
-def test_a2c_is_one_step_per_rollout():
-    """A2C takes exactly one Adam step per update on each trained network (Algorithm 1)."""
+def test_a2c_is_one_step_per_rollout(ppo_runs):
+    """A2C takes exactly one Adam step per update on each trained network (Algorithm 1); PPO
+    (the lane-keep chunk of ``ppo_runs``: 2 epochs x 4 minibatches) one per minibatch."""
     cfg = cfg_of("--config.train.algo=a2c")
     tr = a2c.make_train(cfg, "lane_keep")
     runner = jax.jit(tr.init)(jax.random.PRNGKey(0))
     runner, _ = jax.jit(tr.update_chunk)(runner)
     assert int(runner.states["lk_actor"].step) == 3
-    cfg = cfg_of("--config.train.algo=ppo", "--config.train.num_epochs=2")
-    tr = a2c.make_train(cfg, "lane_keep")
-    runner = jax.jit(tr.init)(jax.random.PRNGKey(0))
-    runner, _ = jax.jit(tr.update_chunk)(runner)
-    assert int(runner.states["lk_actor"].step) == 3 * 2 * 4  # updates x epochs x minibatches
+    _, _, ppo_steps = ppo_runs
+    assert ppo_steps == 3 * 2 * 4  # updates x epochs x minibatches (not 3 x (2 + 4))
 
 
 def test_trainer_is_frozen():
