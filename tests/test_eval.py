@@ -1,5 +1,6 @@
 """Evaluation: the paper's scenarios as data, the planners, the metrics, eval.py end to end."""
 
+import functools
 import json
 import pathlib
 import subprocess
@@ -15,6 +16,7 @@ from jaxplan.evaluation import metrics as mt
 from jaxplan.evaluation import planners as pl
 from jaxplan.evaluation import scenarios as sc
 from jaxplan.evaluation.rollout import Trace
+from jaxplan.sim.env import TrafficEnv
 from jaxplan.sim.scenarios import env_from_config
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -112,6 +114,17 @@ def _paper_speeds(v, a):
     return v + np.asarray(a)[..., None] / 2.0 * (6 * tau**2 - 4 * tau**3)
 
 
+@functools.partial(jax.jit, static_argnums=0)
+def _rule_based(cfg, state, params):
+    """The rule-based planner's action and :func:`planners.candidate_scores` of ``state``.
+
+    One jitted call, compiled once per environment config and shared by the tests below.
+    """
+    env = TrafficEnv(cfg)
+    act = pl.rule_based_planner(env)(None, None, state, params)
+    return act, pl.candidate_scores(env, state, params)
+
+
 def test_rule_based_picks_the_argmax_by_hand(paper_env_base):
     """Empty road, ego in the middle lane at v = v_ref = 13 m/s, moderate style.
 
@@ -131,10 +144,8 @@ def test_rule_based_picks_the_argmax_by_hand(paper_env_base):
     total = 4.0 + 0.5 * e[None, :] + 0.5 * c
     np.testing.assert_allclose(total[1], [5.123, 5.854, 5.415], atol=2e-3)
     i, j = np.unravel_index(np.argmax(total), total.shape)
-    plan = pl.rule_based_planner(scen.env)
-    act = jax.jit(lambda st: plan(None, None, st, scen.params))(state)
+    act, scores = _rule_based(scen.env.cfg, state, scen.params)
     assert (int(act[0]), int(act[1])) == (i, j) == (1, 1)
-    scores = pl.candidate_scores(scen.env, state, scen.params)
     # Lane keeping by hand; lane changes are faster along the path (v = s_dot sqrt(1 + l'^2))
     # than this station-only hand value, so for them only the comfort is checked.
     np.testing.assert_allclose(scores["total"][1], total[1], atol=2e-3)
@@ -154,9 +165,8 @@ def test_rule_based_passes_a_parked_car(paper_env_base):
     """
     env, base = paper_env_base
     scen, state = _empty_scene(env, base, parked_at=40.0)
-    scores = pl.candidate_scores(scen.env, state, scen.params)
-    plan = pl.rule_based_planner(scen.env)
-    i, j = (int(x) for x in jax.jit(lambda st: plan(None, None, st, scen.params))(state))
+    act, scores = _rule_based(scen.env.cfg, state, scen.params)
+    i, j = (int(x) for x in act)
     assert i in (0, 2) and j == 1
     safety = np.asarray(scores["safety"])
     assert safety[1, 0] == safety[0, 1] == safety[2, 1] == 1.0 and safety[1, 1:].max() < 1.0
@@ -174,9 +184,8 @@ def test_rule_based_never_prefers_a_collision(env_base):
     """
     env, base = env_base
     scen, state = _empty_scene(env, base, v=0.0, parked_at=6.0)
-    scores = pl.candidate_scores(scen.env, state, scen.params)
-    plan = pl.rule_based_planner(scen.env)
-    i, j = (int(x) for x in jax.jit(lambda st: plan(None, None, st, scen.params))(state))
+    act, scores = _rule_based(scen.env.cfg, state, scen.params)
+    i, j = (int(x) for x in act)
     keep = int(scen.env.keep_lane_action(state, scen.params))
     fast = scen.env.cfg.spec.num_speed_total - 1
     collides = np.asarray(scores["collides"])
@@ -325,11 +334,9 @@ TINY_EVAL = (
 )
 
 
-def test_eval_py_end_to_end(tmp_path):
+def test_eval_py_end_to_end(tmp_path, subprocess_env):
     """train.py then eval.py (tiny sizes) write every file of the issue, reporting progress."""
-    env = dict(__import__("os").environ)
-    env["JAX_COMPILATION_CACHE_DIR"] = str(tmp_path.parent / "jax_cache")
-    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+    env = subprocess_env()
     wd = tmp_path / "run"
     res = subprocess.run(
         [sys.executable, str(ROOT / "eval.py"), f"--workdir={wd}"],

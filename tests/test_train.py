@@ -1,7 +1,6 @@
 """A2C training: learning beats a random policy, sharding, kill-and-resume, workdir errors."""
 
 import json
-import os
 import pathlib
 import subprocess
 import sys
@@ -24,14 +23,6 @@ TIMING = set(experiment.TIMING_KEYS)
 
 def smoke(*overrides):
     return cfglib.parse_args([f"--config={SMOKE}", *overrides])[0]
-
-
-def _subprocess_env(tmp_path, devices=1):
-    env = dict(os.environ)
-    env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
-    env["JAX_COMPILATION_CACHE_DIR"] = str(tmp_path.parent / "jax_cache")
-    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
-    return env
 
 
 def _strip(rows):
@@ -84,9 +75,9 @@ def test_workdir_contents(reference_run):
     assert abs(rows[0]["entropy"] - np.log(4)) < 0.05
 
 
-def test_kill_and_resume_matches_unkilled(reference_run, tmp_path):
+def test_kill_and_resume_matches_unkilled(reference_run, tmp_path, subprocess_env):
     wd = tmp_path / "killed"
-    env = _subprocess_env(tmp_path)
+    env = subprocess_env()
     cmd = [
         sys.executable,
         str(ROOT / "train.py"),
@@ -105,7 +96,7 @@ def test_kill_and_resume_matches_unkilled(reference_run, tmp_path):
     assert (wd / "params.msgpack").read_bytes() == (reference_run / "params.msgpack").read_bytes()
 
 
-def test_two_devices_match_one(tmp_path):
+def test_two_devices_match_one(tmp_path, subprocess_env):
     script = f"""
 import json, sys
 from jaxplan import config as cfglib, experiment
@@ -122,7 +113,7 @@ print(json.dumps(out))
 """
     res = subprocess.run(
         [sys.executable, "-c", script],
-        env=_subprocess_env(tmp_path, 2),
+        env=subprocess_env(2),
         capture_output=True,
         cwd=ROOT,
         timeout=300,

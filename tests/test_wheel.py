@@ -76,11 +76,14 @@ def test_wheel_installs_and_trains_outside_the_checkout(tmp_path):
     out = run(
         [
             str(venv / "bin" / "jaxplan-train"),
+            # The sizes of tests/test_workdir_errors.py's TINY run: the same programs, so one
+            # of the two loads them from the suite's compilation cache (tests/conftest.py).
             "--config=smoke",
-            "--config.train.total_env_steps=320",
-            "--config.train.num_envs=16",
+            "--config.train.num_envs=8",
             "--config.train.num_steps=2",
+            "--config.train.total_env_steps=64",
             "--config.train.hidden=(8,)",
+            "--config.train.updates_per_chunk=2",
             "--config.train.phases=('lane_keep',)",  # one phase: half the compile time
             "--workdir=runs/wheel",
             "--no_progress",
@@ -88,7 +91,7 @@ def test_wheel_installs_and_trains_outside_the_checkout(tmp_path):
         work,
         env,
     )
-    assert "lane_keep: reward/decision" in out and "after 320 decisions" in out
+    assert "lane_keep: reward/decision" in out and "after 64 decisions" in out
     assert (work / "runs" / "wheel" / "params.msgpack").is_file()
     # The eval entry point is installed too (its argument check runs without a workdir).
     res = subprocess.run(

@@ -95,14 +95,6 @@ def strip(rows):
     return [{k: v for k, v in r.items() if k not in TIMING} for r in rows]
 
 
-def _subprocess_env(tmp_path):
-    env = dict(os.environ)
-    env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=1"
-    env["JAX_COMPILATION_CACHE_DIR"] = str(tmp_path.parent / "jax_cache")
-    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
-    return env
-
-
 @pytest.fixture(scope="module")
 def ref(tmp_path_factory):
     """A finished tiny run (two checkpointed chunks)."""
@@ -214,11 +206,11 @@ def _wait_for_lock_pid(wd, pid, timeout=240):
     raise AssertionError(f"no lock with pid {pid} in {wd}")
 
 
-def test_second_train_py_is_refused_while_the_first_runs(tmp_path, capsys):
+def test_second_train_py_is_refused_while_the_first_runs(tmp_path, capsys, subprocess_env):
     wd = tmp_path / "busy"
     cmd = [sys.executable, str(ROOT / "train.py"), *TINY, f"--workdir={wd}", "--no_progress"]
     first = subprocess.Popen(
-        cmd, env=_subprocess_env(tmp_path), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE
+        cmd, env=subprocess_env(), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE
     )
     try:
         _wait_for_lock_pid(wd, first.pid)
@@ -353,7 +345,7 @@ done
 
 
 @pytest.mark.skipif(not AS_ROOT, reason="the chmod tests above cover a non-root user")
-def test_read_only_filesystem_as_root(ref, tmp_path):
+def test_read_only_filesystem_as_root(ref, tmp_path, subprocess_env):
     """Root ignores chmod; a read-only mount (in a private mount namespace) stops it too."""
     mnt = tmp_path / "ro"
     mnt.mkdir()
@@ -362,7 +354,7 @@ def test_read_only_filesystem_as_root(ref, tmp_path):
         + with_tiny("--no_progress"),
         capture_output=True,
         cwd=ROOT,
-        env=_subprocess_env(tmp_path),
+        env=subprocess_env(),
         timeout=300,
     )
     if res.returncode != 0 or b"rc=" not in res.stdout:
