@@ -1,7 +1,7 @@
 """Wall time to the lane-keep reward ``train.py`` reaches: jaxplan vs Stable-Baselines3 A2C.
 
     python bench/time_to_reward.py [--target=1.295] [--cap_s=600] [--num_envs=8]
-        [--vec=dummy,subproc] [--window=4000] [--jaxplan_cache=cold,warm]
+        [--vec=dummy,subproc] [--window=4000] [--jaxplan_cache=cold,warm] [--full]
         [--skip_jaxplan] [--skip_sb3] [--json]
 
 Both learners are run one after the other in this invocation (never at the same time), each as
@@ -31,6 +31,10 @@ is stopped as soon as its lane-keep reward per decision first reaches ``--target
   actions; the share replaced is reported. Its reward is measured as jaxplan's is: the mean of
   the lane-keep reward over its own training decisions, in consecutive blocks of ``--window``
   decisions (jaxplan's blocks are its 102,400-decision chunks).
+
+``--full`` runs the first jaxplan process to the end of its phase (its time is still that of the
+first hit) and prints where the reward goes: first chunk, plateau, and 95% of the rise, the
+target's definition (BENCHMARKS.md).
 
 Prints both wall times, the decisions each needed, and the ratio (SB3 wall / jaxplan wall);
 ``--json`` prints only one JSON object. Stable-Baselines3 is optional (``pip install
