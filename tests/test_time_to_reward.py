@@ -45,6 +45,9 @@ def test_first_reaching_reads_the_lane_keep_reward_of_a_metrics_file(ttr, tmp_pa
     assert ttr.lane_keep_reward(hit) == pytest.approx(1.2951)
     assert ttr.first_reaching(rows, 1.5) is None  # the lane-change row's 2.0 is not lane keep
     assert ttr.read_rows(tmp_path / "missing.jsonl") == []
+    check = ttr.plateau_check(rows)  # lane-keep rows only; plateau: the last 20% (one row)
+    assert check["first"] == 0.52 and check["plateau"] == 1.31
+    assert check["rise_95"] == pytest.approx(0.52 + 0.95 * (1.31 - 0.52))
 
 
 def test_lane_keep_reward_prefers_lk_reward_and_ignores_non_numbers(ttr):
