@@ -1,6 +1,6 @@
 """Wall time to the lane-keep reward ``train.py`` reaches: jaxplan vs Stable-Baselines3 A2C.
 
-    python bench/time_to_reward.py [--target=1.295] [--cap_s=600] [--num_envs=8]
+    python bench/time_to_reward.py [--target=1.3335] [--cap_s=600] [--num_envs=8]
         [--vec=dummy,subproc] [--window=4000] [--jaxplan_cache=cold,warm] [--full]
         [--skip_jaxplan] [--skip_sb3] [--json]
 
@@ -57,7 +57,9 @@ import time
 from typing import Any
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-TARGET = 1.295  # 95% of the rise of train.py's default lane-keep phase (RESULTS.md, BENCHMARKS.md)
+# 95% of the rise of train.py's default lane-keep phase now (``--full``: 1.0550 -> plateau 1.3482);
+# the issue's 1.295 was that of an earlier, 1 M-decision run (BENCHMARKS.md)
+TARGET = 1.3335
 REWARD_KEYS = ("lk_reward", "reward")  # the lane-keep phase logs both; lk_reward first
 SB3_MISSING = (
     "skipped: stable-baselines3 is not installed (pip install 'jaxplan[sb3]', which brings "
