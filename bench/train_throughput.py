@@ -13,6 +13,10 @@ Trains every phase of the config in a temporary workdir with the real host loop
   first-chunk value to its plateau (the mean of the last 20% of chunks);
 * ``env_steps_to_plateau`` per network: the same point in decisions of that network.
 
+Devices: by default ``jaxplan.runtime.use_host_devices()``, as ``train.py``: 2 host devices on a
+CPU-only machine (``JAXPLAN_HOST_DEVICES=1`` or an ``XLA_FLAGS`` with
+``--xla_force_host_platform_device_count`` overrides it); ``--devices=N`` sets N.
+
 The last line is one JSON object; ``--json`` prints only that line.
 """
 
@@ -30,9 +34,17 @@ def main(argv: list[str]) -> int:
     only_json = "--json" in argv
     argv = [a for a in argv if not a.startswith("--devices=") and a != "--json"]
     if devices:
-        os.environ["XLA_FLAGS"] = (
-            os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={devices}"
-        )
+        flags = [
+            f
+            for f in os.environ.get("XLA_FLAGS", "").split()
+            if not f.startswith("--xla_force_host_platform_device_count")
+        ]
+        flags.append(f"--xla_force_host_platform_device_count={devices}")
+        os.environ["XLA_FLAGS"] = " ".join(flags)
+    else:
+        from jaxplan import runtime
+
+        runtime.use_host_devices()
     import jax
     import numpy as np
 

@@ -20,6 +20,12 @@ checkpoint and its row) are put back from the checkpoints' ``meta.json``, so a r
 equals an unkilled one's. A workdir written by another config, or a damaged checkpoint, is an
 error, never a silent restart. A chunk whose metrics or network parameters are not finite
 stops the run (:class:`TrainingDiverged`) before that chunk is saved.
+
+Several processes (``jax.distributed``, see ``jaxplan.runtime.use_distributed``): every process
+runs the same plan with the same config and workdir, the scenario batch is sharded over every
+process's devices (``jax.devices()``), and only process 0 takes the lock and writes (config,
+metrics, checkpoints, params, figure); the others read the workdir to resume from the same
+checkpoint (a workdir every process can read: one machine, or a shared filesystem).
 """
 
 from __future__ import annotations
@@ -248,6 +254,7 @@ class _Plan:
     last: int | None  # latest checkpointed global chunk
     restored: Any  # runner state of checkpoint `last`, or None
     init_params: Any = None  # networks of train.init_params to start the first phase from
+    rows: list = dataclasses.field(default_factory=list)  # metrics rows of this invocation
 
     @property
     def ckpt_root(self) -> pathlib.Path:
@@ -280,7 +287,7 @@ OnChunk = Callable[[ChunkEvent], None]
 class _Loop:
     """Host state of the chunk loop of one invocation."""
 
-    log: MetricsLog
+    log: MetricsLog | None  # None on processes other than 0 (they write nothing)
     bar: Any  # tqdm or None
     wall0: float  # wall time of the run before this invocation [s]
     t_start: float  # perf_counter at the start of this invocation [s]
@@ -289,12 +296,35 @@ class _Loop:
     warned: set = dataclasses.field(default_factory=set)  # (phase, head) entropy warnings given
 
 
+def _lead() -> bool:
+    """Whether this process writes the workdir (process 0; the only one without jax.distributed)."""
+    return jax.process_index() == 0
+
+
+def _to_numpy(x: Any) -> Any:
+    """A leaf as a host array; one sharded over several processes is gathered (a collective:
+    every process must call this in the same order)."""
+    if isinstance(x, jax.Array) and not x.is_fully_addressable:
+        if x.is_fully_replicated:
+            return np.asarray(x.addressable_data(0))  # no collective
+        from jax.experimental import multihost_utils
+
+        return multihost_utils.process_allgather(x, tiled=True)
+    return x
+
+
 def _plan(cfg: ml_collections.ConfigDict, workdir, num_devices: int | None) -> _Plan:
     """Checks the workdir, builds the phases and restores the latest checkpoint (no writes)."""
     wd = pathlib.Path(workdir)
     last = check_workdir(cfg, wd)
-    wdio.check_unlocked(wd)  # a run in progress: say so, not that its checkpoints look odd
+    if _lead():  # the others never take the lock
+        wdio.check_unlocked(wd)  # a run in progress: say so, not that its checkpoints look odd
     tc = cfg.train
+    if jax.process_count() > 1 and tc.num_seeds > 1:
+        raise cfglib.ConfigError(
+            f"config.train.num_seeds={tc.num_seeds} runs on one device; with "
+            f"{jax.process_count()} processes use num_seeds=1 (the batch is sharded over them)"
+        )
     devices = jax.devices()[: num_devices or None]
     n_dev = len(devices)
     if tc.num_envs % n_dev:
@@ -460,13 +490,17 @@ def run_phase(plan: _Plan, p_idx: int, runner: Any, loop: _Loop) -> Any:
         _check_finite(plan, p_idx, g, m, bool(params_ok))
         m = _to_host(m) if tc.num_seeds == 1 else _seed_mean(m)
         row = _row(plan, p_idx, g, m, time.perf_counter() - t0, loop)
-        extra = {"phase": tc.phases[p_idx], "chunk": g - first, "metrics_row": to_jsonable(row)}
-        ckpt.save(
-            plan.ckpt_root, g, {"runner": runner}, plan.chash, extra=extra, keep=tc.keep_checkpoints
-        )
-        loop.log.append(row)  # after the checkpoint: a lost row is put back from its meta.json
+        plan.rows.append(row)
         loop.done += 1
         phase_rows.append(row)
+        state = jax.tree.map(_to_numpy, runner) if jax.process_count() > 1 else runner
+        if loop.log is None:
+            continue  # not process 0: nothing to write or report
+        extra = {"phase": tc.phases[p_idx], "chunk": g - first, "metrics_row": to_jsonable(row)}
+        ckpt.save(
+            plan.ckpt_root, g, {"runner": state}, plan.chash, extra=extra, keep=tc.keep_checkpoints
+        )
+        loop.log.append(row)  # after the checkpoint: a lost row is put back from its meta.json
         for head in trainer.heads:
             msg = entropy_warning(phase_rows, head, tc.entropy_floor)
             if msg and (p_idx, head) not in loop.warned:
@@ -489,7 +523,7 @@ def _run_phases(plan: _Plan, progress: bool, on_chunk: tuple):
     """Every remaining chunk of every phase; returns the final params."""
     prior = read(plan.log_path)
     loop = _Loop(
-        log=MetricsLog(plan.log_path),
+        log=MetricsLog(plan.log_path) if _lead() else None,
         bar=_progress_bar(plan) if progress else None,
         wall0=prior[-1]["wall_s"] if prior else 0.0,
         t_start=time.perf_counter(),
@@ -536,7 +570,7 @@ def _finish(plan: _Plan, params: Any) -> dict[str, Any]:
     """params.msgpack, summary.json and the learning-curve figure."""
     if params is None:  # everything was complete already
         raise WorkdirError(f"workdir {plan.wd} has no runs to continue and no params")
-    params = jax.tree.map(jnp.asarray, jax.device_get(params))
+    params = jax.tree.map(lambda x: jnp.asarray(jax.device_get(_to_numpy(x))), params)
     if plan.cfg.train.num_seeds > 1:
         params = jax.tree.map(lambda x: x[0], params)  # the first seed's networks are the result
     save_params(plan.wd / "params.msgpack", params)
@@ -582,11 +616,12 @@ def train(
         progress: show a tqdm progress bar.
         on_chunk: callback(s) called with a :class:`ChunkEvent` after each chunk has been
             checkpointed and logged (progress reports, early stopping by raising, the
-            kill-and-resume test's SIGKILL).
+            kill-and-resume test's SIGKILL); with several processes, on process 0 only.
         num_devices: shard over the first this many of ``jax.devices()`` (default: all).
 
     Returns:
-        Summary: final metrics per phase, total env steps and wall time.
+        Summary: final metrics per phase, total env steps and wall time (on processes other
+        than 0: of the chunks this invocation ran, with ``process_index``).
 
     Raises:
         WorkdirError, CheckpointError, ConfigError: before anything is written.
@@ -594,6 +629,18 @@ def train(
     """
     callbacks = (on_chunk,) if callable(on_chunk) else tuple(on_chunk)
     plan = resume(cfg, workdir, num_devices)
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        multihost_utils.assert_equal(
+            np.int64(-1 if plan.last is None else plan.last),
+            f"the processes see different checkpoints in {plan.wd} (each must read process 0's "
+            "workdir: the same machine or a shared filesystem)",
+        )
+        if not _lead():
+            _run_phases(plan, False, ())
+            summary = _summary(plan.rows, cfg.train.phases, int(plan.offsets[-1]))
+            return dict(summary, process_index=jax.process_index())
     with wdio.WorkdirLock(plan.wd):
         if check_workdir(cfg, plan.wd) != plan.last:
             raise WorkdirError(

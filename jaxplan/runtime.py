@@ -1,6 +1,6 @@
-"""Process-wide JAX settings: host devices on a CPU-only machine, the compilation cache.
+"""Process-wide JAX settings: host devices, several processes, the compilation cache.
 
-Both are opt-in calls for entry points (scripts, ``tests/conftest.py``); importing jaxplan
+All are opt-in calls for entry points (scripts, ``tests/conftest.py``); importing jaxplan
 changes nothing.
 
 * :func:`use_host_devices` splits the CPU into ``n`` XLA host devices
@@ -11,6 +11,11 @@ changes nothing.
   ``JAXPLAN_HOST_DEVICES=N`` (``0`` or ``1``: one device), the ``n`` argument. The flag only
   affects the CPU platform: on a machine with an accelerator ``jax.devices()`` is still the
   accelerators.
+* :func:`use_distributed` joins this process to a multi-process run (``jax.distributed``): the
+  coordinator's ``host:port``, the number of processes and this one's id, from its arguments
+  or ``JAX_COORDINATOR_ADDRESS`` / ``JAX_NUM_PROCESSES`` / ``JAX_PROCESS_ID``. It must run
+  before JAX initialises its backends as well; afterwards ``jax.devices()`` holds every
+  process's devices. On CPU the cross-process collectives are gloo's (JAX's default).
 * :func:`use_compilation_cache` turns on JAX's persistent compilation cache in
   ``$JAXPLAN_CACHE_DIR`` (default ``~/.cache/jaxplan/xla``; ``JAXPLAN_CACHE_DIR=off``
   disables it). A ``JAX_COMPILATION_CACHE_DIR`` set by the user wins. Compiled programs that
@@ -21,6 +26,7 @@ Typical entry point::
 
     from jaxplan import runtime
     runtime.use_host_devices()      # before anything touches a JAX device
+    runtime.use_distributed()       # ditto; a no-op without a coordinator
     runtime.use_compilation_cache()
 """
 
@@ -30,10 +36,18 @@ import os
 import sys
 
 DEVICES_VAR = "JAXPLAN_HOST_DEVICES"
+COORDINATOR_VAR = "JAX_COORDINATOR_ADDRESS"  # read by jax.distributed itself too
+NUM_PROCESSES_VAR = "JAX_NUM_PROCESSES"
+PROCESS_ID_VAR = "JAX_PROCESS_ID"
 CACHE_VAR = "JAXPLAN_CACHE_DIR"
 DEFAULT_CACHE_DIR = os.path.join("~", ".cache", "jaxplan", "xla")
 _FLAG = "--xla_force_host_platform_device_count"
 _OFF = ("0", "off", "false", "no", "none")
+
+
+def backends_initialised() -> bool:
+    """Whether JAX has initialised its backends in this process (device flags are then fixed)."""
+    return _backends_initialised()
 
 
 def _backends_initialised() -> bool:
@@ -83,6 +97,77 @@ def use_host_devices(n: int = 2) -> int:
         )
     os.environ["XLA_FLAGS"] = " ".join(flags + [f"{_FLAG}={n}"])
     return n
+
+
+def _int_of(name: str, value, low: int) -> int:
+    try:
+        n = int(value)
+    except (TypeError, ValueError):
+        n = None
+    if n is None or n < low or str(value).strip() != str(n):
+        raise ValueError(f"{name}={value!r} is invalid: an integer >= {low}")
+    return n
+
+
+def use_distributed(
+    coordinator: str | None = None,
+    num_processes: int | str | None = None,
+    process_id: int | str | None = None,
+    timeout_s: int = 300,
+) -> tuple[int, int]:
+    """Joins a multi-process run through ``jax.distributed.initialize``; returns (id, count).
+
+    Each argument left ``None`` is read from its environment variable (``JAX_COORDINATOR_ADDRESS``,
+    ``JAX_NUM_PROCESSES``, ``JAX_PROCESS_ID``). Without a coordinator (or with one process) this
+    is a single-process run and nothing is initialised.
+
+    Args:
+        coordinator: ``host:port`` of process 0's coordinator service (e.g. ``127.0.0.1:9876``).
+        num_processes: processes in the run (>= 1).
+        process_id: this process's id in ``[0, num_processes)``.
+        timeout_s: how long to wait for every process to join [s].
+
+    Returns:
+        ``(process_id, num_processes)`` in effect (``(0, 1)``: a single-process run).
+
+    Raises:
+        ValueError: a missing or invalid value (named in the message).
+        RuntimeError: JAX's backends are already initialised.
+    """
+    coordinator = coordinator or os.environ.get(COORDINATOR_VAR, "").strip() or None
+    if num_processes is None:
+        num_processes = os.environ.get(NUM_PROCESSES_VAR)
+    if process_id is None:
+        process_id = os.environ.get(PROCESS_ID_VAR)
+    if coordinator is None:
+        if num_processes not in (None, "", 1, "1"):
+            raise ValueError(
+                f"num_processes={num_processes} needs a coordinator (--coordinator=HOST:PORT or "
+                f"{COORDINATOR_VAR})"
+            )
+        return 0, 1
+    host, _, port = coordinator.rpartition(":")
+    if not host or not port.isdigit():
+        raise ValueError(f"coordinator={coordinator!r} is invalid: HOST:PORT")
+    if num_processes in (None, ""):
+        raise ValueError(f"a coordinator needs num_processes (or {NUM_PROCESSES_VAR})")
+    n = _int_of("num_processes", num_processes, 1)
+    if process_id in (None, ""):
+        raise ValueError(f"a coordinator needs process_id (or {PROCESS_ID_VAR})")
+    i = _int_of("process_id", process_id, 0)
+    if i >= n:
+        raise ValueError(f"process_id={i} is invalid: must be < num_processes={n}")
+    if n == 1:
+        return 0, 1
+    if _backends_initialised():
+        raise RuntimeError(
+            "use_distributed() must run before JAX initialises its backends (before the first "
+            "jax.devices(), array or jit); call it at the top of the entry point"
+        )
+    import jax
+
+    jax.distributed.initialize(coordinator, n, i, initialization_timeout=int(timeout_s))
+    return i, n
 
 
 def cache_dir() -> str | None:

@@ -5,6 +5,14 @@
 
 The workdir defaults to runs/<config name>; an existing workdir is resumed from its last
 checkpoint. This file is intentionally kept short: everything else is in jaxplan.experiment.
+
+Process settings (:mod:`jaxplan.runtime`), applied before JAX initialises its backends: two
+host devices on a CPU-only machine (``JAXPLAN_HOST_DEVICES=N`` or an ``XLA_FLAGS`` with
+``--xla_force_host_platform_device_count`` overrides it), the persistent compilation cache, and
+for a run of several processes ``--coordinator=HOST:PORT --num_processes=N --process_id=I``
+(or ``JAX_COORDINATOR_ADDRESS`` / ``JAX_NUM_PROCESSES`` / ``JAX_PROCESS_ID``): start one
+process per id with the same config and workdir; the scenario batch is sharded over every
+process's devices and only process 0 writes the workdir.
 """
 
 import pathlib
@@ -26,19 +34,49 @@ def _kill_after(n: int):
     return on_chunk
 
 
+_PROCESS_FLAGS = ("coordinator", "num_processes", "process_id")
+
+
+def _setup_process(argv: list[str]) -> None:
+    """Host devices and jax.distributed, before anything initialises JAX's backends."""
+    flags = {}
+    for a in argv:
+        name, eq, value = a[2:].partition("=")
+        if a.startswith("--") and eq and name in _PROCESS_FLAGS:
+            flags[name] = value
+    if runtime.backends_initialised():  # an in-process caller: its devices are fixed already
+        if flags:
+            raise cfglib.ConfigError(
+                "--coordinator/--num_processes/--process_id must be given before JAX starts "
+                "(run train.py as its own process)"
+            )
+        return
+    runtime.use_host_devices()  # 2 host devices on a CPU-only machine (BENCHMARKS.md)
+    try:
+        runtime.use_distributed(**flags)
+    except ValueError as e:
+        raise cfglib.ConfigError(f"{e}") from None
+
+
 def main(argv: list[str] | None = None) -> int:
     """Runs training on ``argv`` (default ``sys.argv[1:]``); returns the exit code."""
     argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        _setup_process(argv)
+    except ValueError as e:
+        print(f"error: {e}".replace("\n", " "), file=sys.stderr)
+        return 2
     runtime.use_compilation_cache()  # persistent XLA cache, see jaxplan.runtime (issue 10)
     config_arg = next((a.split("=", 1)[1] for a in argv if a.startswith("--config=")), None)
     name = pathlib.Path(config_arg).stem if config_arg else "default"
     try:
         cfg, workdir, rest = cfglib.parse_args(argv, default_workdir=f"runs/{name}")
-        unknown = set(rest) - {"no_progress", "kill_after_chunks"}
+        unknown = set(rest) - {"no_progress", "kill_after_chunks", *_PROCESS_FLAGS}
         if unknown:
             raise cfglib.ConfigError(
                 f"unknown option --{sorted(unknown)[0]}; train.py takes --config=, "
-                "--config.KEY=VALUE, --workdir=, --no_progress"
+                "--config.KEY=VALUE, --workdir=, --no_progress, --coordinator=, "
+                "--num_processes=, --process_id="
             )
         from jaxplan import experiment
 
@@ -52,6 +90,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OSError) as e:  # ConfigError, WorkdirError, CheckpointError, ...
         print(f"error: {e}".replace("\n", " "), file=sys.stderr)
         return 2
+    if summary.get("process_index", 0):
+        print(f"process {summary['process_index']}: done (process 0 wrote {workdir})")
+        return 0
     for phase, s in summary["phases"].items():
         print(
             f"{phase}: reward/decision {s['reward']:.3f}, collisions/decision "

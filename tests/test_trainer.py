@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import chex
 import jax
 import numpy as np
 import pytest
@@ -171,3 +172,26 @@ def test_entropy_warning_by_hand():
     # Entropy above the floor: no warning.
     high = _rows([0.5, 0.6, 0.6, 0.7, 0.8, 0.9], [0.9, 0.8, 0.7, 0.6, 0.5, 0.4])
     assert experiment.entropy_warning(high, "lc", floor) is None
+
+
+def test_rollout_step_batch_matches_vmapped_step():
+    # The trainer's rollout (a2c.collect, TrafficEnv.step_batch: the reset drawn only for the
+    # scenes that ended) gives the same transitions as jax.vmap(env.step) for a fixed key, over
+    # steps where some scenes crash (<= K = 1 of 8 end) and all reach the 2 s horizon (> K).
+    cfg = cfg_of("--config.env.horizon=2.0")
+    tr = a2c.make_train(cfg, "joint")
+    runner = jax.jit(tr.init)(jax.random.PRNGKey(3))
+    act = a2c.behaviour(tr.env, tr.networks, runner.params, "joint", "sample")
+
+    def roll(step):
+        return a2c.collect(
+            tr.env, act, runner.carry, runner.env_params, 9, lambda t: t.total, step=step
+        )
+
+    want = jax.jit(lambda: roll("vmap"))()
+    got = jax.jit(lambda: roll("batch"))()
+    chex.assert_trees_all_close(got, want, rtol=1e-5, atol=1e-5)
+    done = np.asarray(want[1].info.done)
+    assert done.all(axis=1).any() and (done.sum(axis=1) == 0).any(), done.sum(axis=1)
+    with pytest.raises(ValueError, match="'batch', 'vmap'"):
+        a2c.batched_step(tr.env, how="loop")

@@ -25,12 +25,14 @@ PureJaxRL shape: :func:`make_train` closes over the config and returns a frozen
 ``update_chunk(runner)`` runs ``updates_per_chunk`` updates as one ``lax.scan`` (the host loop
 calls it between logs and checkpoints), ``train(key)`` is the whole phase as one pure function
 (``jax.vmap`` over keys trains several seeds at once). :func:`collect` is the one rollout that
-training, its diagnostics (:func:`policy_rollout`) and the probes share.
+training, its diagnostics (:func:`policy_rollout`) and the probes share; it steps the batch with
+``TrafficEnv.step_batch`` (:func:`batched_step`).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -143,15 +145,30 @@ def shard_runner(runner: Runner, mesh: Mesh | None) -> Runner:
 
     def put(x):
         x = jnp.asarray(x)
-        return jax.device_put(x, batch if (x.ndim >= 1 and x.shape[0] == b) else repl)
+        return _place(x, batch if (x.ndim >= 1 and x.shape[0] == b) else repl)
 
     return runner.replace(
-        carry=jax.tree.map(put, runner.carry).replace(key=jax.device_put(runner.carry.key, repl)),
+        carry=jax.tree.map(put, runner.carry).replace(key=_place(runner.carry.key, repl)),
         env_params=jax.tree.map(put, runner.env_params),
-        states=jax.device_put(runner.states, repl),
-        frozen=jax.device_put(runner.frozen, repl),
-        update=jax.device_put(runner.update, repl),
+        states=jax.tree.map(lambda x: _place(x, repl), runner.states),
+        frozen=jax.tree.map(lambda x: _place(x, repl), runner.frozen),
+        update=_place(runner.update, repl),
     )
+
+
+def _place(x, sharding: NamedSharding) -> jax.Array:
+    """``jax.device_put(x, sharding)``; with several processes (``jax.distributed``) the global
+    array is assembled from this process's copy of ``x`` (every process holds the same value)."""
+    x = jnp.asarray(x)
+    if jax.process_count() == 1:
+        return jax.device_put(x, sharding)
+    import numpy as np
+
+    if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
+        data = _place(jax.random.key_data(x), sharding)
+        return jax.random.wrap_key_data(data, impl=jax.random.key_impl(x))
+    host = np.asarray(jax.device_get(x))
+    return jax.make_array_from_callback(host.shape, sharding, lambda idx: host[idx])
 
 
 def _constrain(tree, mesh: Mesh | None):
@@ -232,6 +249,31 @@ def lk_input(obs: Observation, path: jax.Array) -> jax.Array:
 # ---------------------------------------------------------------------------------------------
 # act(key, obs, env_state, env_params) -> (action (B, 2) int32, logp (B, 2), entropy (B, 2))
 ActFn = Callable[[jax.Array, Observation, EnvState, EnvParams], tuple]
+ROLLOUT_STEPS = ("batch", "vmap")
+
+
+def batched_step(env: TrafficEnv, mesh: Mesh | None = None, how: str = "batch") -> Callable:
+    """The env step of ``B`` scenarios with per-scenario params: ``(keys, state, action, params)``.
+
+    Args:
+        env: the environment.
+        mesh: the batch is sharded over this mesh's ``batch`` axis (None: one device).
+        how: ``"batch"``: :meth:`TrafficEnv.step_batch` (the reset drawn only for the scenes
+            that ended; per device under ``jax.shard_map`` when the mesh has several, so each
+            device gathers its own ended scenes); ``"vmap"``: ``jax.vmap(env.step)`` (a full
+            reset every step). The same outputs (``tests/test_trainer.py``). Under ``jax.vmap``
+            (``train.num_seeds > 1``) ``step_batch``'s ``lax.cond`` becomes a select that runs
+            both branches: still the same outputs, at about the cost of ``"vmap"``.
+    """
+    if how not in ROLLOUT_STEPS:
+        raise ValueError(f"how={how!r} is invalid: must be one of {ROLLOUT_STEPS}")
+    if how == "vmap":
+        return jax.vmap(env.step, in_axes=(0, 0, 0, 0))
+    step = functools.partial(env.step_batch, params_axis=0)
+    if mesh is None or mesh.size == 1:
+        return step
+    spec = PartitionSpec("batch")
+    return jax.shard_map(step, mesh=mesh, in_specs=(spec,) * 4, out_specs=spec, check_vma=False)
 
 
 def collect(
@@ -242,6 +284,7 @@ def collect(
     num_steps: int,
     reward_of: Callable[[Any], jax.Array],
     mesh: Mesh | None = None,
+    step: str = "batch",
 ) -> tuple[RolloutCarry, Transition]:
     """``num_steps`` decisions of ``B`` auto-resetting scenarios as one ``lax.scan``.
 
@@ -254,11 +297,12 @@ def collect(
         reward_of: maps the env's ``RewardTerms`` (batched) to the ``(B,)`` reward whose
             episode return is tracked (``ep_return``).
         mesh: shard the batch over this mesh (None: no constraint).
+        step: ``"batch"`` (default) or ``"vmap"``, see :func:`batched_step`.
 
     Returns:
         The advanced carry and the time-major ``(num_steps, B, ...)`` :class:`Transition`.
     """
-    v_step = jax.vmap(env.step, in_axes=(0, 0, 0, 0))
+    v_step = batched_step(env, mesh, step)
     n = carry.ep_len.shape[0]
 
     def one(c: RolloutCarry, _):
@@ -688,6 +732,7 @@ __all__ = [
     "StepInfo",
     "Trainer",
     "Transition",
+    "batched_step",
     "behaviour",
     "collect",
     "lk_input",

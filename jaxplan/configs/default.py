@@ -52,6 +52,8 @@ def get_config() -> ml_collections.ConfigDict:
     # Learner: A2C (Algorithm 1, Table 1) or PPO.
     c.train = ml_collections.ConfigDict()
     c.train.algo = "a2c"  # a2c (Algorithm 1) or ppo (clipped surrogate, GAE) [-]
+    # Sharded over jax.devices(): train.py asks for 2 host devices on a CPU-only machine (both
+    # cores; JAXPLAN_HOST_DEVICES=1 for one, see jaxplan/runtime.py), so keep it a multiple of 2.
     c.train.num_envs = 1024  # parallel scenarios, sharded over jax.devices() [-]
     c.train.num_steps = 10  # N_d, decisions per rollout before each update [-]
     c.train.total_env_steps = 2_000_000  # decisions per network (phase) [-]
