@@ -12,10 +12,12 @@ times, each as the median of ``--repeats`` calls after a warm-up, in one process
 * ``update``: one whole update as the trainer runs it (all of the above, fused);
 * ``chunk / updates_per_chunk``: the host loop's jitted chunk, per update.
 
-For each jitted piece XLA's ``cost_analysis()`` of the compiled program gives the FLOPs it
-counts; the peak is measured with a ``--matmul`` x ``--matmul`` float32 matmul on the same
-devices. The roofline estimate of a piece is ``FLOPs / peak``; the ratio to the measured time
-says how far from compute-bound it runs.
+FLOPs of each piece are counted on its jaxpr (:func:`jaxpr_flops`: matmuls exactly, one per
+output element for every other op, ``lax.scan`` bodies times their length), beside what XLA's
+``cost_analysis()`` reports (which counts a loop body once). The peak is measured with a
+``--matmul`` x ``--matmul`` float32 matmul on the same devices. The roofline estimate of a piece
+is ``FLOPs / peak``; the ratio ``x`` of the measured time to it says how far from compute-bound
+it runs.
 
 Usage: ``python bench/profile_train.py [--config=NAME] [--config.KEY=VALUE ...] [--phase=P]
 [--repeats=5] [--matmul=2048] [--devices=N] [--json]``
@@ -43,12 +45,57 @@ def _timeit(fn, *args, repeats: int) -> float:
     return statistics.median(times)
 
 
-def _flops(jitted, *args) -> float:
-    """FLOPs XLA counts in the compiled program (0 where it reports none)."""
+def _xla_flops(jitted, *args) -> float:
+    """FLOPs XLA's cost analysis counts in the compiled program. It counts a loop's body once
+    (not times its trip count), so for a program with ``lax.scan`` it is a lower bound."""
     cost = jitted.lower(*args).compile().cost_analysis()
     if isinstance(cost, list | tuple):
         cost = cost[0] if cost else {}
     return float((cost or {}).get("flops", 0.0))
+
+
+def jaxpr_flops(fn, *args) -> tuple[float, float]:
+    """``(matmul FLOPs, all FLOPs)`` of ``fn(*args)`` counted on its jaxpr, loops included.
+
+    ``dot_general`` counts ``2 x`` (output size) x (contracted size); every other primitive one
+    FLOP per output element (comparisons, selects and gathers included: an upper bound on the
+    arithmetic). ``scan`` multiplies its body by its length, ``cond`` takes its costliest branch,
+    ``while`` counts its body once (none in the training update), ``shard_map`` its
+    per-device body times the devices.
+    """
+    import math
+
+    import jax
+
+    def size(aval) -> int:
+        return math.prod(getattr(aval, "shape", ()) or (1,))
+
+    def count(jaxpr) -> tuple[float, float]:
+        mm = tot = 0.0
+        for eqn in jaxpr.eqns:
+            name, p = eqn.primitive.name, eqn.params
+            subs = [v for v in p.values() if hasattr(v, "jaxpr") or hasattr(v, "eqns")]
+            if name == "dot_general":
+                (lc, _), _ = p["dimension_numbers"]
+                k = math.prod(eqn.invars[0].aval.shape[d] for d in lc)
+                f = 2.0 * size(eqn.outvars[0].aval) * k
+                mm, tot = mm + f, tot + f
+            elif name == "scan":
+                a, b = count(p["jaxpr"].jaxpr)
+                mm, tot = mm + p["length"] * a, tot + p["length"] * b
+            elif name == "cond":
+                a, b = max(count(br.jaxpr) for br in p["branches"])
+                mm, tot = mm + a, tot + b
+            elif subs:  # pjit, custom_jvp/vjp, shard_map (its body is per device), while
+                times = p["mesh"].size if name == "shard_map" else 1
+                for v in subs:
+                    a, b = count(getattr(v, "jaxpr", v))
+                    mm, tot = mm + times * a, tot + times * b
+            else:
+                tot += sum(size(v.aval) for v in eqn.outvars)
+        return mm, tot
+
+    return count(jax.make_jaxpr(fn)(*args).jaxpr)
 
 
 def peak_flops(n: int, repeats: int) -> float:
@@ -163,7 +210,16 @@ def main(argv: list[str]) -> int:
         (f"chunk / {per_chunk}", chunk_j, (runner,), 1 / per_chunk),
     ):
         t = _timeit(fn, *args, repeats=repeats) * scale
-        rows.append({"part": name, "s": t, "flops": _flops(fn, *args) * scale})
+        mm, tot = jaxpr_flops(fn, *args)
+        rows.append(
+            {
+                "part": name,
+                "s": t,
+                "matmul_flops": mm * scale,
+                "flops": tot * scale,
+                "xla_flops": _xla_flops(fn, *args) * scale,
+            }
+        )
     peak = peak_flops(n_mm, repeats)
     decisions = tc.num_envs * n_steps
     out = {
@@ -179,13 +235,16 @@ def main(argv: list[str]) -> int:
         f"B={tc.num_envs} x N_d={n_steps} = {decisions} decisions per update"
     )
     say(f"peak (float32 matmul {n_mm}^3): {peak / 1e9:.1f} GFLOP/s")
-    say(f"{'part':<28}{'ms/update':>10}{'GFLOP':>9}{'GFLOP/s':>9}{'roofline ms':>12}{'x':>8}")
+    say(
+        f"{'part':<26}{'ms/update':>10}{'GFLOP mm':>9}{'GFLOP all':>10}{'GFLOP/s':>8}"
+        f"{'roofline ms':>12}{'x':>7}{'XLA GFLOP':>10}"
+    )
     for r in rows:
-        rate = r["flops"] / r["s"] if r["s"] else 0.0
         roof = r["flops"] / peak
         say(
-            f"{r['part']:<28}{1e3 * r['s']:>10.2f}{r['flops'] / 1e9:>9.3f}{rate / 1e9:>9.2f}"
-            f"{1e3 * roof:>12.3f}{(r['s'] / roof if roof else float('inf')):>8.1f}"
+            f"{r['part']:<26}{1e3 * r['s']:>10.2f}{r['matmul_flops'] / 1e9:>9.3f}"
+            f"{r['flops'] / 1e9:>10.3f}{r['flops'] / r['s'] / 1e9:>8.2f}{1e3 * roof:>12.3f}"
+            f"{(r['s'] / roof if roof else float('inf')):>7.0f}{r['xla_flops'] / 1e9:>10.3f}"
         )
     print(json.dumps(out))
     return 0
