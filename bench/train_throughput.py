@@ -13,9 +13,10 @@ Trains every phase of the config in a temporary workdir with the real host loop
   first-chunk value to its plateau (the mean of the last 20% of chunks);
 * ``env_steps_to_plateau`` per network: the same point in decisions of that network.
 
-Devices: by default ``jaxplan.runtime.use_host_devices()``, as ``train.py``: 2 host devices on a
-CPU-only machine (``JAXPLAN_HOST_DEVICES=1`` or an ``XLA_FLAGS`` with
-``--xla_force_host_platform_device_count`` overrides it); ``--devices=N`` sets N.
+Devices: by default as ``train.py``, ``jaxplan.runtime.use_host_devices(1)``: one, unless
+``JAXPLAN_HOST_DEVICES=N`` or an ``XLA_FLAGS`` with ``--xla_force_host_platform_device_count``
+asks for more (two measured slower for training on 2 cores, BENCHMARKS.md); ``--devices=N``
+sets N.
 
 The last line is one JSON object; ``--json`` prints only that line.
 """
@@ -44,7 +45,7 @@ def main(argv: list[str]) -> int:
     else:
         from jaxplan import runtime
 
-        runtime.use_host_devices()
+        runtime.use_host_devices(1)
     import jax
     import numpy as np
 

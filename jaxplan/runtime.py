@@ -63,8 +63,9 @@ def use_host_devices(n: int = 2) -> int:
 
     Args:
         n: devices to split the CPU into when neither ``XLA_FLAGS`` nor ``JAXPLAN_HOST_DEVICES``
-            says otherwise (2: this project's 2-core machine measured faster with two, see
-            BENCHMARKS.md).
+            says otherwise (2: on this project's 2-core machine the environment benchmark
+            measured faster with two; ``train.py`` passes 1, training measured slower with two,
+            see BENCHMARKS.md).
 
     Returns:
         The host device count the flags now ask for (1 when left at XLA's default).

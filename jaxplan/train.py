@@ -6,9 +6,10 @@
 The workdir defaults to runs/<config name>; an existing workdir is resumed from its last
 checkpoint. This file is intentionally kept short: everything else is in jaxplan.experiment.
 
-Process settings (:mod:`jaxplan.runtime`), applied before JAX initialises its backends: two
-host devices on a CPU-only machine (``JAXPLAN_HOST_DEVICES=N`` or an ``XLA_FLAGS`` with
-``--xla_force_host_platform_device_count`` overrides it), the persistent compilation cache, and
+Process settings (:mod:`jaxplan.runtime`), applied before JAX initialises its backends: host
+devices (one by default: two measured slower for training on the 2-core machine, BENCHMARKS.md;
+``JAXPLAN_HOST_DEVICES=N`` or an ``XLA_FLAGS`` with ``--xla_force_host_platform_device_count``
+asks for N), the persistent compilation cache, and
 for a run of several processes ``--coordinator=HOST:PORT --num_processes=N --process_id=I``
 (or ``JAX_COORDINATOR_ADDRESS`` / ``JAX_NUM_PROCESSES`` / ``JAX_PROCESS_ID``): start one
 process per id with the same config and workdir; the scenario batch is sharded over every
@@ -51,7 +52,7 @@ def _setup_process(argv: list[str]) -> None:
                 "(run train.py as its own process)"
             )
         return
-    runtime.use_host_devices()  # 2 host devices on a CPU-only machine (BENCHMARKS.md)
+    runtime.use_host_devices(1)  # one, unless JAXPLAN_HOST_DEVICES says more (BENCHMARKS.md)
     try:
         runtime.use_distributed(**flags)
     except ValueError as e:

@@ -52,8 +52,9 @@ def get_config() -> ml_collections.ConfigDict:
     # Learner: A2C (Algorithm 1, Table 1) or PPO.
     c.train = ml_collections.ConfigDict()
     c.train.algo = "a2c"  # a2c (Algorithm 1) or ppo (clipped surrogate, GAE) [-]
-    # Sharded over jax.devices(): train.py asks for 2 host devices on a CPU-only machine (both
-    # cores; JAXPLAN_HOST_DEVICES=1 for one, see jaxplan/runtime.py), so keep it a multiple of 2.
+    # Sharded over jax.devices(), so a multiple of their count: train.py runs on one host device
+    # on a CPU-only machine unless JAXPLAN_HOST_DEVICES=N asks for N (jaxplan/runtime.py; two
+    # measured slower for training on 2 cores, BENCHMARKS.md).
     c.train.num_envs = 1024  # parallel scenarios, sharded over jax.devices() [-]
     c.train.num_steps = 10  # N_d, decisions per rollout before each update [-]
     c.train.total_env_steps = 2_000_000  # decisions per network (phase) [-]
