@@ -9,11 +9,11 @@ checkpoint. This file is intentionally kept short: everything else is in jaxplan
 Process settings (:mod:`jaxplan.runtime`), applied before JAX initialises its backends: host
 devices (one by default: two measured slower for training on the 2-core machine, BENCHMARKS.md;
 ``JAXPLAN_HOST_DEVICES=N`` or an ``XLA_FLAGS`` with ``--xla_force_host_platform_device_count``
-asks for N), the persistent compilation cache, and
-for a run of several processes ``--coordinator=HOST:PORT --num_processes=N --process_id=I``
-(or ``JAX_COORDINATOR_ADDRESS`` / ``JAX_NUM_PROCESSES`` / ``JAX_PROCESS_ID``): start one
-process per id with the same config and workdir; the scenario batch is sharded over every
-process's devices and only process 0 writes the workdir.
+asks for N), the persistent compilation cache, and for a run of several processes
+``--coordinator=HOST:PORT --num_processes=N --process_id=I`` (or ``JAX_COORDINATOR_ADDRESS`` /
+``JAX_NUM_PROCESSES`` / ``JAX_PROCESS_ID``): start one process per id with the same config and
+workdir; the scenario batch is sharded over every process's devices and only process 0 writes
+the workdir.
 """
 
 import pathlib
