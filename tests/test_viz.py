@@ -150,3 +150,25 @@ def test_animate(runs, tmp_path):
     with Image.open(path) as im:
         assert im.n_frames == 3
     assert path.stat().st_size < 200_000
+
+
+def test_learning_curves_of_a_log_without_histograms():
+    """A metrics.jsonl from before the per-network histograms (an older workdir) still draws:
+    the histogram panels say so instead of failing on an empty stack."""
+    from jaxplan.viz.curves import learning_curves
+
+    rows = [
+        {
+            "network": "lane_keep",
+            "phase": 0,
+            "chunk": i,
+            "env_steps": 1000 * (i + 1),
+            "reward": 1.0 + 0.1 * i,
+            "lk_entropy": 1.0,
+            "lk_reward": 1.0 + 0.1 * i,
+        }
+        for i in range(3)
+    ]
+    fig = learning_curves(rows)
+    texts = [t.get_text() for ax in fig.axes for t in ax.texts]
+    assert "no action histogram in this log" in texts

@@ -82,6 +82,10 @@ def learning_curves(rows: list[dict], entropy_floor: float | None = 0.05):
         n = 0
         while any(f"{head}_hist_{n}" in r for r in rs):
             n += 1
+        if n == 0:  # a workdir from before the histograms were logged
+            ax_h.text(0.5, 0.5, "no action histogram in this log", ha="center",
+                      transform=ax_h.transAxes)  # fmt: skip
+            continue
         fracs = np.stack([np.nan_to_num(_get(rs, f"{head}_hist_{i}")) for i in range(n)])
         names = ACTION_NAMES[head] if n <= len(ACTION_NAMES[head]) else [str(i) for i in range(n)]
         if head == "lk" and n != 4:
