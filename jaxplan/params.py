@@ -341,14 +341,8 @@ def hash_view(obj: Mapping[str, Any]) -> dict[str, Any]:
     earlier config unchanged (the same run, the same hash).
     """
     out = {k: dict(v) if isinstance(v, Mapping) else v for k, v in obj.items()}
-    for p in TABLE:
-        if p.key is None or p.since < 2:
-            continue
-        sec, leaf = p.key.split(".", 1)
-        node = out.get(sec)
-        if isinstance(node, dict) and leaf in node and _same(node[leaf], p.default):
-            del node[leaf]
-    for key, default in LATER_KEYS.items():
+    later = {p.key: p.default for p in TABLE if p.key is not None and p.since >= 2}
+    for key, default in {**later, **LATER_KEYS}.items():
         sec, leaf = key.split(".", 1)
         node = out.get(sec)
         if isinstance(node, dict) and leaf in node and _same(node[leaf], default):

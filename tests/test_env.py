@@ -488,7 +488,7 @@ def test_comfort_station_scale_at_standstill(fixed, v, expected):
 
 
 def test_comfort_parts_and_the_modular_split():
-    """C_lon and C_lat by hand, and each network's reward under ``split = "modular"``.
+    """C and C_lat by hand, and each network's reward under ``split = "modular"``.
 
     Ego at s = 0, 10 m/s, lane 1 (centre 0); a_e = 2, d_e = -3, T = 2 s: S_r = 20 m and the
     station scale is 10 m. End-point (24, 3.5): C_lon = -4 / 10 = -0.4, C_lat = -3.5 / 3.5 =
@@ -498,10 +498,10 @@ def test_comfort_parts_and_the_modular_split():
     """
     params = P(accel=2.0, decel=-3.0)
     ego = make_ego(v=10.0)
-    c, c_lon, c_lat = ENV.comfort_parts(ego, jnp.float32(24.0), jnp.float32(3.5), params)
-    np.testing.assert_allclose([c, c_lon, c_lat], [-1.07703, -0.4, -1.0], atol=1e-4)
+    c, c_lat = ENV.comfort_parts(ego, jnp.float32(24.0), jnp.float32(3.5), params)
+    np.testing.assert_allclose([c, c_lat], [-1.07703, -1.0], atol=1e-4)
     terms = reward.combine(
-        jnp.float32(1.0), jnp.float32(0.5), c, jnp.bool_(False), params, "modular", c_lon, c_lat
+        jnp.float32(1.0), jnp.float32(0.5), c, jnp.bool_(False), params, "modular", c_lat
     )
     np.testing.assert_allclose(
         [terms.lane_keep, terms.lane_change, terms.total], [1.25, 0.75, 0.71148], atol=1e-4

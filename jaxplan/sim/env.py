@@ -314,13 +314,10 @@ class TrafficEnv:
         end_l: jax.Array,
         params: EnvParams,
         a_n_peak: jax.Array | float = 0.0,
-    ) -> tuple[jax.Array, jax.Array, jax.Array]:
-        """(C, C_lon, C_lat): eq. 25 as in :meth:`comfort`, and its per-network parts.
-
-        ``C_lon = -|S_t - S_r| / s_scale`` minus the bend term (the speed decides both) and
-        ``C_lat = -|L_t - L_r| / l_scale``: what the speed and the path choice cost on their own
-        (``reward.split = "modular"``, :func:`jaxplan.sim.reward.combine`).
-        """
+    ) -> tuple[jax.Array, jax.Array]:
+        """(C, C_lat): eq. 25 as in :meth:`comfort`, and ``C_lat = -|L_t - L_r| / l_scale``, what
+        the path choice costs on its own (``reward.split = "modular"``,
+        :func:`jaxplan.sim.reward.combine`)."""
         ref_s = ego.s + ego.v * sin_cos(ego.yaw)[1] * self.cfg.spec.horizon
         ref_l = lane_centres(params.num_lanes, params.lane_width, self.cfg.max_lanes)[
             jnp.clip(ego.target_lane, 0, params.num_lanes - 1).astype(jnp.int32)
@@ -329,10 +326,8 @@ class TrafficEnv:
         c = reward.comfort(end_s, end_l, ref_s, ref_l, s_scale, l_scale)
         a_c = params.comfort_lat_accel
         lateral = jnp.maximum(jnp.abs(a_n_peak) - a_c, 0.0) / jnp.maximum(a_c, 1e-3)
-        bend = jnp.where(a_c > 0.0, lateral, 0.0)
-        c_lon = -jnp.abs(end_s - ref_s) / s_scale - bend
         c_lat = -jnp.abs(end_l - ref_l) / l_scale
-        return c - bend, c_lon, c_lat
+        return c - jnp.where(a_c > 0.0, lateral, 0.0), c_lat
 
     def bend_accel(self, traj: Trajectories) -> jax.Array:
         """Peak normal acceleration from the road's curvature over the executed part [m/s^2].
@@ -653,10 +648,8 @@ class TrafficEnv:
         fr = features.front_rear(sur, own, params.ego_length)
         f = reward.safety(fr, new_ego.v, params)
         e = reward.efficiency(new_ego.v, params.v_ref)
-        c, c_lon, c_lat = self.comfort_parts(
-            ego, traj.end_s, traj.end_l, params, self.bend_accel(traj)
-        )
-        terms = reward.combine(f, e, c, crashed, params, cfg.reward_split, c_lon, c_lat)
+        c, c_lat = self.comfort_parts(ego, traj.end_s, traj.end_l, params, self.bend_accel(traj))
+        terms = reward.combine(f, e, c, crashed, params, cfg.reward_split, c_lat)
         info = {
             "reward": terms,
             "crashed": crashed,

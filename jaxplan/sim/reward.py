@@ -87,7 +87,6 @@ def combine(
     crashed: jax.Array,
     params,
     split: str,
-    c_lon: jax.Array | None = None,
     c_lat: jax.Array | None = None,
 ) -> RewardTerms:
     """Eq. 21 and the per-network rewards of section 3.3.1.
@@ -108,8 +107,8 @@ def combine(
         lk = f + params.lambda_e * e - penalty
         lc = total
     elif split == "modular":
-        if c_lon is None or c_lat is None:
-            raise ValueError('reward split "modular" needs the comfort parts c_lon and c_lat')
+        if c_lat is None:
+            raise ValueError('reward split "modular" needs the lateral comfort part c_lat')
         lk = f + params.lambda_e * e - penalty
         lc = f + params.lambda_e * e + params.lambda_c * c_lat - penalty
     else:
