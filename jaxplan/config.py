@@ -128,6 +128,12 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "train.entropy_floor": (lambda x: 0 <= x < 1, "a number in [0, 1)"),
     "train.updates_per_chunk": (_ge(1), "an integer >= 1"),
     "train.lc_explore": (lambda x: 0 <= x < 1, "a number in [0, 1)"),
+    "train.lc_estimator": (
+        lambda x: x in ("sampled", "branch"),
+        "one of 'sampled' (Algorithm 1), 'branch' (every path simulated)",
+    ),
+    "train.lc_temperature": (_pos, "a number > 0 (return units)"),
+    "train.lc_branch_policy": (lambda x: x in ("sample", "greedy"), "one of 'sample', 'greedy'"),
     "train.num_seeds": (_ge(1), "an integer >= 1"),
     "train.keep_checkpoints": (_ge(1), "an integer >= 1"),
     "train.lc_keep_init": (lambda x: 0 <= x < 1, "a probability in [0, 1) (0: uniform)"),

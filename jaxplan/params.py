@@ -352,10 +352,18 @@ def hash_view(obj: Mapping[str, Any]) -> dict[str, Any]:
 
 # Config keys outside the table that were added after the first release, with their defaults:
 # left out of the hash at their default like the table's ``since >= 2`` keys.
-LATER_KEYS: dict[str, Any] = {"env.density_lo": 1.0, "train.lc_explore": 0.0}
+LATER_KEYS: dict[str, Any] = {
+    "env.density_lo": 1.0,
+    "train.lc_explore": 0.0,
+    "train.lc_estimator": "sampled",
+    "train.lc_temperature": 0.1,
+    "train.lc_branch_policy": "sample",
+}
 
 
 def _same(value: Any, default: Any) -> bool:
+    if isinstance(default, str) or isinstance(value, str):
+        return value == default
     if isinstance(default, bool) or isinstance(value, bool):
         return value is default
     return isinstance(value, (int, float)) and float(value) == float(default)

@@ -123,3 +123,38 @@ def test_gae_by_hand_and_against_numpy():
     g1, _ = gae(r, vv, boot, term, trunc, last, 0.9, 1.0)
     ret = n_step_returns(r, boot, term, trunc, last, 0.9)
     np.testing.assert_allclose(np.asarray(g1), np.asarray(ret) - vv, rtol=1e-5, atol=1e-5)
+
+
+def test_boltzmann_policy_loss_by_hand():
+    # State 0: three valid actions; state 1: the last action masked (its value is ignored).
+    logits = np.array([[0.0, np.log(2.0), np.log(5.0)], [np.log(3.0), 0.0, -1e9]])
+    q = np.array([[1.0, 1.0 + np.log(3.0) * 0.5, 1.0], [2.0, 2.0 - np.log(4.0) * 0.5, 100.0]])
+    mask = np.array([[True, True, True], [True, True, False]])
+    # tau = 0.5: targets exp(q / tau) normalised: state 0 (1, 3, 1) / 5, state 1 (1, 1/4) / 1.25.
+    target = np.array([[0.2, 0.6, 0.2], [0.8, 0.2, 0.0]])
+    pi = np.array([[1 / 8, 2 / 8, 5 / 8], [3 / 4, 1 / 4, 0.0]])
+    ce = np.mean([-(target[0] * np.log(pi[0])).sum(), -(target[1, :2] * np.log(pi[1, :2])).sum()])
+    kl = np.mean(
+        [(target[0] * np.log(target[0] / pi[0])).sum(),
+         (target[1, :2] * np.log(target[1, :2] / pi[1, :2])).sum()]
+    )
+    loss, st = losses.boltzmann_policy_loss(
+        jnp.asarray(logits), jnp.asarray(q), jnp.asarray(mask), temperature=0.5
+    )
+    assert float(loss) == pytest.approx(ce, rel=1e-6)
+    assert float(st.approx_kl) == pytest.approx(kl, rel=1e-5)
+    # The gradient in the logits is (pi - pi*) / N, also where pi has collapsed: logits that give
+    # the preferred action 1e-6 still get a full-size push towards it.
+    g = jax.grad(
+        lambda z: losses.boltzmann_policy_loss(
+            z, jnp.asarray(q), jnp.asarray(mask), temperature=0.5
+        )[0]
+    )(jnp.asarray(logits))
+    np.testing.assert_allclose(np.asarray(g), (pi - target) / 2, atol=1e-6)
+    collapsed = jnp.asarray([[0.0, np.log(1e-6), 0.0]])
+    g = jax.grad(
+        lambda z: losses.boltzmann_policy_loss(
+            z, jnp.asarray(q[:1]), jnp.asarray(mask[:1]), temperature=0.5
+        )[0]
+    )(collapsed)
+    assert float(g[0, 1]) == pytest.approx(1e-6 / (2 + 1e-6) - 0.6, abs=1e-6)

@@ -139,6 +139,8 @@ def test_trainer_is_frozen():
         ("--config.train.gae_lambda=1.5", ("train.gae_lambda", "[0, 1]")),
         ("--config.train.lr_schedule=cosine", ("train.lr_schedule", "'linear'")),
         ("--config.train.entropy_floor=-0.1", ("train.entropy_floor", "[0, 1)")),
+        ("--config.train.lc_estimator=vine", ("train.lc_estimator", "'vine'", "'branch'")),
+        ("--config.train.lc_temperature=0", ("train.lc_temperature", "> 0")),
     ],
 )
 def test_bad_learner_config_is_one_line_error(override, words):
@@ -198,3 +200,86 @@ def test_rollout_step_batch_matches_vmapped_step():
     assert done.all(axis=1).any() and (done.sum(axis=1) == 0).any(), done.sum(axis=1)
     with pytest.raises(ValueError, match="'batch', 'vmap'"):
         a2c.batched_step(tr.env, how="loop")
+
+
+def test_branch_values_are_forced_copies_with_common_random_numbers():
+    # Copy p of every scene (rows p * B .. p * B + B - 1) takes path p at the first decision and
+    # is exactly the rollout of the original scenes forced onto p (the same per-scene keys), and
+    # Q(s0, p) is its N-step return, worked out here in numpy from its rewards and values.
+    cfg = cfg_of("--config.env.horizon=1.5", "--config.env.min_lanes=3")
+    tr = a2c.make_train(cfg, "lane_change")
+    runner = jax.jit(tr.init)(jax.random.PRNGKey(5))
+    env, nets, params = tr.env, tr.networks, runner.params
+    b, cp, steps, gamma = 8, nets.num_actions[0], 4, 0.9
+    reward_of = a2c.phase_reward("lane_change")
+    q, ret, v, traj, after = jax.jit(
+        lambda c, ep: a2c.branch_values(
+            env, nets, params, c, ep, steps, gamma, reward_of, later="greedy"
+        )
+    )(runner.carry, runner.env_params)
+    chex.assert_shape(q, (b, cp))
+    chex.assert_tree_all_finite((q, ret, v))
+    first = np.asarray(traj.action[0, :, 0]).reshape(cp, b)
+    np.testing.assert_array_equal(first, np.repeat(np.arange(cp)[:, None], b, 1))
+    greedy = a2c.behaviour(env, nets, params, "both", "greedy")
+    jnp = jax.numpy
+    for p in range(cp):
+
+        def forced(key, obs, st, ep, p=p):
+            path = jnp.full((b,), p, jnp.int32)
+            speed = jnp.argmax(nets.lk_logits(params, obs, path), -1).astype(jnp.int32)
+            zero = jnp.zeros((b, 2))
+            return jnp.stack([path, speed], -1), zero, zero
+
+        @jax.jit
+        def plain(c, ep, forced=forced):
+            c1, t0 = a2c.collect(env, forced, c, ep, 1, reward_of)
+            _, t1 = a2c.collect(env, greedy, c1, ep, steps - 1, reward_of)
+            return jax.tree.map(lambda x, y: jnp.concatenate([x, y]), t0, t1)
+
+        want = plain(runner.carry, runner.env_params)
+        got = jax.tree.map(lambda x, p=p: x[:, p * b : (p + 1) * b], traj)
+        chex.assert_trees_all_close(got.reward, want.reward, atol=1e-5)
+        chex.assert_trees_all_close(got.action, want.action)
+        chex.assert_trees_all_close(got.info.speed, want.info.speed, atol=1e-5)
+    # Q by hand: r_0 + g r_1 + ... + g^(N-1) r_(N-1) + g^N V(s_N), cut at a termination and
+    # bootstrapped from V(final obs) at a truncation.
+    r = np.asarray(traj.reward[..., 0])
+    term, trunc = np.asarray(traj.term), np.asarray(traj.trunc)
+    v_boot = np.asarray(nets.value(params, traj.final_obs, "lc"))
+    last = np.asarray(nets.value(params, after.obs, "lc"))  # V(s_N)
+    want_q = np.zeros(cp * b)
+    for k in range(cp * b):
+        g, total = 1.0, 0.0
+        for t in range(steps):
+            total += g * r[t, k]
+            g *= gamma
+            if term[t, k]:
+                break
+            if trunc[t, k]:
+                total += g * v_boot[t, k]
+                break
+        else:
+            total += g * last[k]
+        want_q[k] = total
+    np.testing.assert_allclose(np.asarray(q).T.reshape(-1), want_q, rtol=1e-5, atol=1e-5)
+    assert trunc.any(), "the 1.5 s horizon truncates some copies inside the 4 decisions"
+
+
+def test_branch_phase_trains_the_lane_change_networks_only():
+    cfg = cfg_of("--config.train.lc_estimator=branch")
+    lk = a2c.make_train(cfg, "lane_keep")
+    r0 = jax.jit(lk.init)(jax.random.PRNGKey(2))
+    tr = a2c.make_train(cfg, "lane_change")
+    # 96 decisions: one update of 8 scenes x 4 decisions x C_p = 3 simulated copies.
+    assert tr.num_updates == 1 and tr.chunk_env_steps == 96
+    runner = jax.jit(tr.init)(jax.random.PRNGKey(1), r0.params)
+    before = runner.params
+    runner, m = jax.jit(tr.update_chunk)(runner)
+    changed = _changed(before, runner.params)
+    assert changed == {"lc_actor": True, "lc_critic": True, "lk_actor": False, "lk_critic": False}
+    m = jax.device_get(m)
+    for k in ("lc_branch_gain", "lc_branch_agree", "lc_approx_kl", "lc_explained_var"):
+        assert np.isfinite(m[k]), k
+    assert m["lc_branch_gain"] >= 0 and 0 <= m["lc_branch_agree"] <= 1
+    chex.assert_tree_all_finite(runner.params)

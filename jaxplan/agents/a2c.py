@@ -59,6 +59,9 @@ HEADS = ("lc", "lk")  # action order: path (lane-change network), speed (lane-ke
 # The heads each phase trains.
 PHASE_HEADS = {"lane_keep": ("lk",), "lane_change": ("lc",), "joint": ("lc", "lk")}
 LR_SCHEDULES = ("constant", "linear")
+# train.lc_estimator: the lane-change phase's policy gradient from the sampled path ("sampled",
+# Algorithm 1) or from every path candidate simulated from the same state ("branch").
+LC_ESTIMATORS = ("sampled", "branch")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -300,6 +303,7 @@ def collect(
     reward_of: Callable[[Any], jax.Array],
     mesh: Mesh | None = None,
     step: str = "batch",
+    branches: int = 1,
 ) -> tuple[RolloutCarry, Transition]:
     """``num_steps`` decisions of ``B`` auto-resetting scenarios as one ``lax.scan``.
 
@@ -313,6 +317,9 @@ def collect(
             episode return is tracked (``ep_return``).
         mesh: shard the batch over this mesh (None: no constraint).
         step: ``"batch"`` (default) or ``"vmap"``, see :func:`batched_step`.
+        branches: the batch is ``branches`` copies of ``B / branches`` scenarios (copy-major):
+            every copy steps with the same per-scenario keys (common random numbers), so copies
+            that took different actions differ by those actions alone (the branch estimator).
 
     Returns:
         The advanced carry and the time-major ``(num_steps, B, ...)`` :class:`Transition`.
@@ -323,9 +330,10 @@ def collect(
     def one(c: RolloutCarry, _):
         key, k_act, k_step = jax.random.split(c.key, 3)
         action, logp, ent = act(k_act, c.obs, c.env_state, env_params)
-        obs, env_state, _, term, trunc, info = v_step(
-            jax.random.split(k_step, n), c.env_state, action, env_params
-        )
+        keys = jax.random.split(k_step, n // branches)
+        if branches > 1:
+            keys = jnp.concatenate([keys] * branches, axis=0)
+        obs, env_state, _, term, trunc, info = v_step(keys, c.env_state, action, env_params)
         obs, env_state = _constrain((obs, env_state), mesh)
         terms = info["reward"]
         done = term | trunc
@@ -367,6 +375,72 @@ def collect(
         return c, tr
 
     return jax.lax.scan(one, carry, None, length=num_steps)
+
+
+def branch_values(
+    env: TrafficEnv,
+    networks: Networks,
+    params: dict,
+    carry: RolloutCarry,
+    env_params: EnvParams,
+    num_steps: int,
+    gamma: float,
+    reward_of: Callable[[Any], jax.Array],
+    mesh: Mesh | None = None,
+    later: str = "sample",
+):
+    """``Q(s0, p)`` of every path candidate from the batch's states, by simulation.
+
+    Each scene is copied once per path candidate ``p`` (copy-major, ``C_p * B`` scenes); copy
+    ``p`` takes path ``p`` at the first decision and the lane-change policy after it
+    (``later``: ``"sample"``, one Gumbel draw per scene shared by its copies, or ``"greedy"``),
+    the lane-keep network's greedy speed for the chosen path throughout, every copy of a scene
+    with the same random numbers (:func:`collect` with ``branches``). ``Q(s0, p)`` is copy
+    ``p``'s ``num_steps``-decision return of the lane-change reward, bootstrapped from the
+    lane-change critic.
+
+    Returns:
+        ``(q, returns, values, traj, carry)``: ``q`` ``(B, C_p)``; the returns and critic values
+        ``(num_steps, C_p * B)`` of every copy's decisions; the copies' :class:`Transition`
+        ``(num_steps, C_p * B)`` and their carry after the last decision.
+    """
+    if later not in ("sample", "greedy"):
+        raise ValueError(f"later={later!r} is invalid: must be 'sample' or 'greedy'")
+    nb = networks.num_actions[0]
+    b = carry.ep_len.shape[0]
+    tile = lambda x: jnp.concatenate([x] * nb, axis=0)  # noqa: E731
+    carry = jax.tree.map(tile, carry.replace(key=jnp.zeros((b,)))).replace(key=carry.key)
+    ep = jax.tree.map(tile, env_params)
+    forced = jnp.repeat(jnp.arange(nb, dtype=jnp.int32), b)
+
+    def decide(path, obs):
+        """Path ``path`` with the lane-keep network's greedy speed for it."""
+        lc = networks.lc_logits(params, obs)
+        speed = nets.greedy(networks.lk_logits(params, obs, path))
+        zero = jnp.zeros(path.shape, jnp.float32)
+        logp = jnp.stack([nets.log_prob(lc, path), zero], -1)
+        return jnp.stack([path, speed], -1), logp, jnp.stack([nets.entropy(lc), zero], -1)
+
+    def act_first(key, obs, env_state, env_params):
+        return decide(forced, obs)
+
+    def act_later(key, obs, env_state, env_params):
+        lc = networks.lc_logits(params, obs)
+        if later == "greedy":
+            return decide(nets.greedy(lc), obs)
+        g = jax.random.gumbel(key, (b, nb))  # one draw per scene, shared by its copies
+        return decide(jnp.argmax(lc + tile(g), -1).astype(jnp.int32), obs)
+
+    carry, traj = collect(env, act_first, carry, ep, 1, reward_of, mesh, branches=nb)
+    if num_steps > 1:
+        carry, tr1 = collect(env, act_later, carry, ep, num_steps - 1, reward_of, mesh, branches=nb)
+        traj = jax.tree.map(lambda x, y: jnp.concatenate([x, y], 0), traj, tr1)
+    i = HEADS.index("lc")
+    v = networks.value(params, traj.obs, "lc")
+    v_boot = networks.value(params, traj.final_obs, "lc")
+    v_last = networks.value(params, carry.obs, "lc")
+    ret = n_step_returns(traj.reward[..., i], v_boot, traj.term, traj.trunc, v_last, gamma)
+    return ret[0].reshape(nb, b).T, ret, v, traj, carry
 
 
 def behaviour(env: TrafficEnv, networks: Networks, params: dict, phase: str, mode: str) -> ActFn:
@@ -478,7 +552,24 @@ def make_train(config: ml_collections.ConfigDict, phase: str, mesh: Mesh | None 
     heads = PHASE_HEADS[phase]
     n_envs, n_steps = tc.num_envs, tc.num_steps
     steps_per_update = n_envs * n_steps
-    num_updates = max(tc.total_env_steps // steps_per_update, 1)
+    estimator = tc.get("lc_estimator", "sampled")
+    if estimator not in LC_ESTIMATORS:
+        raise ValueError(
+            f"train.lc_estimator={estimator!r} is invalid: must be one of {LC_ESTIMATORS}"
+        )
+    branch = estimator == "branch" and phase == "lane_change"
+    n_branch = networks.num_actions[0] if branch else 1
+    # The branch estimator fits its targets with num_epochs x num_minibatches Adam steps per
+    # update, with either algo (one step per update fits a classifier too slowly).
+    branch_epochs, branch_mbs = tc.num_epochs, tc.num_minibatches
+    if branch and n_envs % branch_mbs:
+        raise ValueError(
+            f"train.num_minibatches={branch_mbs} must divide train.num_envs={n_envs} "
+            "(train.lc_estimator='branch' splits the batch's states into minibatches)"
+        )
+    # Decisions simulated per update: the branch estimator runs every path candidate.
+    sim_per_update = steps_per_update * n_branch
+    num_updates = max(tc.total_env_steps // sim_per_update, 1)
     chunk = min(tc.updates_per_chunk, num_updates)
     num_chunks = -(-num_updates // chunk)
     epochs, minibatches = (1, 1) if algo == "a2c" else (tc.num_epochs, tc.num_minibatches)
@@ -663,8 +754,109 @@ def make_train(config: ml_collections.ConfigDict, phase: str, mesh: Mesh | None 
         m.update(actor_loss=a_loss, critic_loss=c_loss, entropy=ent, mean_return_target=ret)
         return m
 
+    def branch_update(runner: Runner, _):
+        """One update of the lane-change network by the branch estimator.
+
+        From the batch's current states ``s0`` every path candidate ``p`` is driven for
+        ``N_d`` decisions (``p`` at the first, the lane-change policy after it, sampled or
+        greedy by ``train.lc_branch_policy``, the frozen lane-keep
+        network's speeds), all copies of a scene with the same random numbers. The N_d-step
+        return of copy ``p``, bootstrapped from the critic, is ``Q(s0, p)``; the actor moves
+        towards the Boltzmann policy ``softmax(Q(s0, .) / train.lc_temperature)`` by
+        cross-entropy (:func:`losses.boltzmann_policy_loss`: soft policy iteration; the policy
+        gradient's step vanishes on a path the policy has stopped taking), the critic regresses
+        ``sum_p pi Q`` at ``s0`` and the N_d-step returns at the later states of every copy
+        (:func:`branch_values`). The batch goes on along the copy of a path sampled from
+        ``pi(. | s0)``.
+        """
+        tau = tc.get("lc_temperature", 0.1)
+        params = runner.params
+        c0 = runner.carry
+        nb, b = n_branch, n_envs
+        q, ret, v, traj, carry = branch_values(
+            env, networks, params, c0, runner.env_params, n_steps, tc.gamma, reward_of, mesh,
+            later=tc.get("lc_branch_policy", "sample"),
+        )
+        mask = c0.obs.path_mask
+        pi_old = jax.nn.softmax(networks.lc_logits(params, c0.obs), -1)
+        v_pi = (jnp.where(mask, pi_old * q, 0.0)).sum(-1)
+        adv = jnp.where(mask, q - v_pi[:, None], 0.0)
+        n_valid = jnp.maximum(mask.sum(), 1)
+        raw_rms = jnp.sqrt((adv**2).sum() / n_valid)
+        q_sg = jax.lax.stop_gradient(q)
+        later_obs = jax.tree.map(lambda x: x[1:].reshape((-1,) + x.shape[2:]), traj.obs)
+        later_ret = jax.lax.stop_gradient(ret[1:].reshape(-1))
+        v_target0 = jax.lax.stop_gradient(v_pi)
+        ent_coef = entropy_coef(runner.update)
+
+        def loss(train_params, mb):
+            obs0, q0, mask0, vt0, obs_l, ret_l = mb
+            full = dict(runner.frozen, **train_params)
+            logits = networks.lc_logits(full, obs0)
+            pl, stats = losses.boltzmann_policy_loss(logits, q0, mask0, temperature=tau)
+            err = jnp.sum((networks.value(full, obs0, "lc") - vt0) ** 2)
+            n_rows = vt0.shape[0]
+            if n_steps > 1:
+                err = err + jnp.sum((networks.value(full, obs_l, "lc") - ret_l) ** 2)
+                n_rows = n_rows + ret_l.shape[0]
+            vl = err / n_rows
+            return pl + vl, (pl, vl, stats)
+
+        data0 = (c0.obs, q_sg, mask, v_target0)
+        data_l = (later_obs, later_ret)
+        n_later = later_ret.shape[0]
+
+        def step(states, mb):
+            train_params = {k: st.params for k, st in states.items()}
+            grads, aux = jax.grad(loss, has_aux=True)(train_params, mb)
+            new = {k: states[k].apply_gradients(grads=grads[k]) for k in states}
+            return new, (aux, {k: optax.tree.norm(g) for k, g in grads.items()})
+
+        def epoch(states, key):
+            k0, k1 = jax.random.split(key)
+            split = lambda x, perm: x[perm].reshape((branch_mbs, -1) + x.shape[1:])  # noqa: E731
+            p0, p1 = jax.random.permutation(k0, b), jax.random.permutation(k1, max(n_later, 1))
+            mb0 = jax.tree.map(lambda x: split(x, p0), data0)
+            mbl = jax.tree.map(lambda x: split(x, p1), data_l) if n_later else (None, None)
+            mbs = (*mb0, *mbl) if n_later else (*mb0, None, None)
+            return jax.lax.scan(step, states, mbs)
+
+        k_ep, k_next = jax.random.split(carry.key)
+        carry = carry.replace(key=k_next)
+        states, (aux_all, norms_all) = jax.lax.scan(
+            epoch, runner.states, jax.random.split(k_ep, branch_epochs)
+        )
+        pl, vl, stats = jax.tree.map(lambda x: x.mean(), aux_all)
+        norms = jax.tree.map(lambda x: x.mean(), norms_all)
+
+        # The batch goes on along the copy of a sampled path.
+        key, k_pick = jax.random.split(carry.key)
+        pick = nets.sample(k_pick, networks.lc_logits(params, c0.obs))
+        rows = pick * b + jnp.arange(b)
+        take = lambda x: x[rows]  # noqa: E731
+        carry = RolloutCarry(
+            env_state=jax.tree.map(take, carry.env_state),
+            obs=jax.tree.map(take, carry.obs),
+            key=key,
+            ep_return=take(carry.ep_return),
+            ep_total=take(carry.ep_total),
+            ep_len=take(carry.ep_len),
+        )
+        chosen = jax.tree.map(lambda x: x[:, rows], traj)
+        tg = {"lc": (None, ret[:, rows], v[:, rows], raw_rms)}
+        aux = {"lc": (pl, vl, stats)}
+        m = _update_metrics(chosen, tg, aux, norms, ent_coef)
+        keep = mask[:, networks.keep_idx] if env.relative else mask.any(-1)
+        q_keep = q[:, networks.keep_idx] if env.relative else v_pi
+        best = jnp.where(mask, q, -jnp.inf).max(-1)
+        m["lc_branch_gain"] = jnp.where(keep, best - q_keep, 0.0).mean()
+        greedy = nets.greedy(networks.lc_logits(params, c0.obs))
+        m["lc_branch_agree"] = (greedy == jnp.where(mask, q, -jnp.inf).argmax(-1)).mean()
+        runner = runner.replace(states=states, carry=carry, update=runner.update + 1)
+        return runner, m
+
     def update_chunk(runner: Runner):
-        runner, m = jax.lax.scan(update, runner, None, length=chunk)
+        runner, m = jax.lax.scan(branch_update if branch else update, runner, None, length=chunk)
         # Episode statistics over the whole chunk (episodes end at different updates).
         episodes = m["episodes"].sum()
         n = jnp.where(episodes > 0, episodes, jnp.nan)  # no episode ended: NaN, not 0
@@ -690,7 +882,7 @@ def make_train(config: ml_collections.ConfigDict, phase: str, mesh: Mesh | None 
         train=train,
         num_updates=num_updates,
         num_chunks=num_chunks,
-        chunk_env_steps=chunk * steps_per_update,
+        chunk_env_steps=chunk * sim_per_update,
         networks=networks,
         env=env,
         heads=heads,
@@ -749,6 +941,7 @@ __all__ = [
     "Transition",
     "batched_step",
     "behaviour",
+    "branch_values",
     "collect",
     "lk_input",
     "make_train",

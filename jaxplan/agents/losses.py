@@ -7,6 +7,10 @@ worked out by hand (``tests/test_losses.py``).
 * :func:`policy_loss`: ``"a2c"`` is ``-mean(log pi(a) A)``, the paper's actor update;
   ``"ppo"`` is ``-mean(min(rho A, clip(rho, 1 - eps, 1 + eps) A))`` with ``rho = pi / pi_old``
   (at ``rho = 1`` both have the same gradient). Both subtract ``entropy_coef * mean(H)``.
+* :func:`boltzmann_policy_loss`: the cross-entropy to ``softmax(Q / tau)`` for action values
+  known for every action (the lane-change branch estimator simulates every path candidate from
+  the same state, ``train.lc_estimator = "branch"``): soft policy iteration, whose gradient
+  does not vanish on an action the policy has stopped taking.
 * :func:`value_loss`: ``mean((V - target)^2)`` (the paper's critic loss).
 * :func:`normalize`: advantages to zero mean and unit standard deviation over the batch, which
   keeps the actor's step size independent of the reward scale (without it an advantage RMS near
@@ -24,6 +28,7 @@ import jax.numpy as jnp
 __all__ = [
     "ALGOS",
     "PolicyStats",
+    "boltzmann_policy_loss",
     "explained_variance",
     "normalize",
     "policy_loss",
@@ -89,6 +94,47 @@ def policy_loss(
         clip_frac=jax.lax.stop_gradient((jnp.abs(ratio - 1.0) > clip_eps).mean()),
     )
     return surrogate - entropy_coef * ent, stats
+
+
+def boltzmann_policy_loss(
+    logits: jax.Array,
+    q: jax.Array,
+    mask: jax.Array,
+    *,
+    temperature: float | jax.Array,
+) -> tuple[jax.Array, PolicyStats]:
+    """Cross-entropy of the policy to the Boltzmann policy of known action values.
+
+    Args:
+        logits: ``(N, A)`` logits under the current parameters (invalid actions masked).
+        q: ``(N, A)`` value of each action (constants); read only where ``mask``.
+        mask: ``(N, A)`` bool, ``True`` = valid action.
+        temperature: ``tau > 0`` in the units of ``q``: an action better by ``tau`` gets ``e``
+            times the probability.
+
+    Returns:
+        ``(loss, stats)``: ``-mean_n sum_a pi*(a|n) log pi(a|n)`` with
+        ``pi* = softmax(q / tau)`` over the valid actions. Its gradient in the logits is
+        ``(pi - pi*) / N``: unlike the policy gradient ``-pi (A - sum pi A)`` it does not vanish
+        where ``pi`` has fallen to 0 on an action that ``q`` prefers (one step of soft policy
+        iteration per update).
+    """
+    q = jax.lax.stop_gradient(q)
+    neg = jnp.asarray(-1e9, q.dtype)
+    target = jax.nn.softmax(jnp.where(mask, q / temperature, neg), axis=-1)
+    target = jnp.where(mask, target, 0.0)
+    logp = jax.nn.log_softmax(logits, axis=-1)
+    pi = jnp.exp(logp)
+    loss = -(target * jnp.where(mask, logp, 0.0)).sum(-1).mean()
+    ent = -(jnp.where(pi > 0, pi * logp, 0.0)).sum(-1).mean()
+    kl = (jnp.where(target > 0, target * (jnp.log(jnp.maximum(target, 1e-30)) - logp), 0.0)).sum(-1)
+    stats = PolicyStats(
+        surrogate=loss,
+        entropy=jax.lax.stop_gradient(ent),
+        approx_kl=jax.lax.stop_gradient(kl.mean()),  # KL(pi* || pi): how far from its target
+        clip_frac=jnp.zeros((), loss.dtype),
+    )
+    return loss, stats
 
 
 def value_loss(values: jax.Array, targets: jax.Array) -> jax.Array:

@@ -79,5 +79,8 @@ def get_config() -> ml_collections.ConfigDict:
     c.train.keep_checkpoints = 3  # checkpoints kept in the workdir [-]
     c.train.lc_keep_init = 0.0  # initial P(keep lane) of the lane-change policy; 0: uniform [-]
     c.train.lc_explore = 0.0  # uniform mass mixed into the lane-change policy in training [-]
+    c.train.lc_estimator = "sampled"  # lane-change gradient: sampled path, or branch (all) [-]
+    c.train.lc_temperature = 0.1  # branch: the policy's target is softmax(Q / this) [return]
+    c.train.lc_branch_policy = "sample"  # branch: lane-change policy after the first decision [-]
     c.train.init_params = ""  # params.msgpack to start the first phase from ("": fresh) [-]
     return c

@@ -1,0 +1,102 @@
+"""What the lane-change network decides in the probe scenes, beside what simulation says it should.
+
+    PYTHONPATH=. python bench/branch_q.py runs/WORKDIR [--probe=stopped_car] [--steps=10]
+        [--decisions=0,2,4,6,8] [--later=greedy|sample] [--small] [--trace] [--config.KEY=VALUE ...]
+
+Runs the workdir's greedy planner through each variant of a probe scene
+(:mod:`jaxplan.evaluation.probes`) and, at the listed decisions, prints the lane-change
+policy ``pi(p | s)`` beside ``Q(s, p)``: each path candidate taken at that decision and the
+policy after it (``--later``) for ``--steps`` decisions, the lane-change reward's return
+bootstrapped from the critic (:func:`jaxplan.agents.a2c.branch_values`, the branch
+estimator's targets). A network that keeps the lane where ``Q`` says a change is better has a
+learning problem; one whose ``Q`` says keep has a reward or horizon problem.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxplan import config as cfglib
+from jaxplan.agents import a2c
+from jaxplan.evaluation import probes
+from jaxplan.evaluation.run import load_workdir
+from jaxplan.sim.scenarios import env_from_config
+
+
+def main(argv: list[str]) -> dict:
+    opts = dict(a[2:].split("=", 1) if "=" in a else (a[2:], "") for a in argv if a.startswith("--"))
+    wd = next(a for a in argv if not a.startswith("--"))
+    probe = opts.get("probe", "stopped_car")
+    steps = int(opts.get("steps", 10))
+    at = [int(d) for d in opts.get("decisions", "0,2,4,6,8").split(",")]
+    cfg, env, base, nets, params = load_workdir(wd)
+    overrides = {k[len("config.") :]: v for k, v in opts.items() if k.startswith("config.")}
+    if overrides:
+        cfglib.apply_overrides(cfg, overrides)
+        cfg = cfglib.validate(cfg)
+        env, base = env_from_config(cfg)
+    run_env = probes.probe_env(env)
+    var = probes.small_variants(probe) if "small" in opts else probes.variants(probe)
+    scenes = [probes.build_scene(run_env, base, probe, v) for v in var]
+    st = jax.tree.map(lambda *x: jnp.stack(x), *[s for s, _ in scenes])
+    ep = jax.tree.map(lambda *x: jnp.stack(x), *[p for _, p in scenes])
+    n = len(var)
+    obs = jax.vmap(run_env.observe)(st, ep)
+    z = jnp.zeros(n)
+    carry = a2c.RolloutCarry(st, obs, jax.random.PRNGKey(0), z, z, z)
+    act = a2c.behaviour(run_env, nets, params, "both", "greedy")
+    reward_of = a2c.phase_reward("lane_change")
+    gamma = float(cfg.train.gamma)
+
+    @jax.jit
+    def at_state(carry):
+        q, _, _, traj, _ = a2c.branch_values(
+            run_env, nets, params, carry, ep, steps, gamma, reward_of, later=opts.get("later", "greedy")
+        )
+        pi = jax.nn.softmax(nets.lc_logits(params, carry.obs), -1)
+        return q, pi, carry.obs.path_mask, carry.env_state.ego.l, carry.env_state.ego.v, traj
+
+    @jax.jit
+    def advance(carry):
+        return a2c.collect(run_env, act, carry, ep, 1, reward_of)[0]
+
+    out = {}
+    t = 0
+    for d in sorted(at):
+        while t < d:
+            carry = advance(carry)
+            t += 1
+        q, pi, mask, l, v, traj = jax.device_get(at_state(carry))
+        q = np.where(mask, q, np.nan)
+        best = np.nanargmax(q, -1)
+        print(f"decision {d}: pi(greedy) agrees with argmax Q in {np.mean(pi.argmax(-1) == best):.2f}")
+        for i, vv in enumerate(var):
+            print(
+                f"  {vv.lanes} lanes, ego lane {vv.ego_lane}, v0 {vv.v0:4.1f}, {vv.style:8s} "
+                f"l={l[i]:5.2f} v={v[i]:5.2f}  pi={np.round(pi[i], 3)}  Q={np.round(q[i], 3)}"
+            )
+            if "trace" in opts:  # every copy's decisions: path, speed candidate, F, E, C, reward, v
+                for p in range(q.shape[1]):
+                    r = p * n + i
+                    if not mask[i, p]:
+                        continue
+                    rows = [
+                        f"{a[0]}{a[1]} F{f:+.2f} E{e:+.2f} C{c:+.2f} r{rw:+.2f} v{sp:4.1f}"
+                        + (" X" if x else "")
+                        for a, f, e, c, rw, sp, x in zip(
+                            traj.action[:, r], traj.info.safety[:, r], traj.info.efficiency[:, r],
+                            traj.info.comfort[:, r], traj.reward[:, r, 0], traj.info.speed[:, r],
+                            traj.info.crashed[:, r], strict=True,
+                        )
+                    ]
+                    print(f"    path {p}: " + " | ".join(rows))
+        out[d] = {"q": q.tolist(), "pi": pi.tolist()}
+    return out
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
