@@ -271,8 +271,8 @@ def test_branch_phase_trains_the_lane_change_networks_only():
     lk = a2c.make_train(cfg, "lane_keep")
     r0 = jax.jit(lk.init)(jax.random.PRNGKey(2))
     tr = a2c.make_train(cfg, "lane_change")
-    # 96 decisions: one update of 8 scenes x 4 decisions x C_p = 3 simulated copies.
-    assert tr.num_updates == 1 and tr.chunk_env_steps == 96
+    # 96 driven decisions: 3 updates of 8 scenes x 4 decisions (each simulates C_p = 3 copies).
+    assert tr.num_updates == 3 and tr.chunk_env_steps == 96
     runner = jax.jit(tr.init)(jax.random.PRNGKey(1), r0.params)
     before = runner.params
     runner, m = jax.jit(tr.update_chunk)(runner)

@@ -567,9 +567,9 @@ def make_train(config: ml_collections.ConfigDict, phase: str, mesh: Mesh | None 
             f"train.num_minibatches={branch_mbs} must divide train.num_envs={n_envs} "
             "(train.lc_estimator='branch' splits the batch's states into minibatches)"
         )
-    # Decisions simulated per update: the branch estimator runs every path candidate.
-    sim_per_update = steps_per_update * n_branch
-    num_updates = max(tc.total_env_steps // sim_per_update, 1)
+    # total_env_steps counts the decisions the policy drives; the branch estimator simulates
+    # C_p times as many (every path candidate's copy), reported as "simulated_env_steps".
+    num_updates = max(tc.total_env_steps // steps_per_update, 1)
     chunk = min(tc.updates_per_chunk, num_updates)
     num_chunks = -(-num_updates // chunk)
     epochs, minibatches = (1, 1) if algo == "a2c" else (tc.num_epochs, tc.num_minibatches)
@@ -882,7 +882,7 @@ def make_train(config: ml_collections.ConfigDict, phase: str, mesh: Mesh | None 
         train=train,
         num_updates=num_updates,
         num_chunks=num_chunks,
-        chunk_env_steps=chunk * sim_per_update,
+        chunk_env_steps=chunk * steps_per_update,
         networks=networks,
         env=env,
         heads=heads,

@@ -37,8 +37,9 @@ def get_config() -> ml_collections.ConfigDict:
     c.env.horizon = 50.0  # H_d, episode length before truncation [s]
     c.env.v_ref_lo = 7.0  # training scenes draw v_ref uniformly from [v_ref_lo, v_ref_hi] [m/s]
     c.env.v_ref_hi = 16.0  # upper bound of that draw [m/s]
-    c.env.density_lo = 1.0  # training scenes keep U[density_lo, 1] of env.num_vehicles [-]
-    c.env.parked_prob = 0.05  # training scenes: 5% of the cars parked (EnvParams: none) [-]
+    c.env.density_lo = 0.25  # training scenes keep U[density_lo, 1] of env.num_vehicles [-]
+    c.env.parked_prob = 0.15  # training scenes: 15% of the cars parked (EnvParams: none) [-]
+    c.env.obstacle_prob = 0.5  # training scenes: a parked car ahead in the ego's lane [-]
     c.env.ped_prob = 0.25  # training scenes: each of the 2 pedestrian slots walks w.p. this [-]
     c.env.curve_prob = 0.5  # chance that a training road has bends (else straight) [-]
     c.env.min_radius = 40.0  # sharpest bend of a training road (radius) [m]
@@ -48,7 +49,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.reward.style_lo = 0.1  # training samples lambda_e, lambda_c uniformly from [lo, hi] [-]
     c.reward.style_hi = 0.9  # upper bound of that draw [-]
     c.reward.sample_styles = True  # train style-conditioned networks over sampled weights [-]
-    c.reward.split = "paper"  # per-network rewards: paper, full, lc_full, modular [-]
+    c.reward.split = "modular"  # per-network rewards: paper, full, lc_full, modular [-]
 
     # Learner: A2C (Algorithm 1, Table 1) or PPO.
     c.train = ml_collections.ConfigDict()
@@ -79,8 +80,8 @@ def get_config() -> ml_collections.ConfigDict:
     c.train.keep_checkpoints = 3  # checkpoints kept in the workdir [-]
     c.train.lc_keep_init = 0.0  # initial P(keep lane) of the lane-change policy; 0: uniform [-]
     c.train.lc_explore = 0.0  # uniform mass mixed into the lane-change policy in training [-]
-    c.train.lc_estimator = "sampled"  # lane-change gradient: sampled path, or branch (all) [-]
+    c.train.lc_estimator = "branch"  # lane-change gradient: sampled path, or branch (all) [-]
     c.train.lc_temperature = 0.1  # branch: the policy's target is softmax(Q / this) [return]
-    c.train.lc_branch_policy = "sample"  # branch: lane-change policy after the first decision [-]
+    c.train.lc_branch_policy = "greedy"  # branch: lane-change policy after the first decision [-]
     c.train.init_params = ""  # params.msgpack to start the first phase from ("": fresh) [-]
     return c

@@ -9,7 +9,12 @@ What it keeps from the paper (docs/paper_notes.md says what each default departs
 * a_n from the path's curvature in the road frame only (eq. 5), no lateral comfort term, no
   feasibility masks, straight training roads.
 
-The traffic (careful scenes), the reward's other choices and the learner are the defaults'.
+* the paper's reward split (lane changing gets F + lambda_c C) and Algorithm 1's A2C with the
+  sampled path's policy gradient for both networks.
+
+It trains on the first build's scenes (every scene at ``env.num_vehicles``, 5% of the cars
+parked, no obstacle scene); the traffic model (careful scenes) and the reward's other choices are
+the defaults'.
 """
 
 from jaxplan.config import load_base
@@ -25,4 +30,10 @@ def get_config():
     c.env.road_curvature = False  # a_n of eq. 5 in the road frame only [-]
     c.env.curve_prob = 0.0  # straight training roads [-]
     c.reward.comfort_lat_accel = 0.0  # eq. 25 only [-]
+    c.reward.split = "paper"  # lane keeping F + lambda_e E, lane changing F + lambda_c C [-]
+    c.train.algo = "a2c"  # Algorithm 1 [-]
+    c.train.lc_estimator = "sampled"  # Algorithm 1's gradient from the sampled path [-]
+    c.env.density_lo = 1.0  # every training scene at env.num_vehicles [-]
+    c.env.parked_prob = 0.05  # 5% of the training cars parked [-]
+    c.env.obstacle_prob = 0.0  # no obstacle scenes [-]
     return c

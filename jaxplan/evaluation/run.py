@@ -289,6 +289,18 @@ def batched_decision_times(
     return {n: float(np.median(v)) for n, v in times.items()}
 
 
+# The random scenes of section 4 and the style sweep are one benchmark for every config: 5% of
+# the cars parked and no obstacle scene, whatever the training scenes draw (env.parked_prob and
+# env.obstacle_prob of the config are training knobs; the default trains on 15% and 50%).
+EVAL_PARKED_PROB = 0.05
+
+
+def random_scene_params(base: EnvParams) -> EnvParams:
+    """``base`` with the random evaluation scenes' parked cars and no obstacle scene."""
+    f = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    return base.replace(parked_prob=f(EVAL_PARKED_PROB), obstacle_prob=f(0.0))
+
+
 def random_scenes(
     env: TrafficEnv,
     base: EnvParams,
@@ -305,6 +317,7 @@ def random_scenes(
     runs the same compiled program); chunk ``c``'s scenes come from ``fold_in(key, c)``.
     """
     batch = min(batch, num_scenes)
+    base = random_scene_params(base)
     params = with_styles(base, jnp.full((batch,), base.lambda_e), jnp.full((batch,), base.lambda_c))
     chunks = -(-num_scenes // batch)
     bar = (progress or Progress((), enabled=False)).bar(chunks * len(PLANNERS), "random scenes")
@@ -343,6 +356,7 @@ def style_sweep(
     per = min(pairs_per_call, n)
     calls = -(-n // per)
     f = programs.sweep_pairs(env, num_scenes, num_decisions)
+    base = random_scene_params(base)
     pad = lambda a: jnp.concatenate([a, jnp.full((calls * per - n,), a[-1])])  # noqa: E731
     le, lc = pad(lam_e), pad(lam_c)
     t0 = time.perf_counter()
