@@ -92,7 +92,7 @@ DEFAULTS = {
     "mobil_politeness": 0.3, "mobil_threshold": 0.2, "mobil_b_safe": 3.0, "mobil_rate": 0.2,
     "lane_change_time": 4.0, "coop_lo": 0.0, "coop_hi": 1.0, "others_lat_accel": 2.0,
     "ego_v_lo": 5.0, "ego_v_hi": 15.0, "min_spawn_gap": 12.0,
-    "parked_prob": 0.05, "obstacle_prob": 0.0, "ped_prob": 0.25,  # the training scenes
+    "parked_prob": 0.15, "obstacle_prob": 0.5, "ped_prob": 0.25,  # the training scenes
     "ped_speed": 1.2, "ped_cross_prob": 0.5, "ped_dwell": 6.0, "ego_length": 4.5,
     "ego_half_width": 0.95,
 }  # fmt: skip
@@ -222,10 +222,10 @@ def test_default_config_gives_the_default_params():
         assert got.dtype == np.float32 and got == np.float32(want), name
     np.testing.assert_array_equal(np.asarray(params.road_kappa), np.zeros(64, np.float32))
     # The EnvParams defaults (the raw simulator) differ from the config only in the training
-    # scenes' parked cars and pedestrians.
+    # scenes' parked cars, obstacles and pedestrians.
     raw = EnvParams()
     for name, want in DEFAULTS.items():
-        expect = {"parked_prob": 0.0, "ped_prob": 0.0}.get(name, want)
+        expect = {"parked_prob": 0.0, "ped_prob": 0.0, "obstacle_prob": 0.0}.get(name, want)
         assert float(getattr(raw, name)) == pytest.approx(expect), name
 
 
@@ -284,8 +284,11 @@ def test_lower_bound_above_upper_bound_is_refused(lo, hi):
 
 
 def test_config_json_without_the_new_keys_loads_and_keeps_its_hash(tmp_path):
-    """A workdir written before the table (no env.idm_a, ...) loads, resumes and evaluates."""
-    cfg = cfglib.load("default")
+    """A workdir written before the table (no env.idm_a, ...) loads, resumes and evaluates.
+
+    The paper config: its later keys are at the values the first builds ran with (the default
+    config now trains on obstacle scenes and sparse traffic, a different run)."""
+    cfg = cfglib.load("paper")
     old = cfg.to_dict()
     added = [
         "offroad_margin", "idm_a", "idm_b", "idm_T", "idm_s0", "idm_b_max", "mobil_politeness",
@@ -298,7 +301,9 @@ def test_config_json_without_the_new_keys_loads_and_keeps_its_hash(tmp_path):
     del old["reward"]["comfort_normalise"]
     del old["reward"]["comfort_fixed_scale"]
     del old["env"]["obstacle_prob"]
-    del old["env"]["density_lo"]  # a config key outside the table (params.LATER_KEYS)
+    del old["env"]["density_lo"]  # config keys outside the table (params.LATER_KEYS)
+    for leaf in ("lc_explore", "lc_estimator", "lc_temperature", "lc_branch_policy"):
+        del old["train"][leaf]
     path = tmp_path / "config.json"
     path.write_text(json.dumps(old, sort_keys=True, indent=2, default=list))
     back = cfglib.read_json(path)

@@ -33,6 +33,7 @@ def get_config():
     c.reward.split = "paper"  # lane keeping F + lambda_e E, lane changing F + lambda_c C [-]
     c.train.algo = "a2c"  # Algorithm 1 [-]
     c.train.lc_estimator = "sampled"  # Algorithm 1's gradient from the sampled path [-]
+    c.train.lc_branch_policy = "sample"  # (read by the branch estimator only) [-]
     c.env.density_lo = 1.0  # every training scene at env.num_vehicles [-]
     c.env.parked_prob = 0.05  # 5% of the training cars parked [-]
     c.env.obstacle_prob = 0.0  # no obstacle scenes [-]
