@@ -193,6 +193,8 @@ TABLE: tuple[Param, ...] = (
        "eq. 25's station scale is the at-speed span (a_e - d_e) T^2 / 2 (false: at v)", 2),
     _p("comfort_lat_accel", 2.0, "m/s^2", NONNEG, "reward.comfort_lat_accel",
        "C also drops per |a_n| above this; 0 disables"),
+    _p("jump_weight", 0.0, "-", NONNEG, "reward.jump_weight",
+       "lane-keep reward minus this x |a_tau_new(0) - a_tau_old(T_d)| / (a_e - d_e)", 2),
     _p("max_lat_accel", 4.0, "m/s^2", POS, "candidates.max_lat_accel",
        "speed candidates above this |a_n| are masked"),
     # Road curvature table (internal: built from the ring or a road, see the module docstring).

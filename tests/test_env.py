@@ -825,3 +825,35 @@ def test_step_batch_matches_vmapped_step():
         ended.append(int(np.sum(np.asarray(want[3] | want[4]))))
         states = want[1]
     assert ended[0] == 1 and ended[2] == b and 0 in ended, ended  # some, the fallback, none
+
+
+def test_boundary_jump_costs_lane_keeping_only():
+    """``|a_tau_new(0) - a_tau_old(T_d)| / (a_e - d_e)`` by hand, charged to lane keeping.
+
+    Default candidates (``start_accel``): candidate j brakes or accelerates with ``a_j`` from its
+    first instant, ``s''(t) = a_j (1 - tau)(1 + 2 tau)``. Ego at 10 m/s in lane 1 with
+    ``a_tau = 0`` takes the ``a_e = 2`` candidate (index 3 of the grid -5, -3, 0, 2):
+    jump = 2 / 5 = 0.4, so with ``jump_weight = 0.5`` the lane-keep reward is 0.2 below that of
+    ``jump_weight = 0`` while eq. 21 and the lane-change reward are unchanged. The same ego
+    with the acceleration that candidate leaves at ``T_d`` (``tau = 1/4``: 2 x 0.75 x 1.5 =
+    2.25) taking it again: jump = 0.25 / 5 = 0.05.
+    """
+    step = jax.jit(DEFAULT_ENV.step)
+    base = dict(accel=2.0, decel=-3.0)
+    from jaxplan.planning.candidates import speed_accels
+
+    grid = speed_accels(jnp.float32(2.0), jnp.float32(-3.0), jnp.float32(5.0), DEFAULT_ENV.cfg.spec)
+    np.testing.assert_allclose(np.asarray(grid), [-5.0, -3.0, 0.0, 2.0])  # emergency first
+    keep = DEFAULT_ENV.keep_lane_action_index(jnp.asarray(1, I32))
+    out = {}
+    for a0 in (0.0, 2.25):
+        ego = make_ego(v=10.0).replace(a_tau=jnp.asarray(a0, F32))
+        for w in (0.0, 0.5):
+            _, _, _, _, _, info = step(KEY, make_state(ego), act(keep, 3), P(jump_weight=w, **base))
+            out[a0, w] = info
+    jumps = [out[0.0, 0.5]["jump"], out[2.25, 0.5]["jump"]]
+    np.testing.assert_allclose(jumps, [0.4, 0.05], atol=1e-5)
+    for a0, drop in ((0.0, 0.2), (2.25, 0.025)):
+        r0, r1 = out[a0, 0.0]["reward"], out[a0, 0.5]["reward"]
+        np.testing.assert_allclose(r0.lane_keep - r1.lane_keep, drop, atol=1e-5)
+        np.testing.assert_allclose([r1.total, r1.lane_change], [r0.total, r0.lane_change], atol=1e-6)

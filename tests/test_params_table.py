@@ -47,6 +47,7 @@ SETTABLE = {
     "reward.comfort_fixed_scale": ("comfort_fixed_scale", "false", 0.0),
     "env.obstacle_prob": ("obstacle_prob", "0.5", 0.5),
     "reward.comfort_lat_accel": ("comfort_lat_accel", "1.5", 1.5),
+    "reward.jump_weight": ("jump_weight", "0.25", 0.25),
     "candidates.max_lat_accel": ("max_lat_accel", "3", 3.0),
     "env.road_curvature": ("road_curvature", "false", 0.0),
     "env.hard": ("hard", "true", 1.0),
@@ -86,7 +87,7 @@ DEFAULTS = {
     "reaction_time": 1.0, "max_decel": 5.0, "stop_gap": 0.5, "safety_floor": -3.0,
     "collision_penalty": 10.0, "offroad_margin": 0.0, "comfort_normalise": 1.0,
     "comfort_fixed_scale": 1.0,
-    "comfort_lat_accel": 2.0, "max_lat_accel": 4.0, "road_ds": 400.0 / 64,
+    "comfort_lat_accel": 2.0, "jump_weight": 0.5, "max_lat_accel": 4.0, "road_ds": 400.0 / 64,
     "road_curvature": 1.0, "hard": 0.0, "num_active": 12.0, "v_des_lo": 8.0, "v_des_hi": 16.0,
     "idm_a": 1.5, "idm_b": 2.0, "idm_T": 1.2, "idm_s0": 2.0, "idm_b_max": 8.0,
     "mobil_politeness": 0.3, "mobil_threshold": 0.2, "mobil_b_safe": 3.0, "mobil_rate": 0.2,
@@ -118,6 +119,7 @@ BAD_CONFIG = {
     "reward.comfort_fixed_scale": ("3", "expected bool"),
     "env.obstacle_prob": ("1.5", "[0, 1]"),
     "reward.comfort_lat_accel": ("-2", ">= 0 (m/s^2)"),
+    "reward.jump_weight": ("-1", ">= 0"),
     "candidates.max_lat_accel": ("0", "> 0 (m/s^2)"),
     "env.road_curvature": ("maybe", "expected bool"),
     "env.hard": ("0.5", "expected bool"),
@@ -170,6 +172,7 @@ BAD_PARAMS = {
     "comfort_fixed_scale": (-1.0, "a number in [0, 1]"),
     "obstacle_prob": (2.0, "a number in [0, 1]"),
     "comfort_lat_accel": (-2.0, "a finite number >= 0"),
+    "jump_weight": (-1.0, "a finite number >= 0"),
     "max_lat_accel": (0.0, "a finite number > 0"),
     "road_ds": (0.0, "a finite number > 0"),
     "road_curvature": (-1.0, "a number in [0, 1]"),
@@ -222,10 +225,11 @@ def test_default_config_gives_the_default_params():
         assert got.dtype == np.float32 and got == np.float32(want), name
     np.testing.assert_array_equal(np.asarray(params.road_kappa), np.zeros(64, np.float32))
     # The EnvParams defaults (the raw simulator) differ from the config only in the training
-    # scenes' parked cars, obstacles and pedestrians.
+    # scenes' parked cars, obstacles and pedestrians and in the lane-keep jump cost (0: eq. 21).
     raw = EnvParams()
     for name, want in DEFAULTS.items():
-        expect = {"parked_prob": 0.0, "ped_prob": 0.0, "obstacle_prob": 0.0}.get(name, want)
+        expect = {"parked_prob": 0.0, "ped_prob": 0.0, "obstacle_prob": 0.0, "jump_weight": 0.0}
+        expect = expect.get(name, want)
         assert float(getattr(raw, name)) == pytest.approx(expect), name
 
 
@@ -300,6 +304,7 @@ def test_config_json_without_the_new_keys_loads_and_keeps_its_hash(tmp_path):
         del old["env"][leaf]
     del old["reward"]["comfort_normalise"]
     del old["reward"]["comfort_fixed_scale"]
+    del old["reward"]["jump_weight"]
     del old["env"]["obstacle_prob"]
     del old["env"]["density_lo"]  # config keys outside the table (params.LATER_KEYS)
     for leaf in ("lc_explore", "lc_estimator", "lc_temperature", "lc_branch_policy"):

@@ -50,6 +50,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.reward.style_hi = 0.9  # upper bound of that draw [-]
     c.reward.sample_styles = True  # train style-conditioned networks over sampled weights [-]
     c.reward.split = "modular"  # per-network rewards: paper, full, lc_full, modular [-]
+    c.reward.jump_weight = 0.5  # lane keeping pays this per (a_e - d_e) of boundary jump [-]
 
     # Learner: A2C (Algorithm 1, Table 1) or PPO.
     c.train = ml_collections.ConfigDict()

@@ -31,6 +31,7 @@ def get_config():
     c.env.curve_prob = 0.0  # straight training roads [-]
     c.reward.comfort_lat_accel = 0.0  # eq. 25 only [-]
     c.reward.split = "paper"  # lane keeping F + lambda_e E, lane changing F + lambda_c C [-]
+    c.reward.jump_weight = 0.0  # no boundary-jump cost (eq. 21 only) [-]
     c.train.algo = "a2c"  # Algorithm 1 [-]
     c.train.lc_estimator = "sampled"  # Algorithm 1's gradient from the sampled path [-]
     c.train.lc_branch_policy = "sample"  # (read by the branch estimator only) [-]

@@ -649,7 +649,8 @@ class TrafficEnv:
         f = reward.safety(fr, new_ego.v, params)
         e = reward.efficiency(new_ego.v, params.v_ref)
         c, c_lat = self.comfort_parts(ego, traj.end_s, traj.end_l, params, self.bend_accel(traj))
-        terms = reward.combine(f, e, c, crashed, params, cfg.reward_split, c_lat)
+        jump = jnp.abs(traj.a_tau[0] - ego.a_tau) / (params.accel - params.decel)
+        terms = reward.combine(f, e, c, crashed, params, cfg.reward_split, c_lat, jump)
         info = {
             "reward": terms,
             "crashed": crashed,
@@ -661,6 +662,7 @@ class TrafficEnv:
             "lane_change": target != nearest_lane(ego.l, params.num_lanes, params.lane_width),
             "a_tau": new_ego.a_tau,
             "a_n": new_ego.a_n,
+            "jump": jump,  # |a_tau_new(0) - a_tau_old(T_d)| / (a_e - d_e) [-]
         }
         return new_state, terms.total, crashed, info
 

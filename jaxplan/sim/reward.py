@@ -88,6 +88,7 @@ def combine(
     params,
     split: str,
     c_lat: jax.Array | None = None,
+    jump: jax.Array | None = None,
 ) -> RewardTerms:
     """Eq. 21 and the per-network rewards of section 3.3.1.
 
@@ -95,6 +96,11 @@ def combine(
     (``TrafficEnv.comfort_parts``): lane keeping gets the paper's F + lambda_e E, lane changing
     F + lambda_e E + lambda_c C_lat. (Giving lane keeping lambda_c C_lon as well was tried: it
     then held its initial speed instead of v_ref, RESULTS.md.)
+
+    ``jump`` (``(a_e - d_e)``-normalised ``|a_tau_new(0) - a_tau_old(T_d)|``, the step of the
+    commanded acceleration at the decision boundary) costs the lane-keep reward
+    ``params.jump_weight`` per unit in every split (its speed choice decides it; eq. 21's total
+    is unchanged).
     """
     penalty = jnp.where(crashed, params.collision_penalty, 0.0)
     total = f + params.lambda_e * e + params.lambda_c * c - penalty
@@ -113,4 +119,6 @@ def combine(
         lc = f + params.lambda_e * e + params.lambda_c * c_lat - penalty
     else:
         raise ValueError(f"reward split {split!r} is invalid: must be one of {SPLITS}")
+    if jump is not None:
+        lk = lk - params.jump_weight * jump
     return RewardTerms(f, e, c, total, lk, lc, crashed)
