@@ -360,6 +360,7 @@ LATER_KEYS: dict[str, Any] = {
     "train.lc_estimator": "sampled",
     "train.lc_temperature": 0.1,
     "train.lc_branch_policy": "sample",
+    "train.lc_env_steps": 0,
 }
 
 

@@ -87,7 +87,7 @@ DEFAULTS = {
     "reaction_time": 1.0, "max_decel": 5.0, "stop_gap": 0.5, "safety_floor": -3.0,
     "collision_penalty": 10.0, "offroad_margin": 0.0, "comfort_normalise": 1.0,
     "comfort_fixed_scale": 1.0,
-    "comfort_lat_accel": 2.0, "jump_weight": 0.5, "max_lat_accel": 4.0, "road_ds": 400.0 / 64,
+    "comfort_lat_accel": 2.0, "jump_weight": 0.25, "max_lat_accel": 4.0, "road_ds": 400.0 / 64,
     "road_curvature": 1.0, "hard": 0.0, "num_active": 12.0, "v_des_lo": 8.0, "v_des_hi": 16.0,
     "idm_a": 1.5, "idm_b": 2.0, "idm_T": 1.2, "idm_s0": 2.0, "idm_b_max": 8.0,
     "mobil_politeness": 0.3, "mobil_threshold": 0.2, "mobil_b_safe": 3.0, "mobil_rate": 0.2,
@@ -307,7 +307,7 @@ def test_config_json_without_the_new_keys_loads_and_keeps_its_hash(tmp_path):
     del old["reward"]["jump_weight"]
     del old["env"]["obstacle_prob"]
     del old["env"]["density_lo"]  # config keys outside the table (params.LATER_KEYS)
-    for leaf in ("lc_explore", "lc_estimator", "lc_temperature", "lc_branch_policy"):
+    for leaf in ("lc_explore", "lc_estimator", "lc_temperature", "lc_branch_policy", "lc_env_steps"):
         del old["train"][leaf]
     path = tmp_path / "config.json"
     path.write_text(json.dumps(old, sort_keys=True, indent=2, default=list))

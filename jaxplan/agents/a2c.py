@@ -569,7 +569,10 @@ def make_train(config: ml_collections.ConfigDict, phase: str, mesh: Mesh | None 
         )
     # total_env_steps counts the decisions the policy drives; the branch estimator simulates
     # C_p times as many (every path candidate's copy), reported as "simulated_env_steps".
-    num_updates = max(tc.total_env_steps // steps_per_update, 1)
+    total = tc.total_env_steps
+    if phase == "lane_change" and tc.get("lc_env_steps", 0) > 0:
+        total = tc.lc_env_steps  # the lane-change phase's own length
+    num_updates = max(total // steps_per_update, 1)
     chunk = min(tc.updates_per_chunk, num_updates)
     num_chunks = -(-num_updates // chunk)
     epochs, minibatches = (1, 1) if algo == "a2c" else (tc.num_epochs, tc.num_minibatches)

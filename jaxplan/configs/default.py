@@ -50,17 +50,18 @@ def get_config() -> ml_collections.ConfigDict:
     c.reward.style_hi = 0.9  # upper bound of that draw [-]
     c.reward.sample_styles = True  # train style-conditioned networks over sampled weights [-]
     c.reward.split = "modular"  # per-network rewards: paper, full, lc_full, modular [-]
-    c.reward.jump_weight = 0.5  # lane keeping pays this per (a_e - d_e) of boundary jump [-]
+    c.reward.jump_weight = 0.25  # lane keeping pays this per (a_e - d_e) of boundary jump [-]
 
     # Learner: A2C (Algorithm 1, Table 1) or PPO.
     c.train = ml_collections.ConfigDict()
-    c.train.algo = "a2c"  # a2c (Algorithm 1) or ppo (clipped surrogate, GAE) [-]
+    c.train.algo = "ppo"  # a2c (Algorithm 1) or ppo (clipped surrogate, GAE) [-]
     # Sharded over jax.devices(), so a multiple of their count: train.py runs on one host device
     # on a CPU-only machine unless JAXPLAN_HOST_DEVICES=N asks for N (jaxplan/runtime.py; two
     # measured slower for training on 2 cores, BENCHMARKS.md).
     c.train.num_envs = 1024  # parallel scenarios, sharded over jax.devices() [-]
     c.train.num_steps = 10  # N_d, decisions per rollout before each update [-]
     c.train.total_env_steps = 2_000_000  # decisions per network (phase) [-]
+    c.train.lc_env_steps = 6_000_000  # decisions of the lane-change phase (0: the above) [-]
     c.train.actor_lr = 1e-3  # alpha, actor learning rate (Adam) [-]
     c.train.critic_lr = 1e-3  # beta, critic learning rate (Adam) [-]
     c.train.lr_schedule = "constant"  # constant, or linear decay to 0 over the phase [-]
@@ -69,7 +70,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.train.clip_eps = 0.2  # PPO clip range of the probability ratio [-]
     c.train.num_epochs = 4  # PPO epochs over each rollout [-]
     c.train.num_minibatches = 4  # PPO minibatches per epoch [-]
-    c.train.normalize_advantages = False  # advantages to zero mean, unit std per update [-]
+    c.train.normalize_advantages = True  # advantages to zero mean, unit std per update [-]
     c.train.entropy_coef = 0.01  # entropy bonus on the actor loss at the phase's start [-]
     c.train.entropy_coef_end = 0.01  # ... annealed linearly to this at the phase's end [-]
     c.train.entropy_floor = 0.05  # warn when H / log(valid actions) falls below this [-]
