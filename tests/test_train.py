@@ -103,7 +103,11 @@ from jaxplan import config as cfglib, experiment
 from jaxplan.io.metrics import read
 import jax
 assert len(jax.devices()) == 2, jax.devices()
-cfg = cfglib.parse_args(["--config={SMOKE}", "--config.train.phases=('lane_keep',)"])[0]
+# A2C: one Adam step per update, so the two runs agree to float rounding (PPO's 16 steps per
+# update amplify the different summation order of the sharded batch to ~0.2% in approx_kl).
+cfg = cfglib.parse_args(
+    ["--config={SMOKE}", "--config.train.phases=('lane_keep',)", "--config.train.algo=a2c"]
+)[0]
 out = {{}}
 for n in (1, 2):
     wd = "{tmp_path}/dev%d" % n
