@@ -28,7 +28,9 @@ from jaxplan.sim.scenarios import env_from_config
 
 
 def main(argv: list[str]) -> dict:
-    opts = dict(a[2:].split("=", 1) if "=" in a else (a[2:], "") for a in argv if a.startswith("--"))
+    opts = dict(
+        a[2:].split("=", 1) if "=" in a else (a[2:], "") for a in argv if a.startswith("--")
+    )
     wd = next(a for a in argv if not a.startswith("--"))
     probe = opts.get("probe", "stopped_car")
     steps = int(opts.get("steps", 10))
@@ -55,7 +57,15 @@ def main(argv: list[str]) -> dict:
     @jax.jit
     def at_state(carry):
         q, _, _, traj, _ = a2c.branch_values(
-            run_env, nets, params, carry, ep, steps, gamma, reward_of, later=opts.get("later", "greedy")
+            run_env,
+            nets,
+            params,
+            carry,
+            ep,
+            steps,
+            gamma,
+            reward_of,
+            later=opts.get("later", "greedy"),
         )
         pi = jax.nn.softmax(nets.lc_logits(params, carry.obs), -1)
         return q, pi, carry.obs.path_mask, carry.env_state.ego.l, carry.env_state.ego.v, traj
@@ -73,7 +83,9 @@ def main(argv: list[str]) -> dict:
         q, pi, mask, l, v, traj = jax.device_get(at_state(carry))
         q = np.where(mask, q, np.nan)
         best = np.nanargmax(q, -1)
-        print(f"decision {d}: pi(greedy) agrees with argmax Q in {np.mean(pi.argmax(-1) == best):.2f}")
+        print(
+            f"decision {d}: pi(greedy) agrees with argmax Q in {np.mean(pi.argmax(-1) == best):.2f}"
+        )
         for i, vv in enumerate(var):
             print(
                 f"  {vv.lanes} lanes, ego lane {vv.ego_lane}, v0 {vv.v0:4.1f}, {vv.style:8s} "
@@ -88,9 +100,14 @@ def main(argv: list[str]) -> dict:
                         f"{a[0]}{a[1]} F{f:+.2f} E{e:+.2f} C{c:+.2f} r{rw:+.2f} v{sp:4.1f}"
                         + (" X" if x else "")
                         for a, f, e, c, rw, sp, x in zip(
-                            traj.action[:, r], traj.info.safety[:, r], traj.info.efficiency[:, r],
-                            traj.info.comfort[:, r], traj.reward[:, r, 0], traj.info.speed[:, r],
-                            traj.info.crashed[:, r], strict=True,
+                            traj.action[:, r],
+                            traj.info.safety[:, r],
+                            traj.info.efficiency[:, r],
+                            traj.info.comfort[:, r],
+                            traj.reward[:, r, 0],
+                            traj.info.speed[:, r],
+                            traj.info.crashed[:, r],
+                            strict=True,
                         )
                     ]
                     print(f"    path {p}: " + " | ".join(rows))

@@ -856,4 +856,6 @@ def test_boundary_jump_costs_lane_keeping_only():
     for a0, drop in ((0.0, 0.2), (2.25, 0.025)):
         r0, r1 = out[a0, 0.0]["reward"], out[a0, 0.5]["reward"]
         np.testing.assert_allclose(r0.lane_keep - r1.lane_keep, drop, atol=1e-5)
-        np.testing.assert_allclose([r1.total, r1.lane_change], [r0.total, r0.lane_change], atol=1e-6)
+        np.testing.assert_allclose(
+            [r1.total, r1.lane_change], [r0.total, r0.lane_change], atol=1e-6
+        )

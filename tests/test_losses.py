@@ -135,8 +135,10 @@ def test_boltzmann_policy_loss_by_hand():
     pi = np.array([[1 / 8, 2 / 8, 5 / 8], [3 / 4, 1 / 4, 0.0]])
     ce = np.mean([-(target[0] * np.log(pi[0])).sum(), -(target[1, :2] * np.log(pi[1, :2])).sum()])
     kl = np.mean(
-        [(target[0] * np.log(target[0] / pi[0])).sum(),
-         (target[1, :2] * np.log(target[1, :2] / pi[1, :2])).sum()]
+        [
+            (target[0] * np.log(target[0] / pi[0])).sum(),
+            (target[1, :2] * np.log(target[1, :2] / pi[1, :2])).sum(),
+        ]
     )
     loss, st = losses.boltzmann_policy_loss(
         jnp.asarray(logits), jnp.asarray(q), jnp.asarray(mask), temperature=0.5

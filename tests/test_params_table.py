@@ -307,7 +307,13 @@ def test_config_json_without_the_new_keys_loads_and_keeps_its_hash(tmp_path):
     del old["reward"]["jump_weight"]
     del old["env"]["obstacle_prob"]
     del old["env"]["density_lo"]  # config keys outside the table (params.LATER_KEYS)
-    for leaf in ("lc_explore", "lc_estimator", "lc_temperature", "lc_branch_policy", "lc_env_steps"):
+    for leaf in (
+        "lc_explore",
+        "lc_estimator",
+        "lc_temperature",
+        "lc_branch_policy",
+        "lc_env_steps",
+    ):
         del old["train"][leaf]
     path = tmp_path / "config.json"
     path.write_text(json.dumps(old, sort_keys=True, indent=2, default=list))

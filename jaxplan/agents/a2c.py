@@ -558,7 +558,6 @@ def make_train(config: ml_collections.ConfigDict, phase: str, mesh: Mesh | None 
             f"train.lc_estimator={estimator!r} is invalid: must be one of {LC_ESTIMATORS}"
         )
     branch = estimator == "branch" and phase == "lane_change"
-    n_branch = networks.num_actions[0] if branch else 1
     # The branch estimator fits its targets with num_epochs x num_minibatches Adam steps per
     # update, with either algo (one step per update fits a classifier too slowly).
     branch_epochs, branch_mbs = tc.num_epochs, tc.num_minibatches
@@ -775,9 +774,17 @@ def make_train(config: ml_collections.ConfigDict, phase: str, mesh: Mesh | None 
         tau = tc.get("lc_temperature", 0.1)
         params = runner.params
         c0 = runner.carry
-        nb, b = n_branch, n_envs
+        b = n_envs
         q, ret, v, traj, carry = branch_values(
-            env, networks, params, c0, runner.env_params, n_steps, tc.gamma, reward_of, mesh,
+            env,
+            networks,
+            params,
+            c0,
+            runner.env_params,
+            n_steps,
+            tc.gamma,
+            reward_of,
+            mesh,
             later=tc.get("lc_branch_policy", "sample"),
         )
         mask = c0.obs.path_mask
