@@ -345,7 +345,7 @@ def test_density_draw_sets_the_vehicle_count_per_scene():
     """``env.density_lo = 0.25`` with 12 vehicles: each scene keeps round(u 12), u ~ U[0.25, 1],
     so counts 3..12 with mean 7.5 (the rounding is symmetric inside the range; 3 and 12 get
     half-width bins: E = (3 * 0.5 + 4 + ... + 11 + 12 * 0.5) / 9 = 7.5); the reset activates
-    exactly that many. The default (1.0) keeps all 12."""
+    exactly that many. ``density_lo = 1`` (the paper config's) keeps all 12."""
     cfg = cfglib.parse_args(["--config.env.density_lo=0.25"])[0]
     env, base = env_from_config(cfg)
     n = 4000
@@ -356,13 +356,15 @@ def test_density_draw_sets_the_vehicle_count_per_scene():
     first = jax.tree.map(lambda x: x[:64], p)
     st = jax.jit(jax.vmap(env.reset_env))(jax.random.split(jax.random.key(1), 64), first)
     np.testing.assert_array_equal(np.asarray(st.others.active).sum(1), counts[:64])
-    default = sample_training_params(jax.random.key(0), cfglib.parse_args([])[0], 8, base)
-    np.testing.assert_array_equal(np.asarray(default.num_active), 12.0)
+    dense = cfglib.parse_args(["--config.env.density_lo=1.0"])[0]
+    full = sample_training_params(jax.random.key(0), dense, 8, base)
+    np.testing.assert_array_equal(np.asarray(full.num_active), 12.0)
 
 
 def test_obstacle_scene_parks_a_car_ahead_in_the_ego_lane():
     """``env.obstacle_prob = 1``: vehicle 0 is parked in the ego's lane 2-5 slots (of 400 / 24 =
-    16.7 m, jitter +-2.3 m) ahead, i.e. 31-86 m; 0.0 leaves vehicle 0 to the usual draw."""
+    16.7 m, jitter +-2.3 m) ahead, i.e. 31-86 m; 0.0 leaves vehicle 0 to the usual draw (5%
+    parked with ``env.parked_prob = 0.05``)."""
     cfg = cfglib.parse_args(["--config.env.obstacle_prob=1.0"])[0]
     env, base = env_from_config(cfg)
     n = 256
@@ -377,10 +379,12 @@ def test_obstacle_scene_parks_a_car_ahead_in_the_ego_lane():
     pairs = _spawn_gaps(st, p, 400.0)
     moving = pairs[:, 2] > 0
     assert (pairs[moving, 0] >= pairs[moving, 1] - 1e-3).all()
-    base_cfg = cfglib.parse_args([])[0]
+    base_cfg = cfglib.parse_args(["--config.env.obstacle_prob=0", "--config.env.parked_prob=0.05"])[
+        0
+    ]
     q = sample_training_params(jax.random.key(0), base_cfg, n, env_from_config(base_cfg)[1])
     st0 = jax.jit(jax.vmap(env.reset_env))(jax.random.split(jax.random.key(1), n), q)
-    assert np.asarray(st0.others.parked)[:, 0].mean() < 0.2  # 5% parked by default
+    assert np.asarray(st0.others.parked)[:, 0].mean() < 0.2  # 5% parked
 
 
 def test_nothing_spawns_inside_a_safe_gap():

@@ -20,6 +20,12 @@ rollout. ``"ppo"`` uses GAE(lambda) and the clipped surrogate over ``num_epochs`
 ``entropy_coef`` to ``entropy_coef_end`` and the learning rates linearly to 0
 (``lr_schedule``). Each trained network has its own ``TrainState`` (Adam at its own rate).
 
+``train.lc_estimator = "branch"`` (the default's lane-change phase) replaces the sampled
+path's gradient by simulation: :func:`branch_values` drives every path candidate from the
+batch's states with the same random numbers, and the lane-change policy is fitted to the
+softmax of those returns (``losses.boltzmann_policy_loss``) over ``num_epochs`` x
+``num_minibatches`` Adam steps per update, with either algo.
+
 PureJaxRL shape: :func:`make_train` closes over the config and returns a frozen
 :class:`Trainer` of pure functions: ``init(key, params=None)`` builds the :class:`Runner`,
 ``update_chunk(runner)`` runs ``updates_per_chunk`` updates as one ``lax.scan`` (the host loop
