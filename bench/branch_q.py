@@ -20,11 +20,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxplan import config as cfglib
 from jaxplan.agents import a2c
 from jaxplan.evaluation import probes
 from jaxplan.evaluation.run import load_workdir
-from jaxplan.sim.scenarios import env_from_config
 
 
 def main(argv: list[str]) -> dict:
@@ -35,12 +33,8 @@ def main(argv: list[str]) -> dict:
     probe = opts.get("probe", "stopped_car")
     steps = int(opts.get("steps", 10))
     at = [int(d) for d in opts.get("decisions", "0,2,4,6,8").split(",")]
-    cfg, env, base, nets, params = load_workdir(wd)
     overrides = {k[len("config.") :]: v for k, v in opts.items() if k.startswith("config.")}
-    if overrides:
-        cfglib.apply_overrides(cfg, overrides)
-        cfg = cfglib.validate(cfg)
-        env, base = env_from_config(cfg)
+    cfg, env, base, nets, params = load_workdir(wd, overrides)
     run_env = probes.probe_env(env)
     var = probes.small_variants(probe) if "small" in opts else probes.variants(probe)
     scenes = [probes.build_scene(run_env, base, probe, v) for v in var]

@@ -23,12 +23,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxplan import config as cfglib
 from jaxplan.agents import a2c
 from jaxplan.agents import networks as nn
 from jaxplan.evaluation.run import load_workdir
 from jaxplan.sim.features import LK_LAYOUT, V_SCALE
-from jaxplan.sim.scenarios import env_from_config, sample_training_params
+from jaxplan.sim.scenarios import sample_training_params
 
 SCENES, STEPS, HORIZON, GAMMA = 512, 100, 30, 0.9
 
@@ -38,12 +37,8 @@ def main(argv: list[str]) -> dict:
     wd = next(a for a in argv if not a.startswith("--"))
     n_pick, seed = int(opts.get("n", 256)), int(opts.get("seed", 3))
     delays = [int(d) for d in opts.get("delays", "0").split(",")]
-    cfg, env, base, nets, params = load_workdir(wd)
     overrides = {k[len("config.") :]: v for k, v in opts.items() if k.startswith("config.")}
-    if overrides:
-        cfglib.apply_overrides(cfg, overrides)
-        cfg = cfglib.validate(cfg)
-        env, base = env_from_config(cfg)
+    cfg, env, base, nets, params = load_workdir(wd, overrides)
     ep = sample_training_params(jax.random.PRNGKey(seed), cfg, SCENES, base)
     obs, st = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(seed + 1), SCENES), ep)
     z = jnp.zeros(SCENES)

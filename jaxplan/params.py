@@ -336,6 +336,13 @@ def values_from_config(cfg) -> dict[str, Any]:
     return out
 
 
+def later_defaults() -> dict[str, Any]:
+    """Config key -> the value a config written before the key existed ran with: the table's
+    ``since >= 2`` keys at their table default and :data:`LATER_KEYS`."""
+    later = {p.key: p.default for p in TABLE if p.key is not None and p.since >= 2}
+    return {**later, **LATER_KEYS}
+
+
 def hash_view(obj: Mapping[str, Any]) -> dict[str, Any]:
     """``obj`` (a config as nested dicts) without the keys of ``since >= 2`` at their default.
 
@@ -343,8 +350,7 @@ def hash_view(obj: Mapping[str, Any]) -> dict[str, Any]:
     earlier config unchanged (the same run, the same hash).
     """
     out = {k: dict(v) if isinstance(v, Mapping) else v for k, v in obj.items()}
-    later = {p.key: p.default for p in TABLE if p.key is not None and p.since >= 2}
-    for key, default in {**later, **LATER_KEYS}.items():
+    for key, default in later_defaults().items():
         sec, leaf = key.split(".", 1)
         node = out.get(sec)
         if isinstance(node, dict) and leaf in node and _same(node[leaf], default):

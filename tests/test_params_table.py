@@ -398,3 +398,26 @@ def test_copied_literals_are_gone_from_the_package(literal):
         if p.name != "params.py" and literal in p.read_text()
     ]
     assert hits == []
+
+
+def test_workdir_config_fills_missing_later_keys_with_what_old_runs_ran_with(tmp_path):
+    """A config.json written before the later keys existed is read with the values those runs
+    ran with (no obstacle scenes, no jump cost, dense scenes, the sampled lane-change
+    gradient), not with today's defaults (0.5, 0.25, 0.25, "branch"); overrides come last."""
+    from jaxplan.evaluation.run import workdir_config
+
+    old = cfglib.load("default").to_dict()
+    del old["env"]["obstacle_prob"], old["env"]["density_lo"], old["reward"]["jump_weight"]
+    for leaf in ("lc_explore", "lc_estimator", "lc_temperature", "lc_branch_policy"):
+        del old["train"][leaf]
+    del old["train"]["lc_env_steps"]
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps(old, sort_keys=True, indent=2, default=list))
+    cfg = workdir_config(path, {"env.obstacle_prob": "0.25"})
+    assert cfg.env.density_lo == 1.0 and cfg.reward.jump_weight == 0.0
+    assert cfg.train.lc_estimator == "sampled" and cfg.train.lc_branch_policy == "sample"
+    assert cfg.train.lc_env_steps == 0 and cfg.train.lc_explore == 0.0
+    assert cfg.env.obstacle_prob == 0.25  # the override
+    assert workdir_config(path).env.obstacle_prob == 0.0
+    # Keys the file has keep the file's values.
+    assert cfg.reward.split == "modular" and cfg.train.algo == "ppo"

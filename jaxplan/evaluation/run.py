@@ -20,6 +20,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import ml_collections
 import numpy as np
 
 from jaxplan import config as cfglib
@@ -30,6 +31,7 @@ from jaxplan.evaluation import planners as pl
 from jaxplan.evaluation import scenarios as sc
 from jaxplan.evaluation.rollout import Trace, rollout
 from jaxplan.io.workdir import WorkdirLock, atomic_write, check_dir, check_kind, check_unlocked
+from jaxplan.params import later_defaults
 from jaxplan.sim.env import TrafficEnv
 from jaxplan.sim.scenarios import env_from_config, with_styles
 from jaxplan.sim.types import EnvParams
@@ -39,14 +41,18 @@ EXPERIMENTS = ("curved", "interaction", "random", "sweep", "figures")
 RUN_ORDER = ("interaction", "curved", "random", "sweep")  # as _run_experiments runs them
 
 
-def load_workdir(workdir: str | pathlib.Path):
-    """(config, env, base params, networks, trained params) of a train.py workdir."""
-    wd = pathlib.Path(workdir)
-    cfg_path = wd / "config.json"
-    if not cfg_path.is_file():
-        raise FileNotFoundError(f"{wd} is not a train.py workdir (no config.json)")
-    saved = cfglib._flatten(cfglib.read_json(cfg_path))
-    cfg = cfglib.load()  # keys added since the run was trained keep their defaults
+def workdir_config(
+    cfg_path: str | pathlib.Path, overrides: dict[str, str] | None = None
+) -> ml_collections.ConfigDict:
+    """The validated config of a workdir's ``config.json``, then ``overrides`` (``KEY: text``).
+
+    Keys the file lacks (added after the run was trained) take the value such runs ran with
+    (``params.later_defaults``: the same rule as the config hash), any other missing key its
+    default.
+    """
+    cfg_path = pathlib.Path(cfg_path)
+    saved = {**later_defaults(), **cfglib._flatten(cfglib.read_json(cfg_path))}
+    cfg = cfglib.load()
     try:
         cfglib.apply_overrides(
             cfg, {k: repr(v) if not isinstance(v, str) else v for k, v in saved.items()}
@@ -54,6 +60,22 @@ def load_workdir(workdir: str | pathlib.Path):
         cfg = cfglib.validate(cfg)
     except cfglib.ConfigError as e:
         raise cfglib.ConfigError(f"{cfg_path}: {e}") from None
+    if overrides:
+        cfglib.apply_overrides(cfg, overrides)
+        cfg = cfglib.validate(cfg)
+    return cfg
+
+
+def load_workdir(workdir: str | pathlib.Path, overrides: dict[str, str] | None = None):
+    """(config, env, base params, networks, trained params) of a train.py workdir.
+
+    ``overrides`` (``KEY: text``) change the config after it is read (scenes and reward, not the
+    networks' shapes)."""
+    wd = pathlib.Path(workdir)
+    cfg_path = wd / "config.json"
+    if not cfg_path.is_file():
+        raise FileNotFoundError(f"{wd} is not a train.py workdir (no config.json)")
+    cfg = workdir_config(cfg_path, overrides)
     env, base = env_from_config(cfg)
     nets = Networks(env, cfg.train.hidden)
     params = experiment.load_params(wd / "params.msgpack", nets.init(jax.random.PRNGKey(0)))
