@@ -383,6 +383,13 @@ def collect(
     return jax.lax.scan(one, carry, None, length=num_steps)
 
 
+def _map_scenes(f: Callable, carry: RolloutCarry) -> RolloutCarry:
+    """``carry`` with ``f`` applied to every per-scenario leaf (all but the PRNG key)."""
+    scenes = (carry.env_state, carry.obs, carry.ep_return, carry.ep_total, carry.ep_len)
+    env_state, obs, ep_return, ep_total, ep_len = jax.tree.map(f, scenes)
+    return RolloutCarry(env_state, obs, carry.key, ep_return, ep_total, ep_len)
+
+
 def branch_values(
     env: TrafficEnv,
     networks: Networks,
@@ -415,7 +422,7 @@ def branch_values(
     nb = networks.num_actions[0]
     b = carry.ep_len.shape[0]
     tile = lambda x: jnp.concatenate([x] * nb, axis=0)  # noqa: E731
-    carry = jax.tree.map(tile, carry.replace(key=jnp.zeros((b,)))).replace(key=carry.key)
+    carry = _map_scenes(tile, carry)
     ep = jax.tree.map(tile, env_params)
     forced = jnp.repeat(jnp.arange(nb, dtype=jnp.int32), b)
 
@@ -573,7 +580,7 @@ def make_train(config: ml_collections.ConfigDict, phase: str, mesh: Mesh | None 
             "(train.lc_estimator='branch' splits the batch's states into minibatches)"
         )
     # total_env_steps counts the decisions the policy drives; the branch estimator simulates
-    # C_p times as many (every path candidate's copy), reported as "simulated_env_steps".
+    # C_p times as many (every path candidate's copy).
     total = tc.total_env_steps
     if phase == "lane_change" and tc.get("lc_env_steps", 0) > 0:
         total = tc.lc_env_steps  # the lane-change phase's own length
@@ -794,7 +801,8 @@ def make_train(config: ml_collections.ConfigDict, phase: str, mesh: Mesh | None 
             later=tc.get("lc_branch_policy", "sample"),
         )
         mask = c0.obs.path_mask
-        pi_old = jax.nn.softmax(networks.lc_logits(params, c0.obs), -1)
+        logits0 = networks.lc_logits(params, c0.obs)
+        pi_old = jax.nn.softmax(logits0, -1)
         v_pi = (jnp.where(mask, pi_old * q, 0.0)).sum(-1)
         adv = jnp.where(mask, q - v_pi[:, None], 0.0)
         n_valid = jnp.maximum(mask.sum(), 1)
@@ -834,8 +842,7 @@ def make_train(config: ml_collections.ConfigDict, phase: str, mesh: Mesh | None 
             p0, p1 = jax.random.permutation(k0, b), jax.random.permutation(k1, max(n_later, 1))
             mb0 = jax.tree.map(lambda x: split(x, p0), data0)
             mbl = jax.tree.map(lambda x: split(x, p1), data_l) if n_later else (None, None)
-            mbs = (*mb0, *mbl) if n_later else (*mb0, None, None)
-            return jax.lax.scan(step, states, mbs)
+            return jax.lax.scan(step, states, (*mb0, *mbl))
 
         k_ep, k_next = jax.random.split(carry.key)
         carry = carry.replace(key=k_next)
@@ -847,27 +854,18 @@ def make_train(config: ml_collections.ConfigDict, phase: str, mesh: Mesh | None 
 
         # The batch goes on along the copy of a sampled path.
         key, k_pick = jax.random.split(carry.key)
-        pick = nets.sample(k_pick, networks.lc_logits(params, c0.obs))
+        pick = nets.sample(k_pick, logits0)
         rows = pick * b + jnp.arange(b)
-        take = lambda x: x[rows]  # noqa: E731
-        carry = RolloutCarry(
-            env_state=jax.tree.map(take, carry.env_state),
-            obs=jax.tree.map(take, carry.obs),
-            key=key,
-            ep_return=take(carry.ep_return),
-            ep_total=take(carry.ep_total),
-            ep_len=take(carry.ep_len),
-        )
+        carry = _map_scenes(lambda x: x[rows], carry).replace(key=key)
         chosen = jax.tree.map(lambda x: x[:, rows], traj)
         tg = {"lc": (None, ret[:, rows], v[:, rows], raw_rms)}
         aux = {"lc": (pl, vl, stats)}
         m = _update_metrics(chosen, tg, aux, norms, ent_coef)
         keep = mask[:, networks.keep_idx] if env.relative else mask.any(-1)
         q_keep = q[:, networks.keep_idx] if env.relative else v_pi
-        best = jnp.where(mask, q, -jnp.inf).max(-1)
-        m["lc_branch_gain"] = jnp.where(keep, best - q_keep, 0.0).mean()
-        greedy = nets.greedy(networks.lc_logits(params, c0.obs))
-        m["lc_branch_agree"] = (greedy == jnp.where(mask, q, -jnp.inf).argmax(-1)).mean()
+        q_valid = jnp.where(mask, q, -jnp.inf)
+        m["lc_branch_gain"] = jnp.where(keep, q_valid.max(-1) - q_keep, 0.0).mean()
+        m["lc_branch_agree"] = (nets.greedy(logits0) == q_valid.argmax(-1)).mean()
         runner = runner.replace(states=states, carry=carry, update=runner.update + 1)
         return runner, m
 
