@@ -2,14 +2,17 @@
 
     PYTHONPATH=. python bench/branch_q.py runs/WORKDIR [--probe=stopped_car] [--steps=10]
         [--decisions=0,2,4,6,8] [--later=greedy|sample] [--small] [--trace] [--config.KEY=VALUE ...]
+    PYTHONPATH=. python bench/branch_q.py runs/WORKDIR --scenario=curved [--decisions=...]
 
 Runs the workdir's greedy planner through each variant of a probe scene
 (:mod:`jaxplan.evaluation.probes`) and, at the listed decisions, prints the lane-change
 policy ``pi(p | s)`` beside ``Q(s, p)``: each path candidate taken at that decision and the
 policy after it (``--later``) for ``--steps`` decisions, the lane-change reward's return
 bootstrapped from the critic (:func:`jaxplan.agents.a2c.branch_values`, the branch
-estimator's targets). A network that keeps the lane where ``Q`` says a change is better has a
-learning problem; one whose ``Q`` says keep has a reward or horizon problem.
+estimator's targets). ``--scenario=curved`` does the same along the curved overtaking scene
+(Table 2; its three styles instead of the probe's variants). A network that keeps the lane
+where ``Q`` says a change is better has a learning problem; one whose ``Q`` says keep has a
+reward or horizon problem.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import numpy as np
 
 from jaxplan.agents import a2c
 from jaxplan.evaluation import probes
+from jaxplan.evaluation import scenarios as sc
 from jaxplan.evaluation.run import load_workdir
 
 
@@ -35,12 +39,24 @@ def main(argv: list[str]) -> dict:
     at = [int(d) for d in opts.get("decisions", "0,2,4,6,8").split(",")]
     overrides = {k[len("config.") :]: v for k, v in opts.items() if k.startswith("config.")}
     cfg, env, base, nets, params = load_workdir(wd, overrides)
-    run_env = probes.probe_env(env)
-    var = probes.small_variants(probe) if "small" in opts else probes.variants(probe)
-    scenes = [probes.build_scene(run_env, base, probe, v) for v in var]
+    if opts.get("scenario", "") == "curved":
+        curved = [sc.curved_overtaking(env, base, style) for style in sc.STYLES]
+        run_env = curved[0].env
+        labels = [c.name for c in curved]
+        scenes = [(c.state, c.params) for c in curved]
+    elif "scenario" in opts:
+        raise SystemExit(f"--scenario={opts['scenario']!r} is invalid: must be 'curved'")
+    else:
+        run_env = probes.probe_env(env)
+        var = probes.small_variants(probe) if "small" in opts else probes.variants(probe)
+        scenes = [probes.build_scene(run_env, base, probe, v) for v in var]
+        labels = [
+            f"{vv.lanes} lanes, ego lane {vv.ego_lane}, v0 {vv.v0:4.1f}, {vv.style:8s}"
+            for vv in var
+        ]
     st = jax.tree.map(lambda *x: jnp.stack(x), *[s for s, _ in scenes])
     ep = jax.tree.map(lambda *x: jnp.stack(x), *[p for _, p in scenes])
-    n = len(var)
+    n = len(scenes)
     obs = jax.vmap(run_env.observe)(st, ep)
     z = jnp.zeros(n)
     carry = a2c.RolloutCarry(st, obs, jax.random.PRNGKey(0), z, z, z)
@@ -62,7 +78,8 @@ def main(argv: list[str]) -> dict:
             later=opts.get("later", "greedy"),
         )
         pi = jax.nn.softmax(nets.lc_logits(params, carry.obs), -1)
-        return q, pi, carry.obs.path_mask, carry.env_state.ego.l, carry.env_state.ego.v, traj
+        ego = carry.env_state.ego
+        return q, pi, carry.obs.path_mask, ego.s, ego.l, ego.v, traj
 
     @jax.jit
     def advance(carry):
@@ -74,16 +91,16 @@ def main(argv: list[str]) -> dict:
         while t < d:
             carry = advance(carry)
             t += 1
-        q, pi, mask, l, v, traj = jax.device_get(at_state(carry))
+        q, pi, mask, s, l, v, traj = jax.device_get(at_state(carry))
         q = np.where(mask, q, np.nan)
         best = np.nanargmax(q, -1)
         print(
             f"decision {d}: pi(greedy) agrees with argmax Q in {np.mean(pi.argmax(-1) == best):.2f}"
         )
-        for i, vv in enumerate(var):
+        for i, label in enumerate(labels):
             print(
-                f"  {vv.lanes} lanes, ego lane {vv.ego_lane}, v0 {vv.v0:4.1f}, {vv.style:8s} "
-                f"l={l[i]:5.2f} v={v[i]:5.2f}  pi={np.round(pi[i], 3)}  Q={np.round(q[i], 3)}"
+                f"  {label} s={s[i]:6.1f} l={l[i]:5.2f} v={v[i]:5.2f}  pi={np.round(pi[i], 3)}  "
+                f"Q={np.round(q[i], 3)}"
             )
             if "trace" in opts:  # every copy's decisions: path, speed candidate, F, E, C, reward, v
                 for p in range(q.shape[1]):

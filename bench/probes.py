@@ -1,10 +1,12 @@
 """Probe pass rates of trained workdirs (and optionally the baselines), side by side.
 
     PYTHONPATH=. python bench/probes.py runs/default [more workdirs ...] [--baselines] [--small]
+        [--verbose] [--config.KEY=VALUE ...]
 
 For each workdir: its learned planner over :mod:`jaxplan.evaluation.probes` (the full grid by
 default), one line of pass rates and the failed variants. ``--baselines`` adds the rule-based
-and IDM+MOBIL planners on the first workdir's environment.
+and IDM+MOBIL planners on the first workdir's environment. ``--config.KEY=VALUE`` runs every
+workdir's networks under a changed config (e.g. ``--config.env.lane_change_check=true``).
 """
 
 from __future__ import annotations
@@ -20,9 +22,10 @@ from jaxplan.evaluation.run import load_workdir
 def main(argv: list[str]) -> dict:
     grid = "small" if "--small" in argv else "full"
     wds = [a for a in argv if not a.startswith("--")]
+    overrides = dict(a[len("--config.") :].split("=", 1) for a in argv if a.startswith("--config."))
     out = {}
     for i, wd in enumerate(wds):
-        _, env, base, nets, params = load_workdir(wd)
+        _, env, base, nets, params = load_workdir(wd, overrides)
         runs = {wd: pl.learned_planner(nets, params)}
         if i == 0 and "--baselines" in argv:
             runs["rule-based"] = pl.rule_based_planner(env)

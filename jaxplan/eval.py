@@ -3,11 +3,15 @@
     jaxplan-eval --workdir=DIR [--only=curved,interaction,random,sweep,figures]
                  [--num_scenes=10000] [--sweep_scenes=1000] [--no_gif] [--no_progress]
                  [--random_decisions=N] [--sweep_grid=10] [--sweep_decisions=40] [--seed=0]
+                 [--out=eval] [--config.KEY=VALUE ...]
 
 Writes metrics.json, metrics.md and the figures (Fig. 3, 6, 7, 9, the style Pareto plot and
 GIFs of both paper scenarios), reporting each stage on stderr (``--no_progress``: silent).
 ``--random_decisions`` (default: the training horizon), ``--sweep_grid`` and
-``--sweep_decisions`` shrink the random-scene and sweep experiments for quick checks. The
+``--sweep_decisions`` shrink the random-scene and sweep experiments for quick checks.
+``--config.KEY=VALUE`` evaluates the trained networks under a changed config (scenes, reward,
+``env.lane_change_check``; not the networks' shapes), best with ``--out=NAME`` so the results go
+to DIR/NAME/ instead of DIR/eval/. The
 persistent compilation cache is on (``jaxplan.runtime``), so a second evaluation of the same
 workdir compiles little. ``python -m jaxplan.eval`` and ``python eval.py`` run the same
 main. This file is intentionally kept short.
@@ -18,7 +22,7 @@ import sys
 USAGE = (
     "usage: python eval.py --workdir=DIR [--only=curved,interaction,random,sweep,figures] "
     "[--num_scenes=N] [--sweep_scenes=N] [--no_gif] [--no_progress] [--random_decisions=N] "
-    "[--sweep_grid=N] [--sweep_decisions=N] [--seed=N]"
+    "[--sweep_grid=N] [--sweep_decisions=N] [--seed=N] [--out=NAME] [--config.KEY=VALUE ...]"
 )
 
 
@@ -33,6 +37,7 @@ OPTIONS = (
     "random_decisions",
     "sweep_grid",
     "sweep_decisions",
+    "out",
 )
 # Integer options: (smallest, largest) allowed value and how the message says it.
 INTS = {
@@ -66,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     opts = {}
     for arg in argv:
         name, eq, value = arg.lstrip("-").partition("=")
-        if not arg.startswith("--") or name not in OPTIONS:
+        if not arg.startswith("--") or (name not in OPTIONS and not name.startswith("config.")):
             print(f"error: unexpected argument {arg!r}\n{USAGE}", file=sys.stderr)
             return 2
         if name in opts:
@@ -84,17 +89,20 @@ def main(argv: list[str] | None = None) -> int:
     only = tuple(opts["only"].split(",")) if "only" in opts else run.EXPERIMENTS
     try:
         ints = _ints(opts)
+        overrides = {k[len("config.") :]: v for k, v in opts.items() if k.startswith("config.")}
         res = run.evaluate(
             opts["workdir"],
             only=only,
             gif="no_gif" not in opts,
             progress="no_progress" not in opts,
+            overrides=overrides,
+            out=opts.get("out", "eval"),
             **ints,
         )
     except (ValueError, OSError) as e:  # ConfigError, WorkdirError, FileNotFoundError, ...
         print(f"error: {e}".replace("\n", " "), file=sys.stderr)
         return 2
-    print(f"wrote {opts['workdir']}/eval/: {', '.join(res['files'])}")
+    print(f"wrote {opts['workdir']}/{opts.get('out', 'eval')}/: {', '.join(res['files'])}")
     return 0
 
 

@@ -258,6 +258,8 @@ TABLE: tuple[Param, ...] = (
        "chance that a used pedestrian slot crosses (else footway)"),
     _p("ped_dwell", 6.0, "s", NONNEG, "env.ped_dwell",
        "a crossing pedestrian waits up to this long on a kerb", 2),
+    _p("walker_lane_prob", 0.0, "-", PROB, "env.walker_lane_prob",
+       "chance that a walking pedestrian walks in the outer lane, 0.6 m inside the edge", 2),
     # Vehicle size: the ego's, and the others' at a random reset (Table 2's b).
     _p("ego_length", 4.5, "m", POS, "env.vehicle_length",
        "body length of the ego and the other cars", 2),
@@ -362,6 +364,7 @@ def hash_view(obj: Mapping[str, Any]) -> dict[str, Any]:
 # left out of the hash at their default like the table's ``since >= 2`` keys.
 LATER_KEYS: dict[str, Any] = {
     "env.density_lo": 1.0,
+    "env.lane_change_check": False,
     "train.lc_explore": 0.0,
     "train.lc_estimator": "sampled",
     "train.lc_temperature": 0.1,

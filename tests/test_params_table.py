@@ -46,6 +46,7 @@ SETTABLE = {
     "reward.comfort_normalise": ("comfort_normalise", "false", 0.0),
     "reward.comfort_fixed_scale": ("comfort_fixed_scale", "false", 0.0),
     "env.obstacle_prob": ("obstacle_prob", "0.5", 0.5),
+    "env.walker_lane_prob": ("walker_lane_prob", "0.25", 0.25),
     "reward.comfort_lat_accel": ("comfort_lat_accel", "1.5", 1.5),
     "reward.jump_weight": ("jump_weight", "0.25", 0.25),
     "candidates.max_lat_accel": ("max_lat_accel", "3", 3.0),
@@ -94,7 +95,8 @@ DEFAULTS = {
     "lane_change_time": 4.0, "coop_lo": 0.0, "coop_hi": 1.0, "others_lat_accel": 2.0,
     "ego_v_lo": 5.0, "ego_v_hi": 15.0, "min_spawn_gap": 12.0,
     "parked_prob": 0.15, "obstacle_prob": 0.5, "ped_prob": 0.25,  # the training scenes
-    "ped_speed": 1.2, "ped_cross_prob": 0.5, "ped_dwell": 6.0, "ego_length": 4.5,
+    "ped_speed": 1.2, "ped_cross_prob": 0.5, "ped_dwell": 6.0, "walker_lane_prob": 0.5,
+    "ego_length": 4.5,
     "ego_half_width": 0.95,
 }  # fmt: skip
 
@@ -118,6 +120,7 @@ BAD_CONFIG = {
     "reward.comfort_normalise": ("2", "expected bool"),
     "reward.comfort_fixed_scale": ("3", "expected bool"),
     "env.obstacle_prob": ("1.5", "[0, 1]"),
+    "env.walker_lane_prob": ("-0.5", "[0, 1]"),
     "reward.comfort_lat_accel": ("-2", ">= 0 (m/s^2)"),
     "reward.jump_weight": ("-1", ">= 0"),
     "candidates.max_lat_accel": ("0", "> 0 (m/s^2)"),
@@ -171,6 +174,7 @@ BAD_PARAMS = {
     "comfort_normalise": (2.0, "a number in [0, 1]"),
     "comfort_fixed_scale": (-1.0, "a number in [0, 1]"),
     "obstacle_prob": (2.0, "a number in [0, 1]"),
+    "walker_lane_prob": (-0.1, "a number in [0, 1]"),
     "comfort_lat_accel": (-2.0, "a finite number >= 0"),
     "jump_weight": (-1.0, "a finite number >= 0"),
     "max_lat_accel": (0.0, "a finite number > 0"),
@@ -225,11 +229,12 @@ def test_default_config_gives_the_default_params():
         assert got.dtype == np.float32 and got == np.float32(want), name
     np.testing.assert_array_equal(np.asarray(params.road_kappa), np.zeros(64, np.float32))
     # The EnvParams defaults (the raw simulator) differ from the config only in the training
-    # scenes' parked cars, obstacles and pedestrians and in the lane-keep jump cost (0: eq. 21).
+    # scenes' parked cars, obstacles, pedestrians and walkers in the lane and in the lane-keep
+    # jump cost (0: eq. 21).
     raw = EnvParams()
+    raw_differs = ("parked_prob", "ped_prob", "obstacle_prob", "jump_weight", "walker_lane_prob")
     for name, want in DEFAULTS.items():
-        expect = {"parked_prob": 0.0, "ped_prob": 0.0, "obstacle_prob": 0.0, "jump_weight": 0.0}
-        expect = expect.get(name, want)
+        expect = 0.0 if name in raw_differs else want
         assert float(getattr(raw, name)) == pytest.approx(expect), name
 
 

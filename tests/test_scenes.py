@@ -259,6 +259,27 @@ def test_crossing_pedestrian_claims_the_lanes_ahead():
     assert int(lo[0]) > int(hi[0])
 
 
+@pytest.mark.parametrize("prob", [0.0, 0.5, 1.0])
+def test_walkers_in_the_outer_lane_with_walker_lane_prob(prob):
+    """Walking (not crossing) pedestrians of a random reset on a 3-lane road (edge at 5.25 m):
+    on the footway (|l| = 5.25 + 1.5) or, with probability walker_lane_prob, 0.6 m inside the
+    edge (|l| = 4.65, in an outer lane by eq. 20); the other draws do not move."""
+    env = TrafficEnv(EnvConfig(max_lanes=3, max_vehicles=4, max_pedestrians=64))
+    p = params(ped_prob=1.0, ped_cross_prob=0.0, walker_lane_prob=prob)
+    keys = jax.random.split(jax.random.key(3), 16)
+    reset = jax.jit(jax.vmap(env.reset_env, in_axes=(0, None)))
+    st = reset(keys, p)
+    absl = np.abs(np.asarray(st.peds.l)).ravel()
+    in_lane = np.isclose(absl, 4.65, atol=1e-4)
+    assert np.all(in_lane | np.isclose(absl, 6.75, atol=1e-4))
+    assert abs(in_lane.mean() - prob) < 0.06, in_lane.mean()  # 1024 walkers: 4.7 sigma at 0.5
+    # Everything else about the scene is the same draw as without walkers in the lane.
+    st0 = reset(keys, params(ped_prob=1.0, ped_cross_prob=0.0, walker_lane_prob=0.0))
+    for a, b in [(st.peds.s, st0.peds.s), (st.peds.vs, st0.peds.vs), (st.others.s, st0.others.s)]:
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    np.testing.assert_array_equal(np.sign(st.peds.l), np.sign(st0.peds.l))
+
+
 def test_traffic_stops_for_a_crossing_pedestrian():
     """A car at 12 m/s in the left lane, 57 m before a crossing: the pedestrian steps off the
     right kerb (the car needs 12 + 36 + 2 = 50 m to stop), reaches the car's lane last (after

@@ -41,8 +41,10 @@ def get_config() -> ml_collections.ConfigDict:
     c.env.parked_prob = 0.15  # training scenes: 15% of the cars parked (EnvParams: none) [-]
     c.env.obstacle_prob = 0.5  # training scenes: a parked car ahead in the ego's lane [-]
     c.env.ped_prob = 0.25  # training scenes: each of the 2 pedestrian slots walks w.p. this [-]
+    c.env.walker_lane_prob = 0.5  # training scenes: a walker walks in the outer lane w.p. this [-]
     c.env.curve_prob = 0.5  # chance that a training road has bends (else straight) [-]
     c.env.min_radius = 40.0  # sharpest bend of a training road (radius) [m]
+    c.env.lane_change_check = True  # mask changes into a lane without eq. 22's gaps [-]
 
     # Reward (eqs. 21-25).
     c.reward = ml_collections.ConfigDict(params.section("reward"))  # EnvParams fields

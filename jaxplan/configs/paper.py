@@ -40,4 +40,6 @@ def get_config():
     c.env.density_lo = 1.0  # every training scene at env.num_vehicles [-]
     c.env.parked_prob = 0.05  # 5% of the training cars parked [-]
     c.env.obstacle_prob = 0.0  # no obstacle scenes [-]
+    c.env.walker_lane_prob = 0.0  # walkers on the footway only [-]
+    c.env.lane_change_check = False  # the networks may pick any path to an existing lane [-]
     return c

@@ -410,6 +410,8 @@ def evaluate(
     sweep_grid: int = 10,
     sweep_decisions: int = 40,
     progress: bool = True,
+    overrides: dict[str, str] | None = None,
+    out: str = "eval",
 ) -> dict[str, Any]:
     """Runs the selected experiments and writes ``workdir/eval/`` (see module docstring).
 
@@ -424,13 +426,18 @@ def evaluate(
         sweep_grid: the sweep's pairs are ``sweep_grid x sweep_grid`` (lambda_e, lambda_c).
         sweep_decisions: decisions per scene of the sweep.
         progress: report the stages and chunks on stderr (:class:`Progress`).
+        overrides: config changes (``KEY: text``) to evaluate the trained networks under, e.g.
+            ``{"env.lane_change_check": "true"}`` (scenes, reward, masks; not network shapes).
+        out: the output folder's name inside the workdir (a plain name, no path).
     """
     bad = [o for o in only if o not in EXPERIMENTS]
     if bad:
         raise ValueError(f"unknown experiment {bad[0]!r}: choose from {', '.join(EXPERIMENTS)}")
     wd = pathlib.Path(workdir)
-    cfg, env, base, nets, params = load_workdir(wd)
-    out_dir = wd / "eval"
+    if not out or pathlib.PurePath(out).name != out or out in (".", ".."):
+        raise ValueError(f"out={out!r} is invalid: must be a plain folder name, like 'eval'")
+    cfg, env, base, nets, params = load_workdir(wd, overrides)
+    out_dir = wd / out
     _check_out_dir(out_dir)
     sizes = {
         "num_scenes": num_scenes,
@@ -446,6 +453,7 @@ def evaluate(
         results, figs = _run_experiments(
             out_dir, env, base, Programs(nets, params), only, sizes, seed, prog
         )
+        results["config_overrides"] = dict(overrides or {})
         what = "figures, tables" + (" and GIFs" if gif else "")
         with prog.stage("files", what):
             _write_outputs(out_dir, wd, figs, results, gif, "figures" in only)

@@ -68,6 +68,7 @@ class EnvConfig:
     traffic_substeps: int = 1  # updates of the other traffic per decision (divides decision_steps)
     reward_split: str = "paper"  # per-network rewards, see jaxplan.sim.reward [-]
     lane_actions: str = "relative"  # path i = lane offset i - (C_p - 1) / 2, or "absolute" [-]
+    lane_change_check: bool = False  # the observation's path mask hides unsafe changes [-]
 
     def __post_init__(self):
         checks = [
@@ -286,6 +287,7 @@ class TrafficEnv:
             path_targets=targets.astype(jnp.int32),
             keep_idx=self.keep_lane_action(state, params),
             path_length=jnp.maximum(span, params.min_path_length),
+            gap_check=cfg.lane_change_check,
         )
 
     def comfort(
@@ -377,8 +379,9 @@ class TrafficEnv:
         distance of eq. 22 behind whatever is ahead in their lane, as if it stood still (outside
         hard mode). Each pedestrian slot is used with probability ``params.ped_prob``: a
         crossing pedestrian (``ped_cross_prob``) waits on a kerb of a random crossing; the others
-        walk along a footway 1.5 m outside the road. In hard mode the walkers walk inside the
-        outer lanes (0.6 m from the edge) and the crossing ones jaywalk.
+        walk along a footway 1.5 m outside the road, or, with probability
+        ``params.walker_lane_prob`` (always in hard mode), inside the outer lane 0.6 m from the
+        edge (as in the curved scenario of section 4.1). In hard mode the crossing ones jaywalk.
         """
         cfg = self.cfg
         n, m, lanes, slots = cfg.max_vehicles, cfg.max_pedestrians, cfg.max_lanes, cfg.spawn_slots
@@ -486,8 +489,10 @@ class TrafficEnv:
         direction = jnp.where(rng_uniform(k_dir, (m,)) < 0.5, 1.0, -1.0)
         crossing = rng_uniform(k_cross, (m,)) < params.ped_cross_prob
         kerb = edge + 0.5
-        # Walkers: on the footway, or (hard) inside the outer lane; crossers: on a kerb.
-        walk_l = side * jnp.where(hard, edge - 0.6, edge + 1.5)
+        # Walkers: on the footway, or inside the outer lane (hard mode, or w.p. walker_lane_prob,
+        # from a key split off k_side so that no other draw changes); crossers: on a kerb.
+        in_lane = hard | (rng_uniform(rng_split(k_side)[1], (m,)) < params.walker_lane_prob)
+        walk_l = side * jnp.where(in_lane, edge - 0.6, edge + 1.5)
         # Pedestrians start at least 30 m from the ego so that no scene starts in a collision.
         ped_s = rng_uniform(k_s, (m,), 30.0, params.ring_length - 30.0)
         return Pedestrians(

@@ -317,6 +317,37 @@ def front_rear(
     )
 
 
+LANE_CHANGE_LOOKAHEAD = 1.0  # the gap check looks this far ahead, at constant speeds [s]
+
+
+def lane_change_gaps(sur: Surroundings, ego: Ego, params: EnvParams, occ: jax.Array) -> jax.Array:
+    """(max_lanes,) bool: a change into the lane leaves eq. 22's gaps (the gap check).
+
+    A lane the ego already occupies (eq. 20; both lanes while it straddles them) always passes.
+    Any other lane is judged where everything will be ``LANE_CHANGE_LOOKAHEAD`` = 1 s ahead,
+    every object and the ego at its present along-road speed (about when a change's body
+    crosses the lane line: 0.8 m of a 3.5 m quartic, a fifth of its length). It passes when
+    then no object in it overlaps the ego along the road (parked cars and pedestrians
+    included), the nearest object ahead in it is at least eq. 22's safe distance ahead of the
+    ego (``safe_distance(v_ego, v_front)``) and the nearest moving vehicle behind at least its
+    own safe distance behind (``safe_distance(v_rear, v_ego)``): the check IDM+MOBIL makes
+    before a change, with the reward's safety model. A car beside at the ego's speed stays
+    beside and fails it; a pedestrian the ego is passing at 7 m/s is behind by then and passes.
+
+    Args:
+        occ: (max_lanes,) bool lanes the ego occupies.
+    """
+    lanes = sur.occ.shape[-1]
+    ahead = sur.replace(ds=sur.ds + (sur.v - ego.v) * LANE_CHANGE_LOOKAHEAD)
+    far = jax.vmap(lambda m: front_rear(ahead, m, params.ego_length))(jnp.eye(lanes, dtype=bool))
+    in_lane = ahead.occ.T & ahead.present[None, :]  # (lanes, K)
+    overlap = jnp.abs(ahead.ds) < ahead.half_len + 0.5 * params.ego_length  # (K,)
+    beside = jnp.any(in_lane & overlap[None, :], axis=-1)
+    safe_f = ~far.has_f | (far.gap_f >= safe_distance(ego.v, far.v_f, params))
+    safe_r = ~far.has_r | (far.gap_r >= safe_distance(far.v_r, ego.v, params))
+    return occ | (~beside & safe_f & safe_r)
+
+
 def ego_lanes(ego: Ego, params: EnvParams, max_lanes: int) -> tuple[jax.Array, jax.Array]:
     """(lanes the ego occupies by eq. 20, those plus its target lane), each (max_lanes,) bool."""
     occ = occupied_lanes(ego.l, params.ego_half_width, params, max_lanes)
@@ -338,6 +369,7 @@ def observe(
     path_targets: jax.Array,
     keep_idx: jax.Array,
     path_length: jax.Array,
+    gap_check: bool = False,
 ) -> Observation:
     """Both network inputs from one scene.
 
@@ -350,6 +382,8 @@ def observe(
         path_targets: (C_p,) int32 lane each path candidate leads to (clipped to the road).
         keep_idx: the lane-keeping path candidate (its row of ``lk_paths`` is ``lk``).
         path_length: station span of the paths' lateral quartic (eq. 4) [m].
+        gap_check: also mask the paths into a lane that fails :func:`lane_change_gaps`
+            (static; ``env.lane_change_check``). The lane-keeping path never fails it.
     """
     sur = surroundings(ego, others, peds, params, max_lanes)
     occ, own = ego_lanes(ego, params, max_lanes)
@@ -369,6 +403,9 @@ def observe(
         ],
         axis=-1,
     )
+    if gap_check:
+        ok = lane_change_gaps(sur, ego, params, occ)
+        path_mask = path_mask & ok[jnp.clip(path_targets, 0, max_lanes - 1)]
     rows = jnp.concatenate(
         [grid, speeds, occ[:, None].astype(jnp.float32), valid[:, None].astype(jnp.float32), ahead],
         axis=-1,

@@ -209,6 +209,7 @@ class EnvParams:
     ped_speed: jax.Array = _param("ped_speed")
     ped_cross_prob: jax.Array = _param("ped_cross_prob")
     ped_dwell: jax.Array = _param("ped_dwell")
+    walker_lane_prob: jax.Array = _param("walker_lane_prob")
     # Vehicle size: the ego's, and every other car's at a random reset.
     ego_length: jax.Array = _param("ego_length")
     ego_half_width: jax.Array = _param("ego_half_width")
