@@ -1,8 +1,10 @@
 """Issue 9's section-4 targets, checked on evaluated workdirs (one per seed), with the spread.
 
     PYTHONPATH=. python bench/section4_targets.py runs/s4/default_s0 runs/s4/default_s1 ...
+        [--eval=NAME]
 
-Reads each ``DIR/eval/metrics.json`` (written by ``eval.py``) and prints, per target, the value
+Reads each ``DIR/eval/metrics.json`` (written by ``eval.py``; ``DIR/NAME/`` with ``--eval``,
+for ``eval.py --out=NAME``) and prints, per target, the value
 of every seed and whether it is met:
 
 * curved scenario (Table 2): every style collision-free and past the end of the road's second
@@ -89,7 +91,9 @@ def check(metrics: dict) -> dict[str, tuple[str, bool]]:
 
 
 def main(argv: list[str]) -> dict:
-    per = {wd: check(json.loads((pathlib.Path(wd) / "eval" / "metrics.json").read_text()))
+    name = next((a.split("=", 1)[1] for a in argv if a.startswith("--eval=")), "eval")
+    argv = [a for a in argv if not a.startswith("--")]
+    per = {wd: check(json.loads((pathlib.Path(wd) / name / "metrics.json").read_text()))
            for wd in argv}  # fmt: skip
     targets = list(next(iter(per.values())))
     for t in targets:

@@ -50,7 +50,7 @@ def hand_safe(v_follow, v_lead, p):
     return max(v_follow * t_r + (v_follow**2 - v_lead**2) / (2 * d_m) + g, g)
 
 
-def mask_by_lane(env, base, rows, ego_l=0.0, ped=None):
+def mask_by_lane(env, base, rows, ego_l=0.0, ped=None, ego_lane=1, signals=None):
     """{target lane: allowed} of the observation's path mask; rows as sc._vehicles takes them
     (s, l, v, v_des, parked, coop); ``ped``: one walking pedestrian ``(s, l, along speed)``."""
     m = env.cfg.max_pedestrians
@@ -67,7 +67,12 @@ def mask_by_lane(env, base, rows, ego_l=0.0, ped=None):
     )
     params = base.replace(num_active=jnp.float32(max(len(rows), 1)))
     others = sc._vehicles(rows, env.cfg.max_vehicles, 3, params)
-    state = EnvState(ego=sc._ego(S0, ego_l, V, 1), others=others, peds=peds, t=jnp.int32(0))
+    if signals is not None:  # {vehicle row: the lane it is changing into}
+        tl = others.target_lane
+        for k, lane in signals.items():
+            tl = tl.at[k].set(lane)
+        others = others.replace(target_lane=tl)
+    state = EnvState(ego=sc._ego(S0, ego_l, V, ego_lane), others=others, peds=peds, t=jnp.int32(0))
     obs = env.observe(state, params)
     chex.assert_shape(obs.path_mask, (env.cfg.spec.num_path,))
     targets = np.asarray(env.path_lanes(state.ego, params)[0])
@@ -146,3 +151,15 @@ def test_lanes_the_ego_straddles_pass(envs):
     rows = [(S0, centre(0), V, V, False, 0.0)]
     got = mask_by_lane(env, base, rows, ego_l=0.5 * (centre(0) + centre(1)))
     assert got[0] and got[1]
+
+
+def test_a_car_signalling_into_the_target_lane_masks_it(envs):
+    # The ego in lane 2 (an outer lane); a car in lane 0 (the other outer lane) 10 m ahead at the
+    # ego's speed. It does not occupy lane 1 (the middle) by eq. 20, so a change into lane 1
+    # passes, unless the car is changing into lane 1 too (its target lane: the simultaneous
+    # merge behind the default's side collisions in runs/s7).
+    env, _, base = envs
+    rows = [(S0 + 10.0, centre(0), V, V, False, 0.0)]
+    assert mask_by_lane(env, base, rows, ego_l=centre(2), ego_lane=2)[1] is True
+    got = mask_by_lane(env, base, rows, ego_l=centre(2), ego_lane=2, signals={0: 1})
+    assert got[1] is False

@@ -320,7 +320,9 @@ def front_rear(
 LANE_CHANGE_LOOKAHEAD = 1.0  # the gap check looks this far ahead, at constant speeds [s]
 
 
-def lane_change_gaps(sur: Surroundings, ego: Ego, params: EnvParams, occ: jax.Array) -> jax.Array:
+def lane_change_gaps(
+    sur: Surroundings, ego: Ego, params: EnvParams, occ: jax.Array, claims: jax.Array | None = None
+) -> jax.Array:
     """(max_lanes,) bool: a change into the lane leaves eq. 22's gaps (the gap check).
 
     A lane the ego already occupies (eq. 20; both lanes while it straddles them) always passes.
@@ -333,12 +335,18 @@ def lane_change_gaps(sur: Surroundings, ego: Ego, params: EnvParams, occ: jax.Ar
     own safe distance behind (``safe_distance(v_rear, v_ego)``): the check IDM+MOBIL makes
     before a change, with the reward's safety model. A car beside at the ego's speed stays
     beside and fails it; a pedestrian the ego is passing at 7 m/s is behind by then and passes.
+    A vehicle also counts in the lane it is changing into (``claims``: its turn signal), so the
+    ego and a car from the far lane do not merge into the same lane at once.
 
     Args:
         occ: (max_lanes,) bool lanes the ego occupies.
+        claims: (K, max_lanes) bool lanes each object claims besides those it occupies.
     """
     lanes = sur.occ.shape[-1]
-    ahead = sur.replace(ds=sur.ds + (sur.v - ego.v) * LANE_CHANGE_LOOKAHEAD)
+    ahead = sur.replace(
+        ds=sur.ds + (sur.v - ego.v) * LANE_CHANGE_LOOKAHEAD,
+        occ=sur.occ if claims is None else sur.occ | claims,
+    )
     far = jax.vmap(lambda m: front_rear(ahead, m, params.ego_length))(jnp.eye(lanes, dtype=bool))
     in_lane = ahead.occ.T & ahead.present[None, :]  # (lanes, K)
     overlap = jnp.abs(ahead.ds) < ahead.half_len + 0.5 * params.ego_length  # (K,)
@@ -404,7 +412,9 @@ def observe(
         axis=-1,
     )
     if gap_check:
-        ok = lane_change_gaps(sur, ego, params, occ)
+        signal = jnp.arange(max_lanes)[None, :] == others.target_lane[:, None]  # (N, lanes)
+        claims = jnp.concatenate([signal, jnp.zeros((peds.s.shape[0], max_lanes), bool)])
+        ok = lane_change_gaps(sur, ego, params, occ, claims)
         path_mask = path_mask & ok[jnp.clip(path_targets, 0, max_lanes - 1)]
     rows = jnp.concatenate(
         [grid, speeds, occ[:, None].astype(jnp.float32), valid[:, None].astype(jnp.float32), ahead],
