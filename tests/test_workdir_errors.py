@@ -427,6 +427,34 @@ def test_torn_eval_metrics_json_is_reported_and_replaced(copy, capsys):
     assert rc == 0 and err == ""
 
 
+def test_eval_config_overrides_go_to_their_own_folder(copy, capsys):
+    """--config.KEY evaluates the trained networks under a changed config, --out names the
+    folder; the overrides are recorded and DIR/eval is left alone."""
+    args = ["--only=figures", "--out=eval_check", "--config.env.lane_change_check=true"]
+    rc, err = run_eval(capsys, f"--workdir={copy}", *args)
+    assert rc == 0, err
+    res = json.loads((copy / "eval_check" / "metrics.json").read_text())
+    assert res["config_overrides"] == {"env.lane_change_check": "true"}
+    assert not (copy / "eval").exists()
+
+
+@pytest.mark.parametrize(
+    "arg, words",
+    [
+        ("--out=../elsewhere", ["out='../elsewhere'", "a plain folder name"]),
+        ("--out=", ["out=''", "a plain folder name"]),
+        ("--config.env.no_such_key=1", ["env.no_such_key"]),
+        ("--config.env.lane_change_check=maybe", ["env.lane_change_check"]),
+    ],
+)
+def test_eval_bad_out_or_override_is_one_line_error(arg, words, copy, capsys):
+    before = snapshot(copy)
+    rc, err = run_eval(capsys, f"--workdir={copy}", "--only=figures", arg)
+    assert rc == 2
+    one_line_error(err, *words)
+    assert snapshot(copy) == before
+
+
 @pytest.mark.parametrize("value", ["abc", "0", "1.5"])
 def test_eval_integer_options(value, tmp_path, capsys):
     rc, err = run_eval(capsys, f"--workdir={tmp_path}", f"--num_scenes={value}")
