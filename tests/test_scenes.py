@@ -424,9 +424,15 @@ def test_nothing_spawns_inside_a_safe_gap():
     st_h = reset(jax.random.split(jax.random.key(1), n), hard)
     pairs_h = _spawn_gaps(st_h, hard, float(base.ring_length))
     assert (pairs_h[:, 0] < pairs_h[:, 1] - 1e-3).any()
-    # Walkers are off the road, crossers wait on a kerb: no pedestrian starts in a lane.
+    # Crossers wait on a kerb, walkers walk on the footway or (env.walker_lane_prob) 0.6 m
+    # inside the road's edge: the only pedestrians that start in a lane are such walkers.
     lo, hi = jax.vmap(traffic.ped_lane_range)(st.peds, p)
-    assert bool(jnp.all(~st.peds.active | (lo > hi)))
+    in_lane = np.asarray(st.peds.active & (lo <= hi))
+    edge = 0.5 * np.asarray(p.num_lanes * p.lane_width)[:, None]
+    at_edge = np.isclose(np.abs(np.asarray(st.peds.l)), edge - 0.6, atol=1e-4)
+    walker = np.asarray(~st.peds.crossing)
+    assert np.all(~in_lane | (walker & at_edge))
+    assert in_lane.any()  # the default trains with walkers in the lane
 
 
 # ------------------------------------------------------------------------ collision kinds
