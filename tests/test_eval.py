@@ -395,3 +395,18 @@ def test_eval_py_end_to_end(tmp_path, subprocess_env):
     assert res_json["random_scenes"]["num_scenes"] == 4
     assert res_json["random_scenes"]["decisions"] == 6
     assert res_json["timing"]["rule_over_learned"] > 0
+
+
+def test_random_eval_scenes_do_not_follow_the_training_scene_knobs():
+    """The random scenes and the sweep are one benchmark for every config: whatever a config
+    trains on (the default: 15% parked, 50% obstacle scenes, 50% walkers in the lane), they
+    draw 5% parked cars, no obstacle scene and walkers on the footway."""
+    from jaxplan.evaluation.run import random_scene_params
+
+    cfg = cfglib.parse_args(["--config.env.walker_lane_prob=0.9", "--config.env.parked_prob=0.4"])
+    _, base = env_from_config(cfg[0])
+    assert float(base.walker_lane_prob) == pytest.approx(0.9)
+    p = random_scene_params(base)
+    assert float(p.parked_prob) == pytest.approx(0.05)
+    assert float(p.obstacle_prob) == 0.0 and float(p.walker_lane_prob) == 0.0
+    assert float(p.ped_prob) == float(base.ped_prob)  # pedestrians stay as configured

@@ -312,15 +312,19 @@ def batched_decision_times(
 
 
 # The random scenes of section 4 and the style sweep are one benchmark for every config: 5% of
-# the cars parked and no obstacle scene, whatever the training scenes draw (env.parked_prob and
-# env.obstacle_prob of the config are training knobs; the default trains on 15% and 50%).
+# the cars parked, no obstacle scene and walkers on the footway, whatever the training scenes
+# draw (env.parked_prob, env.obstacle_prob and env.walker_lane_prob of the config are training
+# knobs; the default trains on 15%, 50% and 50%).
 EVAL_PARKED_PROB = 0.05
 
 
 def random_scene_params(base: EnvParams) -> EnvParams:
-    """``base`` with the random evaluation scenes' parked cars and no obstacle scene."""
+    """``base`` with the random evaluation scenes' parked cars, no obstacle scene and no walker
+    in a lane."""
     f = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-    return base.replace(parked_prob=f(EVAL_PARKED_PROB), obstacle_prob=f(0.0))
+    return base.replace(
+        parked_prob=f(EVAL_PARKED_PROB), obstacle_prob=f(0.0), walker_lane_prob=f(0.0)
+    )
 
 
 def random_scenes(
