@@ -1,8 +1,9 @@
 """The lane-change gap check (``env.lane_change_check``), worked out by hand.
 
-With the check on, the observation's path mask hides a change into a lane where, 1 s ahead at
+With the check on, the observation's path mask hides a change into a lane where a vehicle
+overlaps the ego along the road now (``|ds| < 2.25 + half length``), or where, 1 s ahead at
 constant speeds (every centre distance ``ds`` moves by ``(v_object - v_ego) * 1 s``), an object
-overlaps the ego along the road (``|ds| < 2.25 + half length``), the nearest object ahead is
+overlaps the ego along the road, the nearest object ahead is
 closer than eq. 22's safe distance ``v_ego t_r + (v_ego^2 - v_front^2) / (2 d_m) + G``, or the
 nearest moving vehicle behind is closer than its own ``v_rear t_r + (v_rear^2 - v_ego^2) /
 (2 d_m) + G``. The numbers below are computed here from the params' t_r, d_m and G, not by the
@@ -163,3 +164,22 @@ def test_a_car_signalling_into_the_target_lane_masks_it(envs):
     assert mask_by_lane(env, base, rows, ego_l=centre(2), ego_lane=2)[1] is True
     got = mask_by_lane(env, base, rows, ego_l=centre(2), ego_lane=2, signals={0: 1})
     assert got[1] is False
+
+
+@pytest.mark.parametrize(
+    "row",
+    [
+        (S0 + 1.0, "left", 14.5, 14.5, False),  # faster, 5.5 m ahead 1 s later: gap 1.0 > 0.5
+        (S0 + 3.0, "left", 0.0, 0.0, True),  # parked, 7 m behind 1 s later
+    ],
+)
+def test_a_vehicle_beside_now_masks_its_lane_whatever_1_s_later_says(envs, row):
+    # Both pass the 1 s look-ahead alone (worked out in the comments: eq. 22 behind a 14.5 m/s
+    # leader is max(10 - (14.5^2 - 10^2) / (2 d_m) + G, G) = G = 0.5 m with d_m = 5), but their
+    # bodies overlap the ego's now: the lateral move starts at once (runs/s8's side and parked
+    # collisions were such swipes).
+    env, _, base = envs
+    s, _, v, v_des, parked = row
+    assert hand_safe(V, 14.5, base) == pytest.approx(float(base.stop_gap))
+    rows = [(s, centre(0), v, v_des, parked, 0.0)]
+    assert mask_by_lane(env, base, rows)[0] is False

@@ -336,7 +336,12 @@ def lane_change_gaps(
     before a change, with the reward's safety model. A car beside at the ego's speed stays
     beside and fails it; a pedestrian the ego is passing at 7 m/s is behind by then and passes.
     A vehicle also counts in the lane it is changing into (``claims``: its turn signal), so the
-    ego and a car from the far lane do not merge into the same lane at once.
+    ego and a car from the far lane do not merge into the same lane at once. A vehicle that
+    overlaps the ego along the road *now* fails it too, whatever its speed: the lateral motion
+    starts at once, and the hard-braking candidate's path is only ~15 m long, so a faster car
+    "ahead in 1 s" or a parked car "behind in 1 s" is swiped first (the collisions left with the
+    look-ahead alone). A pedestrian walking at the lane's edge is only reached after ~3.4 m of
+    the 3.5 m lateral move, so for pedestrians the look-ahead alone counts.
 
     Args:
         occ: (max_lanes,) bool lanes the ego occupies.
@@ -349,7 +354,10 @@ def lane_change_gaps(
     )
     far = jax.vmap(lambda m: front_rear(ahead, m, params.ego_length))(jnp.eye(lanes, dtype=bool))
     in_lane = ahead.occ.T & ahead.present[None, :]  # (lanes, K)
-    overlap = jnp.abs(ahead.ds) < ahead.half_len + 0.5 * params.ego_length  # (K,)
+    reach = ahead.half_len + 0.5 * params.ego_length
+    # Beside 1 s ahead (any object), or beside now (vehicles): a change's lateral motion starts at
+    # once and, on the hard-braking candidate's short path, reaches a car beside within 0.5 s.
+    overlap = (jnp.abs(ahead.ds) < reach) | (sur.vehicle & (jnp.abs(sur.ds) < reach))  # (K,)
     beside = jnp.any(in_lane & overlap[None, :], axis=-1)
     safe_f = ~far.has_f | (far.gap_f >= safe_distance(ego.v, far.v_f, params))
     safe_r = ~far.has_r | (far.gap_r >= safe_distance(far.v_r, ego.v, params))
