@@ -259,6 +259,26 @@ def test_crossing_pedestrian_claims_the_lanes_ahead():
     assert int(lo[0]) > int(hi[0])
 
 
+def test_free_walker_crossing_claims_the_lanes_of_its_next_3_s():
+    """A free walker (no kerb waits, the curved scenario's crossing pedestrian) on a 3-lane road
+    (lanes 3.5 m wide, centres 3.5 / 0 / -3.5, lane 0 leftmost) walking left at 1.2 m/s sweeps
+    3.6 m in 3 s: from the right kerb (l = -5.75, off the road) to -2.15, the right lane (2)
+    only; from l = -1.0 to 2.6, lanes 1 and 0 (it bounces at l_hi = 5.75, so from 4.0 it reaches
+    only 5.75: lane 0); standing still (vl = 0) or walking along the road it claims its own
+    lane; a crossing pedestrian keeps claiming every lane ahead of it."""
+    p = params()
+    rows = [
+        dict(l=-5.75, vl=1.2, l_lo=-5.75, l_hi=5.75),
+        dict(l=-1.0, vl=1.2, l_lo=-5.75, l_hi=5.75),
+        dict(l=4.0, vl=1.2, l_lo=-5.75, l_hi=5.75),
+        dict(l=-3.5, vl=0.0, vs=1.2),
+        dict(l=-5.75, vl=1.2, crossing=True),
+    ]
+    lo, hi = traffic.ped_lane_range(peds(rows, m=5), p)
+    np.testing.assert_array_equal(lo, [2, 0, 0, 2, 0])
+    np.testing.assert_array_equal(hi, [2, 1, 0, 2, 2])
+
+
 @pytest.mark.parametrize("prob", [0.0, 0.5, 1.0])
 def test_walkers_in_the_outer_lane_with_walker_lane_prob(prob):
     """Walking (not crossing) pedestrians of a random reset on a 3-lane road (edge at 5.25 m):

@@ -115,13 +115,24 @@ def bend_speed(s: jax.Array, v_des: jax.Array, params: EnvParams) -> jax.Array:
     return jnp.minimum(v_des, cap)
 
 
+PED_CLAIM_AHEAD = 3.0  # a free walker crossing the road claims the lanes it reaches in this [s]
+
+
 def ped_lane_range(peds: Pedestrians, params: EnvParams) -> tuple[jax.Array, jax.Array]:
     """Lanes each pedestrian claims, ``(lo, hi)`` int32 (``lo > hi``: none).
 
     The lanes its disc occupies by eq. 20; a crossing pedestrian on its way also claims every
     lane between it and the far kerb (outside hard mode), so traffic yields before it arrives.
+    A free walker moving across the road (no kerb waits: the curved scenario's scripted one)
+    claims the lanes its disc sweeps over the next ``PED_CLAIM_AHEAD`` = 3 s (3.6 m at
+    1.2 m/s), so the ego sees it coming rather than when it is already in the lane.
     """
-    lo, hi = occupied_lane_range(peds.l, peds.radius, params)
+    vl = lateral_velocity(peds)
+    l_next = jnp.clip(peds.l + vl * PED_CLAIM_AHEAD, peds.l_lo, peds.l_hi)
+    sweeping = ~peds.crossing & (vl != 0.0)
+    mid = jnp.where(sweeping, 0.5 * (peds.l + l_next), peds.l)
+    half = jnp.where(sweeping, 0.5 * jnp.abs(l_next - peds.l), 0.0) + peds.radius
+    lo, hi = occupied_lane_range(mid, half, params)
     last = jnp.asarray(params.num_lanes - 1.0, jnp.float32).astype(jnp.int32)
     ahead = peds.crossing & peds.walking & (params.hard < 0.5)
     on_road = lo <= hi
