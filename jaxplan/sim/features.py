@@ -321,7 +321,7 @@ LANE_CHANGE_LOOKAHEAD = 1.0  # the gap check looks this far ahead, at constant s
 
 
 def lane_change_gaps(
-    sur: Surroundings, ego: Ego, params: EnvParams, occ: jax.Array, claims: jax.Array | None = None
+    sur: Surroundings, ego: Ego, params: EnvParams, occ: jax.Array, claims: jax.Array
 ) -> jax.Array:
     """(max_lanes,) bool: a change into the lane leaves eq. 22's gaps (the gap check).
 
@@ -350,7 +350,7 @@ def lane_change_gaps(
     lanes = sur.occ.shape[-1]
     ahead = sur.replace(
         ds=sur.ds + (sur.v - ego.v) * LANE_CHANGE_LOOKAHEAD,
-        occ=sur.occ if claims is None else sur.occ | claims,
+        occ=sur.occ | claims,
     )
     far = jax.vmap(lambda m: front_rear(ahead, m, params.ego_length))(jnp.eye(lanes, dtype=bool))
     in_lane = ahead.occ.T & ahead.present[None, :]  # (lanes, K)
