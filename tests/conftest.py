@@ -8,6 +8,11 @@ XLA flags are part of the cache's key. The tests run on one host device, and say
 ``XLA_FLAGS`` exactly as the ``subprocess_env`` fixture's one-device subprocesses do, so that a
 ``train.py`` subprocess loads what a test compiled in process (and the other way round) instead
 of compiling it again.
+
+The suite runs on pytest-xdist workers (``pyproject.toml``: ``-n auto``, at most 4, whole files
+per worker so that module fixtures are built once; ``pytest -n 0`` runs it in one process). The
+files that take longest are collected first (:data:`LONGEST_FIRST`) so that no worker starts one
+of them last; xdist hands the files out in collection order (``--no-loadscope-reorder``).
 """
 
 from __future__ import annotations
@@ -22,6 +27,25 @@ DEVICE_FLAG = "--xla_force_host_platform_device_count"
 def _flags_with_devices(n: int) -> str:
     flags = [f for f in os.environ.get("XLA_FLAGS", "").split() if not f.startswith(DEVICE_FLAG)]
     return " ".join(flags + [f"{DEVICE_FLAG}={n}"])
+
+
+# Quiet 2-core machine, 2026-12-16, `pytest -n 0 --durations=80`: seconds per file (sum 834 s).
+LONGEST_FIRST = (
+    "test_train.py",  # 156
+    "test_eval.py",  # 130
+    "test_trainer.py",  # 130
+    "test_workdir_errors.py",  # 71
+    "test_distributed.py",  # 67
+    "test_scenes.py",  # 55
+    "test_env.py",  # 50
+)
+
+
+def pytest_collection_modifyitems(session, config, items):
+    """Puts the files of :data:`LONGEST_FIRST` first, in that order; keeps every file's own
+    order of tests and the other files' order."""
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
 
 
 def pytest_configure(config):

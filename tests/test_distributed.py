@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from jaxplan import config as cfglib
-from jaxplan import experiment
+from jaxplan import experiment, runtime
 from jaxplan.agents import a2c
 from jaxplan.io.metrics import read
 
@@ -59,7 +59,8 @@ def _free_port() -> int:
 def _env(tmp_path) -> dict:
     env = dict(os.environ)
     env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=1"
-    env["JAX_COMPILATION_CACHE_DIR"] = str(tmp_path.parent / "jax_cache")
+    # The suite's compilation cache (tests/conftest.py), where the next run finds these programs.
+    env["JAX_COMPILATION_CACHE_DIR"] = runtime.cache_dir() or str(tmp_path.parent / "jax_cache")
     env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
     return env

@@ -410,3 +410,51 @@ def test_random_eval_scenes_do_not_follow_the_training_scene_knobs():
     assert float(p.parked_prob) == pytest.approx(0.05)
     assert float(p.obstacle_prob) == 0.0 and float(p.walker_lane_prob) == 0.0
     assert float(p.ped_prob) == float(base.ped_prob)  # pedestrians stay as configured
+
+
+def test_rollout_batch_is_rollout_per_scene(env_base):
+    """The batched rollout (one scan over a vmapped decision, as the random scenes, the sweep
+    and the probes run) gives each scene exactly what the one-scene rollout gives it with its
+    own key: 3 random scenes, 4 decisions of IDM+MOBIL (one of them crashes into a car put
+    3 m ahead of its ego, so the frozen-after-a-collision rule is compared too)."""
+    from jaxplan.evaluation.rollout import rollout, rollout_batch
+    from jaxplan.evaluation.run import random_scene_params
+    from jaxplan.sim.scenarios import with_styles
+
+    env, base = env_base
+    plan = pl.idm_mobil_planner(env)
+    b, steps = 3, 4
+    p = random_scene_params(base)
+    params = with_styles(p, jnp.full((b,), 0.5), jnp.full((b,), 0.3))
+    k_reset, k_run = jax.random.split(jax.random.PRNGKey(11))
+    states = jax.vmap(env.reset_env)(jax.random.split(k_reset, b), params)
+    o = states.others
+    first = (jnp.arange(b)[:, None] == 1) & (jnp.arange(o.s.shape[1])[None, :] == 0)
+    states = states.replace(
+        others=o.replace(
+            s=jnp.where(first, states.ego.s[:, None] + 3.0, o.s),
+            l=jnp.where(first, states.ego.l[:, None], o.l),
+            v=jnp.where(first, 0.0, o.v),
+            active=o.active | first,
+        )
+    )
+    keys = jax.random.split(k_run, b)
+    got = jax.jit(lambda s, q, k: rollout_batch(env, plan, s, q, k, steps, record_fan=False))(
+        states, params, keys
+    )
+    one = jax.jit(lambda s, q, k: rollout(env, plan, s, q, k, steps, record_fan=False))
+    for i in range(b):
+        take = lambda x, i=i: x[i]  # noqa: E731
+        want = one(jax.tree.map(take, states), jax.tree.map(take, params), keys[i])
+        for name, a, w in zip(
+            Trace.__dataclass_fields__,
+            jax.tree.leaves(jax.tree.map(take, got)),
+            jax.tree.leaves(want),
+            strict=True,
+        ):
+            np.testing.assert_allclose(
+                np.asarray(a), np.asarray(w), rtol=1e-5, atol=1e-5, err_msg=name
+            )
+    alive = np.asarray(got.alive)
+    assert alive[1, 0] and not alive[1, 1:].any(), alive  # scene 1 crashed at decision 0
+    assert alive[[0, 2]].all(), alive

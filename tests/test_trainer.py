@@ -223,21 +223,23 @@ def test_branch_values_are_forced_copies_with_common_random_numbers():
     np.testing.assert_array_equal(first, np.repeat(np.arange(cp)[:, None], b, 1))
     greedy = a2c.behaviour(env, nets, params, "both", "greedy")
     jnp = jax.numpy
-    for p in range(cp):
 
-        def forced(key, obs, st, ep, p=p):
+    # One program for every forced path (p is an argument, not a constant): one trace of the
+    # two collects instead of C_p.
+    @jax.jit
+    def plain(c, ep, p):
+        def forced(key, obs, st, ep):
             path = jnp.full((b,), p, jnp.int32)
             speed = jnp.argmax(nets.lk_logits(params, obs, path), -1).astype(jnp.int32)
             zero = jnp.zeros((b, 2))
             return jnp.stack([path, speed], -1), zero, zero
 
-        @jax.jit
-        def plain(c, ep, forced=forced):
-            c1, t0 = a2c.collect(env, forced, c, ep, 1, reward_of)
-            _, t1 = a2c.collect(env, greedy, c1, ep, steps - 1, reward_of)
-            return jax.tree.map(lambda x, y: jnp.concatenate([x, y]), t0, t1)
+        c1, t0 = a2c.collect(env, forced, c, ep, 1, reward_of)
+        _, t1 = a2c.collect(env, greedy, c1, ep, steps - 1, reward_of)
+        return jax.tree.map(lambda x, y: jnp.concatenate([x, y]), t0, t1)
 
-        want = plain(runner.carry, runner.env_params)
+    for p in range(cp):
+        want = plain(runner.carry, runner.env_params, jnp.int32(p))
         got = jax.tree.map(lambda x, p=p: x[:, p * b : (p + 1) * b], traj)
         chex.assert_trees_all_close(got.reward, want.reward, atol=1e-5)
         chex.assert_trees_all_close(got.action, want.action)

@@ -47,7 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxplan.evaluation.planners import Planner
-from jaxplan.evaluation.rollout import rollout
+from jaxplan.evaluation.rollout import rollout_batch
 from jaxplan.evaluation.scenarios import NO_WRAP, STYLES
 from jaxplan.sim.env import EnvState, TrafficEnv
 from jaxplan.sim.traffic import safe_distance
@@ -298,9 +298,8 @@ def run_probes(
 
     @jax.jit
     def run(states, params):
-        traces = jax.vmap(
-            lambda st, p: rollout(run_env, planner, st, p, key, longest, record_fan=False)
-        )(states, params)
+        keys = jnp.broadcast_to(key, (params.lambda_e.shape[0],) + key.shape)  # one key for all
+        traces = rollout_batch(run_env, planner, states, params, keys, longest, record_fan=False)
         out = {}
         for probe, (lo, hi) in bounds.items():
             cut = jax.tree.map(lambda x, lo=lo, hi=hi, n=n_dec[probe]: x[lo:hi, :n], traces)

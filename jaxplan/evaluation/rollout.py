@@ -60,7 +60,44 @@ def rollout(
     num_decisions: int,
     record_fan: bool = True,
 ) -> Trace:
-    """Runs ``plan`` for ``num_decisions`` decisions from ``state`` (one scenario; vmap it)."""
+    """Runs ``plan`` for ``num_decisions`` decisions from ``state`` (one scenario).
+
+    For a batch of scenarios use :func:`rollout_batch` (the same traces, one ``lax.scan`` over a
+    ``vmap``-ed decision, which traces in about half the time of ``vmap`` over this scan).
+    """
+    one = _decision(env, plan, params, record_fan)
+    keys = jax.random.split(key, num_decisions)
+    (_, _), trace = jax.lax.scan(one, (state, jnp.asarray(True)), keys)
+    return trace
+
+
+def rollout_batch(
+    env: TrafficEnv,
+    plan: Planner,
+    states: EnvState,
+    params: EnvParams,
+    keys: jax.Array,
+    num_decisions: int,
+    record_fan: bool = True,
+) -> Trace:
+    """:func:`rollout` of a batch: ``states``, ``params`` and ``keys`` with a leading ``(B,)``
+    axis; the trace is ``(B, T, ...)``, scene ``b`` exactly ``rollout(..., keys[b], ...)``."""
+
+    def one(carry, k):
+        st, alive, p = carry
+        (st, alive), rec = jax.vmap(lambda c, kk, pp: _decision(env, plan, pp, record_fan)(c, kk))(
+            (st, alive), k, p
+        )
+        return (st, alive, p), rec
+
+    per_step = jax.vmap(lambda k: jax.random.split(k, num_decisions))(keys)  # (B, T)
+    alive = jnp.ones(per_step.shape[:1], bool)
+    _, trace = jax.lax.scan(one, (states, alive, params), jnp.swapaxes(per_step, 0, 1))
+    return jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), trace)
+
+
+def _decision(env: TrafficEnv, plan: Planner, params: EnvParams, record_fan: bool):
+    """``one((state, alive), key) -> ((state, alive), Trace row)``: one decision of one scene."""
     cfg = env.cfg
 
     def one(carry, k):
@@ -115,6 +152,4 @@ def rollout(
         nxt = jax.tree.map(lambda a, b: jnp.where(keep, a, b), nxt, st)
         return (nxt, keep), rec
 
-    keys = jax.random.split(key, num_decisions)
-    (_, _), trace = jax.lax.scan(one, (state, jnp.asarray(True)), keys)
-    return trace
+    return one

@@ -29,7 +29,7 @@ from jaxplan.agents.a2c import Networks
 from jaxplan.evaluation import metrics as mt
 from jaxplan.evaluation import planners as pl
 from jaxplan.evaluation import scenarios as sc
-from jaxplan.evaluation.rollout import Trace, rollout
+from jaxplan.evaluation.rollout import Trace, rollout, rollout_batch
 from jaxplan.io.workdir import WorkdirLock, atomic_write, check_dir, check_kind, check_unlocked
 from jaxplan.params import later_defaults
 from jaxplan.sim.env import TrafficEnv
@@ -146,16 +146,21 @@ class Programs:
         return self._get(("decide_batch", env.cfg, name), build)
 
     def _scenes(self, env: TrafficEnv, name: str, num_decisions: int):
-        """``f(keys (B,), params (B, ...)) -> metrics (B,)`` of random scenes (not jitted)."""
+        """``f(keys (B,), params (B, ...)) -> metrics (B,)`` of random scenes (not jitted).
+
+        One ``lax.scan`` over decisions of the whole batch (:func:`rollout_batch`); scene ``b``
+        is ``rollout`` from ``reset_env`` with the halves of ``split(keys[b])``."""
         plan, dt = self.planners(env)[name], env.cfg.spec.dt
 
-        def one(scene_key, p):
-            k0, k1 = jax.random.split(scene_key)
-            state = env.reset_env(k0, p)
-            tr = rollout(env, plan, state, p, k1, num_decisions, record_fan=False)
-            return mt.scene_metrics(tr, dt, p.num_lanes, p.lane_width)
+        def scenes(keys, p):
+            k = jax.vmap(jax.random.split)(keys)
+            states = jax.vmap(env.reset_env)(k[:, 0], p)
+            tr = rollout_batch(env, plan, states, p, k[:, 1], num_decisions, record_fan=False)
+            return jax.vmap(mt.scene_metrics, in_axes=(0, None, 0, 0))(
+                tr, dt, p.num_lanes, p.lane_width
+            )
 
-        return jax.vmap(one)
+        return scenes
 
     def scene_metrics(self, env: TrafficEnv, name: str, num_decisions: int):
         """Jitted ``f(keys (B,), params (B, ...)) -> metrics (B,)``: random scenes from
@@ -165,17 +170,21 @@ class Programs:
 
     def sweep_pairs(self, env: TrafficEnv, num_scenes: int, num_decisions: int):
         """Jitted ``f(lam_e (P,), lam_c (P,), base, key) -> metrics (P,)``: per style pair, the
-        learned planner's mean over ``num_scenes`` scenes (the same scenes for every pair)."""
+        learned planner's mean over ``num_scenes`` scenes (the same scenes for every pair).
+
+        The ``P x num_scenes`` runs are one flat batch (pair-major) of :meth:`_scenes`."""
 
         def build():
             scenes = self._scenes(env, "learned", num_decisions)
 
-            def pair(le, lc, base, key):
-                styles = (jnp.full((num_scenes,), le), jnp.full((num_scenes,), lc))
-                m = scenes(jax.random.split(key, num_scenes), with_styles(base, *styles))
-                return jax.tree.map(jnp.mean, m)
+            def pairs(le, lc, base, key):
+                n_pairs = le.shape[0]
+                rep = lambda x: jnp.repeat(x, num_scenes)  # noqa: E731
+                keys = jnp.tile(jax.random.split(key, num_scenes), (n_pairs, 1))
+                m = scenes(keys, with_styles(base, rep(le), rep(lc)))
+                return jax.tree.map(lambda x: x.reshape(n_pairs, num_scenes).mean(1), m)
 
-            return jax.jit(jax.vmap(pair, in_axes=(0, 0, None, None)))
+            return jax.jit(pairs)
 
         return self._get(("sweep", env.cfg, num_scenes, num_decisions), build)
 

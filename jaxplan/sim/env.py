@@ -762,9 +762,14 @@ class TrafficEnv:
             jnp.zeros((), bool),
             key,
         )
-        (others, peds, crashed, kind, fault, _), _ = jax.lax.scan(
-            update, init, jnp.arange(cfg.traffic_substeps)
-        )
+        if cfg.traffic_substeps == 1:
+            # One update (the default): called directly, not as a scan of length 1, which under
+            # vmap is batched twice over (carry fixpoint) and made tracing the step 2x slower.
+            (others, peds, crashed, kind, fault, _), _ = update(init, jnp.int32(0))
+        else:
+            (others, peds, crashed, kind, fault, _), _ = jax.lax.scan(
+                update, init, jnp.arange(cfg.traffic_substeps)
+            )
         return others, peds, {"crashed": crashed, "kind": kind, "ego_fault": fault}
 
 

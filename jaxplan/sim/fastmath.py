@@ -245,8 +245,14 @@ def _threefry_words(key: jax.Array):
     return data[0], data[1]
 
 
+@jax.jit
 def _threefry2x32(k1, k2, x1, x2):
-    """The Threefry-2x32 hash (20 rounds), unrolled; as ``jax.random``'s implementation."""
+    """The Threefry-2x32 hash (20 rounds), unrolled; as ``jax.random``'s implementation.
+
+    Jitted so that it is traced once per counter shape, not at every call: its ~110 operations
+    become one call in the caller's program (which XLA inlines, so the compiled code is the
+    same), which makes tracing the environment's step about a third cheaper.
+    """
 
     def rotl(x, d):
         return (x << _U32(d)) | (x >> _U32(32 - d))
