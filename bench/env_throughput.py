@@ -30,10 +30,13 @@ says it was skipped.
 
 The last line printed is one JSON object for B = 4096 (or the largest batch run if 4096 was not
 requested) with keys ``batch``, ``env_steps_per_s``, ``vehicle_seconds_per_s``, ``devices``,
-``step``; ``--json`` prints only that line.
+``step``, ``lane_change_check``; ``--json`` prints only that line.
+
+``--lane_change_check`` turns on the observation's lane-change gap check (``configs/default.py``
+has it on; the library's ``EnvConfig()`` stepped here has it off).
 
 Usage: ``python bench/env_throughput.py [--batches=1,256,4096,16384] [--devices=N]
-[--step=batch|vmap] [--json]``
+[--step=batch|vmap] [--lane_change_check] [--json]``
 """
 
 from __future__ import annotations
@@ -65,6 +68,12 @@ def parse_args(argv=None):
         help="batch: TrafficEnv.step_batch (reset only the scenes that ended); "
         "vmap: jax.vmap(TrafficEnv.step) (a full reset every step)",
     )
+    ap.add_argument(
+        "--lane_change_check",
+        action="store_true",
+        help="the observation's lane-change gap check on (EnvConfig.lane_change_check, as in "
+        "configs/default.py; off in the library's EnvConfig() that this benchmark steps)",
+    )
     ap.add_argument("--highway_steps", type=int, default=200, help="highway-fast-v0 steps")
     ap.add_argument("--json", action="store_true", help="print only the final JSON line")
     args = ap.parse_args(argv)
@@ -87,15 +96,17 @@ def set_host_devices(n: int) -> None:
     os.environ["XLA_FLAGS"] = " ".join(flags)
 
 
-def bench_jaxplan(batch: int, steps: int, repeats: int, mode: str = "batch") -> dict:
+def bench_jaxplan(
+    batch: int, steps: int, repeats: int, mode: str = "batch", lane_change_check: bool = False
+) -> dict:
     import jax
     import jax.numpy as jnp
     import numpy as np
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-    from jaxplan.sim.env import TrafficEnv
+    from jaxplan.sim.env import EnvConfig, TrafficEnv
 
-    env = TrafficEnv()
+    env = TrafficEnv(EnvConfig(lane_change_check=lane_change_check))
     num_path, num_speed = env.num_actions
     params = jax.tree.map(jnp.asarray, env.default_params())
     devices = jax.devices()
@@ -159,6 +170,7 @@ def bench_jaxplan(batch: int, steps: int, repeats: int, mode: str = "batch") -> 
         "vehicle_seconds_per_s": steps_per_s * env.cfg.decision_period * vehicles,
         "devices": len(devices),
         "step": mode,
+        "lane_change_check": lane_change_check,
         "wall_s": wall,
         "compile_s": compile_s,
     }
@@ -212,7 +224,7 @@ def main(argv=None) -> dict:
     )
     rows = []
     for batch in args.batches:
-        r = bench_jaxplan(batch, args.steps, args.repeats, args.step)
+        r = bench_jaxplan(batch, args.steps, args.repeats, args.step, args.lane_change_check)
         rows.append(r)
         say(
             f"{r['batch']:>7} {r['devices']:>7} {r['env_steps_per_s']:>16.4g} "
@@ -238,7 +250,14 @@ def main(argv=None) -> dict:
                 f"{pick['vehicle_seconds_per_s'] / hw['vehicle_seconds_per_s']:.4g}x "
                 f"vehicle_seconds_per_s"
             )
-    keys = ("batch", "env_steps_per_s", "vehicle_seconds_per_s", "devices", "step")
+    keys = (
+        "batch",
+        "env_steps_per_s",
+        "vehicle_seconds_per_s",
+        "devices",
+        "step",
+        "lane_change_check",
+    )
     summary = {k: pick[k] for k in keys}
     print(json.dumps(summary))
     return summary
