@@ -25,13 +25,16 @@ def draw_road(ax, road: rd.Road, num_lanes: int, lane_width: float, s_max: float
     """Lane edges (solid) and lane dividers (dashed) of ``road`` up to station ``s_max``."""
     s = np.arange(0.0, float(road.length if s_max is None else s_max), 0.5)
     half = 0.5 * num_lanes * lane_width
+    offsets = half - lane_width * np.arange(num_lanes + 1)
+    # Every line in one (eager) call: (lines, stations).
+    grid_s, grid_l = np.broadcast_arrays(s[None, :], offsets[:, None])
+    xs, ys, _ = rd.frenet_to_cartesian(road, jnp.asarray(grid_s), jnp.asarray(grid_l))
+    xs, ys = np.asarray(xs), np.asarray(ys)
     for k in range(num_lanes + 1):
-        off = half - k * lane_width
-        x, y, _ = rd.frenet_to_cartesian(road, jnp.asarray(s), jnp.full(s.shape, off))
         edge = k in (0, num_lanes)
         ax.plot(
-            x,
-            y,
+            xs[k],
+            ys[k],
             color="0.3" if edge else "0.6",
             lw=1.2 if edge else 0.8,
             ls="-" if edge else "--",
