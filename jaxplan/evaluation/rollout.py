@@ -83,16 +83,14 @@ def rollout_batch(
     """:func:`rollout` of a batch: ``states``, ``params`` and ``keys`` with a leading ``(B,)``
     axis; the trace is ``(B, T, ...)``, scene ``b`` exactly ``rollout(..., keys[b], ...)``."""
 
-    def one(carry, k):
-        st, alive, p = carry
-        (st, alive), rec = jax.vmap(lambda c, kk, pp: _decision(env, plan, pp, record_fan)(c, kk))(
-            (st, alive), k, p
+    def one(carry, k):  # carry: ((B,) states, (B,) alive); params are the scan's constants
+        return jax.vmap(lambda c, kk, p: _decision(env, plan, p, record_fan)(c, kk))(
+            carry, k, params
         )
-        return (st, alive, p), rec
 
     per_step = jax.vmap(lambda k: jax.random.split(k, num_decisions))(keys)  # (B, T)
     alive = jnp.ones(per_step.shape[:1], bool)
-    _, trace = jax.lax.scan(one, (states, alive, params), jnp.swapaxes(per_step, 0, 1))
+    _, trace = jax.lax.scan(one, (states, alive), jnp.swapaxes(per_step, 0, 1))
     return jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), trace)
 
 
