@@ -62,7 +62,7 @@ def main(argv: list[str]) -> dict:
     carry = a2c.RolloutCarry(st, obs, jax.random.PRNGKey(0), z, z, z)
     act = a2c.behaviour(run_env, nets, params, "both", "greedy")
     reward_of = a2c.phase_reward("lane_change")
-    gamma = float(cfg.train.gamma)
+    gamma = a2c.head_gamma(cfg.train, "lc")
 
     @jax.jit
     def at_state(carry):

@@ -165,7 +165,7 @@ def main(argv: list[str]) -> int:
                 boot = jax.lax.stop_gradient(nets.value(full, traj.final_obs, h))
                 last = jax.lax.stop_gradient(nets.value(full, last_obs, h))
                 ret = n_step_returns(
-                    traj.reward[..., i], boot, traj.term, traj.trunc, last, tc.gamma
+                    traj.reward[..., i], boot, traj.term, traj.trunc, last, a2c.head_gamma(tc, h)
                 )
                 adv = jax.lax.stop_gradient(ret - v)
                 logits = nets.logits(full, traj.obs, h, path=traj.action[..., 0])

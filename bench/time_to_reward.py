@@ -187,8 +187,15 @@ def run_jaxplan(
 # ---------------------------------------------------------------------------------------------
 # Stable-Baselines3 side (a worker process: python bench/time_to_reward.py --sb3_worker ...)
 # ---------------------------------------------------------------------------------------------
-def sb3_available() -> bool:
-    return all(importlib.util.find_spec(m) is not None for m in ("stable_baselines3", "torch"))
+def sb3_available(python: str = sys.executable) -> bool:
+    """Whether ``python`` (the interpreter the SB3 worker runs in) can import SB3 and torch."""
+    if os.path.abspath(python) == os.path.abspath(sys.executable):  # not realpath: venvs
+        return all(importlib.util.find_spec(m) is not None for m in ("stable_baselines3", "torch"))
+    probe = (
+        "import importlib.util as u, sys; "
+        "sys.exit(not all(u.find_spec(m) for m in ('stable_baselines3', 'torch')))"
+    )
+    return subprocess.run([python, "-c", probe], capture_output=True).returncode == 0
 
 
 def allowed_speed(j: int, speed_mask) -> int:
@@ -418,7 +425,7 @@ def main(argv: list[str] | None = None) -> int:
     result["sb3"] = {}
     if args.skip_sb3:
         pass
-    elif not sb3_available():
+    elif not sb3_available(args.python):
         result["sb3_skipped"] = SB3_MISSING
         say(SB3_MISSING)
     else:

@@ -109,6 +109,10 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "train.actor_lr": (_pos, "a number > 0"),
     "train.critic_lr": (_pos, "a number > 0"),
     "train.gamma": (lambda x: 0 <= x < 1, "a number in [0, 1)"),
+    "train.lc_gamma": (
+        lambda x: x < 1 and (x >= 0 or x == -1),
+        "a number in [0, 1), or -1 (train.gamma)",
+    ),
     "train.entropy_coef": (_nonneg, "a number >= 0"),
     "train.max_grad_norm": (_nonneg, "a number >= 0 (0 disables clipping)"),
     "train.hidden": (

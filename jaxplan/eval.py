@@ -1,14 +1,15 @@
 """Evaluate a trained workdir on the paper's experiments (section 4) and write DIR/eval/.
 
     jaxplan-eval --workdir=DIR [--only=curved,interaction,random,sweep,figures]
-                 [--num_scenes=10000] [--sweep_scenes=1000] [--no_gif] [--no_progress]
-                 [--random_decisions=N] [--sweep_grid=10] [--sweep_decisions=40] [--seed=0]
-                 [--out=eval] [--config.KEY=VALUE ...]
+                 [--num_scenes=10000] [--sweep_scenes=1000] [--no_gif] [--gif_frames=N]
+                 [--no_progress] [--random_decisions=N] [--sweep_grid=10] [--sweep_decisions=40]
+                 [--seed=0] [--out=eval] [--config.KEY=VALUE ...]
 
 Writes metrics.json, metrics.md and the figures (Fig. 3, 6, 7, 9, the style Pareto plot and
 GIFs of both paper scenarios), reporting each stage on stderr (``--no_progress``: silent).
 ``--random_decisions`` (default: the training horizon), ``--sweep_grid`` and
-``--sweep_decisions`` shrink the random-scene and sweep experiments for quick checks.
+``--sweep_decisions`` shrink the random-scene and sweep experiments for quick checks;
+``--gif_frames=N`` keeps each GIF's first N frames (default: every decision of the scene).
 ``--config.KEY=VALUE`` evaluates the trained networks under a changed config (scenes, reward,
 ``env.lane_change_check``; not the networks' shapes), best with ``--out=NAME`` so the results go
 to DIR/NAME/ instead of DIR/eval/. The
@@ -21,7 +22,8 @@ import sys
 
 USAGE = (
     "usage: python eval.py --workdir=DIR [--only=curved,interaction,random,sweep,figures] "
-    "[--num_scenes=N] [--sweep_scenes=N] [--no_gif] [--no_progress] [--random_decisions=N] "
+    "[--num_scenes=N] [--sweep_scenes=N] [--no_gif] [--gif_frames=N] [--no_progress] "
+    "[--random_decisions=N] "
     "[--sweep_grid=N] [--sweep_decisions=N] [--seed=N] [--out=NAME] [--config.KEY=VALUE ...]"
 )
 
@@ -32,6 +34,7 @@ OPTIONS = (
     "num_scenes",
     "sweep_scenes",
     "no_gif",
+    "gif_frames",
     "no_progress",
     "seed",
     "random_decisions",
@@ -47,6 +50,7 @@ INTS = {
     "random_decisions": (1, None, "an integer >= 1"),
     "sweep_grid": (1, None, "an integer >= 1"),
     "sweep_decisions": (1, None, "an integer >= 1"),
+    "gif_frames": (1, None, "an integer >= 1"),
 }
 
 

@@ -45,6 +45,8 @@ def test_override_types():
         ("--config.env.lane_width=0", ["env.lane_width=0.0", "> 0"]),
         ("--config.env.lane_width=-3.5", ["env.lane_width=-3.5", "> 0"]),
         ("--config.train.gamma=1.0", ["train.gamma=1.0", "[0, 1)"]),
+        ("--config.train.lc_gamma=1.0", ["train.lc_gamma=1.0", "[0, 1)", "-1"]),
+        ("--config.train.lc_gamma=-0.5", ["train.lc_gamma=-0.5", "-1 (train.gamma)"]),
         ("--config.reward.split=half", ["reward.split='half'", "'paper', 'full', 'lc_full'"]),
         ("--config.candidates.decel=3", ["candidates.decel=3.0", "< 0"]),
         ("--config.candidates.dt=nan", ["candidates.dt=nan"]),
@@ -151,3 +153,18 @@ def test_seed_is_32_bit():
     # Seed s of a multi-seed run is seed + s: the last one must fit too.
     with pytest.raises(cfglib.ConfigError, match="seed \\+ train.num_seeds - 1"):
         parse(f"--config.seed={2**32 - 1}", "--config.train.num_seeds=2")
+
+
+def test_lc_gamma_is_the_lane_change_heads_discount_only():
+    """train.lc_gamma = -1 (the default) falls back to train.gamma; set, it changes the
+    lane-change head's discount and leaves the lane-keep head's at train.gamma."""
+    from jaxplan.agents import a2c
+
+    cfg = parse()
+    assert cfg.train.lc_gamma == -1.0
+    assert a2c.head_gamma(cfg.train, "lc") == a2c.head_gamma(cfg.train, "lk") == 0.9
+    cfg = parse("--config.train.lc_gamma=0.97", "--config.train.gamma=0.8")
+    assert a2c.head_gamma(cfg.train, "lc") == pytest.approx(0.97)
+    assert a2c.head_gamma(cfg.train, "lk") == pytest.approx(0.8)
+    cfg = parse("--config.train.lc_gamma=0")
+    assert a2c.head_gamma(cfg.train, "lc") == 0.0

@@ -335,6 +335,7 @@ TINY_EVAL = (
     "--sweep_grid=3",
     "--random_decisions=6",
     "--sweep_decisions=6",
+    "--gif_frames=3",
 )
 
 
@@ -384,6 +385,11 @@ def test_eval_py_end_to_end(tmp_path, subprocess_env):
         "curved_moderate_learned.gif",
     ):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    from PIL import Image
+
+    for name in ("interaction_learned.gif", "curved_moderate_learned.gif"):  # --gif_frames=3
+        with Image.open(out / name) as gif:
+            assert gif.n_frames == 3, (name, gif.n_frames)
     res_json = json.loads((out / "metrics.json").read_text())
     for scen in ("interaction", "curved_cautious", "curved_moderate", "curved_agile", "random"):
         assert set(res_json["metrics"][scen]) == {"learned", "rule-based", "IDM+MOBIL"}

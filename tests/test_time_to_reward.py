@@ -65,7 +65,7 @@ def test_masked_speed_is_replaced_by_the_fastest_allowed_slower_one(ttr):
 
 
 def test_sb3_side_is_skipped_with_a_message_where_it_is_not_installed(ttr, monkeypatch, capsys):
-    monkeypatch.setattr(ttr, "sb3_available", lambda: False)
+    monkeypatch.setattr(ttr, "sb3_available", lambda python=None: False)
     assert ttr.main(["--skip_jaxplan", "--json"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["sb3"] == {} and out["ratios"] == {}

@@ -456,6 +456,13 @@ def branch_values(
     return ret[0].reshape(nb, b).T, ret, v, traj, carry
 
 
+def head_gamma(tc, head: str) -> float:
+    """The discount of a head's returns: ``train.lc_gamma`` for the lane-change head where it is
+    set (>= 0), else ``train.gamma`` (the lane-keep head always; Table 1's one discount)."""
+    lc = float(tc.get("lc_gamma", -1.0))
+    return lc if head == "lc" and lc >= 0 else float(tc.gamma)
+
+
 def behaviour(env: TrafficEnv, networks: Networks, params: dict, phase: str, mode: str) -> ActFn:
     """The acting policy of a phase.
 
@@ -636,11 +643,12 @@ def make_train(config: ml_collections.ConfigDict, phase: str, mesh: Mesh | None 
             v_boot = networks.value(params, traj.final_obs, h)
             v_last = networks.value(params, last_obs, h)
             r = traj.reward[..., i]
+            g = head_gamma(tc, h)
             if algo == "a2c":
-                ret = n_step_returns(r, v_boot, traj.term, traj.trunc, v_last, tc.gamma)
+                ret = n_step_returns(r, v_boot, traj.term, traj.trunc, v_last, g)
                 adv = ret - v
             else:
-                adv, ret = gae(r, v, v_boot, traj.term, traj.trunc, v_last, tc.gamma, tc.gae_lambda)
+                adv, ret = gae(r, v, v_boot, traj.term, traj.trunc, v_last, g, tc.gae_lambda)
             raw_rms = jnp.sqrt(jnp.mean(adv**2))
             if tc.normalize_advantages:
                 adv = losses.normalize(adv)
@@ -795,7 +803,7 @@ def make_train(config: ml_collections.ConfigDict, phase: str, mesh: Mesh | None 
             c0,
             runner.env_params,
             n_steps,
-            tc.gamma,
+            head_gamma(tc, "lc"),
             reward_of,
             mesh,
             later=tc.get("lc_branch_policy", "sample"),

@@ -419,6 +419,7 @@ def evaluate(
     sweep_scenes: int = 1000,
     seed: int = 0,
     gif: bool = True,
+    gif_frames: int | None = None,
     random_decisions: int | None = None,
     sweep_grid: int = 10,
     sweep_decisions: int = 40,
@@ -435,6 +436,7 @@ def evaluate(
         sweep_scenes: scenes per style pair of the sweep.
         seed: of every random draw.
         gif: write the GIFs of both paper scenarios.
+        gif_frames: at most this many frames per GIF, the first ones (None: the whole scene).
         random_decisions: decisions per random scene (None: the training horizon).
         sweep_grid: the sweep's pairs are ``sweep_grid x sweep_grid`` (lambda_e, lambda_c).
         sweep_decisions: decisions per scene of the sweep.
@@ -469,7 +471,7 @@ def evaluate(
         results["config_overrides"] = dict(overrides or {})
         what = "figures, tables" + (" and GIFs" if gif else "")
         with prog.stage("files", what):
-            _write_outputs(out_dir, wd, figs, results, gif, "figures" in only)
+            _write_outputs(out_dir, wd, figs, results, gif, "figures" in only, gif_frames)
     prog.done()
     return results
 
@@ -563,7 +565,7 @@ def _run_experiments(out_dir, env, base, programs, only, sizes, seed, prog):
     return results, figs
 
 
-def _write_outputs(out_dir, wd, figs, results, gif, all_figures):
+def _write_outputs(out_dir, wd, figs, results, gif, all_figures, gif_frames=None):
     """Figures and the Markdown table (host only; imports matplotlib lazily)."""
     from jaxplan.io.metrics import read
     from jaxplan.viz import figures as vf
@@ -595,7 +597,9 @@ def _write_outputs(out_dir, wd, figs, results, gif, all_figures):
         if gif:
             from jaxplan.viz.animate import animate
 
-            animate(scen, traces["learned"], out_dir / "interaction_learned.gif")
+            animate(
+                scen, traces["learned"], out_dir / "interaction_learned.gif", max_frames=gif_frames
+            )
             results["files"].append("interaction_learned.gif")
     if "curved" in figs:
         curved = figs["curved"]
@@ -607,7 +611,12 @@ def _write_outputs(out_dir, wd, figs, results, gif, all_figures):
             from jaxplan.viz.animate import animate
 
             scen, traces = curved["moderate"]
-            animate(scen, traces["learned"], out_dir / "curved_moderate_learned.gif")
+            animate(
+                scen,
+                traces["learned"],
+                out_dir / "curved_moderate_learned.gif",
+                max_frames=gif_frames,
+            )
             results["files"].append("curved_moderate_learned.gif")
     if "sweep" in figs:
         sw = figs["sweep"]
