@@ -1,0 +1,74 @@
+"""Speed, speed candidate and gap behind the slower-leader probe's leader, decision by decision.
+
+    PYTHONPATH=. python bench/leader_trace.py runs/default [--planner=learned|rule-based|both]
+        [--lanes=3] [--ego_lane=1] [--keep_lane] [--from_s=15]
+
+Runs the ``slower_leader`` variants of :mod:`jaxplan.evaluation.probes` on a road of ``--lanes``
+lanes with the ego in ``--ego_lane`` (all speeds and styles of the probe's grid) and prints, from
+``--from_s`` seconds on (the probe judges the last 10 s of 30), the ego speed and the chosen speed
+candidate of every decision and the bumper-to-centre gap to the leader every 2 s.
+``--keep_lane`` drives the learned lane-keep network on the keep-lane path (no lane-change
+network: for a workdir trained with ``train.phases=('lane_keep',)``).
+"""
+
+from __future__ import annotations
+
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxplan.agents import networks as nets_mod
+from jaxplan.evaluation import planners as pl
+from jaxplan.evaluation import probes as pr
+from jaxplan.evaluation.rollout import rollout_batch
+from jaxplan.evaluation.run import load_workdir
+
+
+def _opt(argv, name, default):
+    return next((a.split("=", 1)[1] for a in argv if a.startswith(f"--{name}=")), default)
+
+
+def main(argv: list[str]) -> None:
+    wd = next(a for a in argv if not a.startswith("--"))
+    lanes, ego_lane = int(_opt(argv, "lanes", 3)), int(_opt(argv, "ego_lane", 1))
+    which = _opt(argv, "planner", "both")
+    from_dec = int(round(float(_opt(argv, "from_s", 15.0)) / 0.5))
+    _, env, base, nets, params = load_workdir(wd, {})
+    if "--keep_lane" in argv:
+
+        def learned(key, obs, state, p):
+            path = env.keep_lane_action(state, p)
+            return jnp.stack([path, nets_mod.greedy(nets.lk_logits(params, obs, path))], -1)
+    else:
+        learned = pl.learned_planner(nets, params)
+    planners = {"learned": learned, "rule-based": pl.rule_based_planner(env)}
+    if which != "both":
+        planners = {which: planners[which]}
+    vs = [v for v in pr.variants("slower_leader") if v.lanes == lanes and v.ego_lane == ego_lane]
+    scenes = [pr.build_scene(env, base, "slower_leader", v) for v in vs]
+    states = pr._stack([s for s, _ in scenes])
+    ps = pr._stack([p for _, p in scenes])
+    run_env = pr.probe_env(env)
+    n_dec = int(round(pr.DURATION["slower_leader"] / env.cfg.decision_period))
+    keys = jnp.broadcast_to(jax.random.PRNGKey(0), (len(vs), 2))
+    for name, plan in planners.items():
+
+        def run(s, p, plan=plan):
+            return rollout_batch(run_env, plan, s, p, keys, n_dec, record_fan=False)
+
+        tr = jax.jit(run)(states, ps)
+        for i, v in enumerate(vs):
+            v_ego = np.asarray(tr.v[i])[from_dec:]
+            act = np.asarray(tr.action[i][:, 1])[from_dec:]
+            gap = (np.asarray(tr.others_s[i][:, 0]) - np.asarray(tr.s[i]))[from_dec::4]
+            band = float(v_ego[-20:].max() - v_ego[-20:].min())
+            print(f"{name}: v0 {v.v0}, v_lead {v.v_other}, {v.style}; last 10 s band {band:.2f}")
+            print("  v   ", " ".join(f"{x:.2f}" for x in v_ego))
+            print("  act ", " ".join(str(int(a)) for a in act))
+            print("  gap ", " ".join(f"{g:.1f}" for g in gap))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
