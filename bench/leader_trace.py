@@ -19,7 +19,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxplan.agents import networks as nets_mod
 from jaxplan.evaluation import planners as pl
 from jaxplan.evaluation import probes as pr
 from jaxplan.evaluation.rollout import rollout_batch
@@ -37,10 +36,7 @@ def main(argv: list[str]) -> None:
     from_dec = int(round(float(_opt(argv, "from_s", 15.0)) / 0.5))
     _, env, base, nets, params = load_workdir(wd, {})
     if "--keep_lane" in argv:
-
-        def learned(key, obs, state, p):
-            path = env.keep_lane_action(state, p)
-            return jnp.stack([path, nets_mod.greedy(nets.lk_logits(params, obs, path))], -1)
+        learned = pl.keep_lane_planner(env, nets, params)
     else:
         learned = pl.learned_planner(nets, params)
     planners = {"learned": learned, "rule-based": pl.rule_based_planner(env)}

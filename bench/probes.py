@@ -1,12 +1,15 @@
 """Probe pass rates of trained workdirs (and optionally the baselines), side by side.
 
     PYTHONPATH=. python bench/probes.py runs/default [more workdirs ...] [--baselines] [--small]
-        [--verbose] [--config.KEY=VALUE ...]
+        [--verbose] [--keep_lane] [--config.KEY=VALUE ...]
 
 For each workdir: its learned planner over :mod:`jaxplan.evaluation.probes` (the full grid by
 default), one line of pass rates and the failed variants. ``--baselines`` adds the rule-based
 and IDM+MOBIL planners on the first workdir's environment. ``--config.KEY=VALUE`` runs every
 workdir's networks under a changed config (e.g. ``--config.env.lane_change_check=true``).
+``--keep_lane`` drives the learned lane-keep network on the keep-lane path (no lane-change
+network; for a workdir trained with ``train.phases=('lane_keep',)``) and runs only the two
+lane-keep probes, ``slower_leader`` and ``free_road``.
 """
 
 from __future__ import annotations
@@ -27,11 +30,15 @@ def main(argv: list[str]) -> dict:
     for i, wd in enumerate(wds):
         _, env, base, nets, params = load_workdir(wd, overrides)
         runs = {wd: pl.learned_planner(nets, params)}
+        which = probes.PROBES
+        if "--keep_lane" in argv:
+            runs = {wd: pl.keep_lane_planner(env, nets, params)}
+            which = ("slower_leader", "free_road")
         if i == 0 and "--baselines" in argv:
             runs["rule-based"] = pl.rule_based_planner(env)
             runs["IDM+MOBIL"] = pl.idm_mobil_planner(env)
         for name, planner in runs.items():
-            rates, detail = probes.run_probes(planner, env, base, grid=grid)
+            rates, detail = probes.run_probes(planner, env, base, probes=which, grid=grid)
             out[name] = rates
             print(name, json.dumps({k: round(v, 2) for k, v in rates.items()}), flush=True)
             if "--verbose" in argv:

@@ -34,6 +34,7 @@ LONGEST_FIRST = (
     "test_train.py",  # 156
     "test_eval.py",  # 130
     "test_trainer.py",  # 130
+    "test_probes_trained.py",  # 100 (alone)
     "test_workdir_errors.py",  # 71
     "test_distributed.py",  # 67
     "test_scenes.py",  # 55

@@ -140,3 +140,23 @@ def test_baselines_pass_the_lane_probes(env_base, name):
     which = ["stopped_car", "occupied_lane"] + (["slower_leader"] if name == "rule_based" else [])
     rates, detail = probes.run_probes(plan, env, base, which, grid="small")
     assert rates == {p: 1.0 for p in which}, probes.describe(detail)
+
+
+def test_keep_lane_planner_keeps_the_lane_and_asks_the_lane_keep_network(env_base):
+    """planners.keep_lane_planner (bench/probes.py --keep_lane): whatever its networks, the path
+    is the keep-lane candidate at every decision, so it never changes lane round the stopped
+    car; its speed is the lane-keep network's argmax for that path (checked on a reset)."""
+    from jaxplan.agents.a2c import Networks
+    from jaxplan.agents.networks import greedy
+
+    env, base = env_base
+    nets = Networks(env, (16,))
+    params = nets.init(jax.random.PRNGKey(3))
+    plan = pl.keep_lane_planner(env, nets, params)
+    obs, state = env.reset(jax.random.PRNGKey(0), base)
+    a = plan(jax.random.PRNGKey(1), obs, state, base)
+    keep = env.keep_lane_action(state, base)
+    assert int(a[0]) == int(keep)
+    assert int(a[1]) == int(greedy(nets.lk_logits(params, obs, keep)))
+    _, detail = probes.run_probes(plan, env, base, ["stopped_car"], grid="small")
+    assert not detail["stopped_car"]["changed"].any()

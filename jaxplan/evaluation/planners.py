@@ -20,6 +20,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
+from jaxplan.agents import networks as nets
 from jaxplan.agents.a2c import Networks
 from jaxplan.planning.candidates import station_profile
 from jaxplan.sim import features, reward
@@ -38,6 +39,18 @@ def learned_planner(networks: Networks, net_params: dict) -> Planner:
     def plan(key, obs, state, params):
         del key, state, params
         return networks.greedy_action(net_params, obs)
+
+    return plan
+
+
+def keep_lane_planner(env: TrafficEnv, networks: Networks, net_params: dict) -> Planner:
+    """The keep-lane path with the lane-keep network's greedy speed for it (no lane-change
+    network: the planner of a workdir trained with ``train.phases=('lane_keep',)``)."""
+
+    def plan(key, obs, state, params):
+        del key
+        path = env.keep_lane_action(state, params)
+        return jnp.stack([path, nets.greedy(networks.lk_logits(net_params, obs, path))], -1)
 
     return plan
 
