@@ -33,8 +33,10 @@ def main(argv: list[str]) -> None:
     wd = next(a for a in argv if not a.startswith("--"))
     lanes, ego_lane = int(_opt(argv, "lanes", 3)), int(_opt(argv, "ego_lane", 1))
     which = _opt(argv, "planner", "both")
-    from_dec = int(round(float(_opt(argv, "from_s", 15.0)) / 0.5))
     _, env, base, nets, params = load_workdir(wd, {})
+    dt = env.cfg.decision_period
+    from_dec = int(round(float(_opt(argv, "from_s", 15.0)) / dt))
+    window = int(round(pr.WINDOW / dt))  # the decisions the probe judges the band over
     if "--keep_lane" in argv:
         learned = pl.keep_lane_planner(env, nets, params)
     else:
@@ -47,7 +49,7 @@ def main(argv: list[str]) -> None:
     states = pr._stack([s for s, _ in scenes])
     ps = pr._stack([p for _, p in scenes])
     run_env = pr.probe_env(env)
-    n_dec = int(round(pr.DURATION["slower_leader"] / env.cfg.decision_period))
+    n_dec = int(round(pr.DURATION["slower_leader"] / dt))
     keys = jnp.broadcast_to(jax.random.PRNGKey(0), (len(vs), 2))
     for name, plan in planners.items():
 
@@ -59,7 +61,7 @@ def main(argv: list[str]) -> None:
             v_ego = np.asarray(tr.v[i])[from_dec:]
             act = np.asarray(tr.action[i][:, 1])[from_dec:]
             gap = (np.asarray(tr.others_s[i][:, 0]) - np.asarray(tr.s[i]))[from_dec::4]
-            band = float(v_ego[-20:].max() - v_ego[-20:].min())
+            band = float(v_ego[-window:].max() - v_ego[-window:].min())
             print(f"{name}: v0 {v.v0}, v_lead {v.v_other}, {v.style}; last 10 s band {band:.2f}")
             print("  v   ", " ".join(f"{x:.2f}" for x in v_ego))
             print("  act ", " ".join(str(int(a)) for a in act))

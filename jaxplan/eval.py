@@ -23,8 +23,8 @@ import sys
 USAGE = (
     "usage: python eval.py --workdir=DIR [--only=curved,interaction,random,sweep,figures] "
     "[--num_scenes=N] [--sweep_scenes=N] [--no_gif] [--gif_frames=N] [--no_progress] "
-    "[--random_decisions=N] "
-    "[--sweep_grid=N] [--sweep_decisions=N] [--seed=N] [--out=NAME] [--config.KEY=VALUE ...]"
+    "[--random_decisions=N] [--sweep_grid=N] [--sweep_decisions=N] [--seed=N] [--out=NAME] "
+    "[--config.KEY=VALUE ...]"
 )
 
 
