@@ -317,9 +317,10 @@ class TrafficEnv:
         params: EnvParams,
         a_n_peak: jax.Array | float = 0.0,
     ) -> tuple[jax.Array, jax.Array]:
-        """(C, C_lat): eq. 25 as in :meth:`comfort`, and ``C_lat = -|L_t - L_r| / l_scale``, what
-        the path choice costs on its own (``reward.split = "modular"``,
-        :func:`jaxplan.sim.reward.combine`)."""
+        """(C, C_lat, C_lon): eq. 25 as in :meth:`comfort`; ``C_lat = -|L_t - L_r| / l_scale``,
+        what the path choice costs on its own (``reward.split = "modular"``,
+        :func:`jaxplan.sim.reward.combine`); ``C_lon = -|S_t - S_r| / s_scale``, what the speed
+        choice costs on its own (``reward.lk_comfort_weight``)."""
         ref_s = ego.s + ego.v * sin_cos(ego.yaw)[1] * self.cfg.spec.horizon
         ref_l = lane_centres(params.num_lanes, params.lane_width, self.cfg.max_lanes)[
             jnp.clip(ego.target_lane, 0, params.num_lanes - 1).astype(jnp.int32)
@@ -329,7 +330,8 @@ class TrafficEnv:
         a_c = params.comfort_lat_accel
         lateral = jnp.maximum(jnp.abs(a_n_peak) - a_c, 0.0) / jnp.maximum(a_c, 1e-3)
         c_lat = -jnp.abs(end_l - ref_l) / l_scale
-        return c - jnp.where(a_c > 0.0, lateral, 0.0), c_lat
+        c_lon = -jnp.abs(end_s - ref_s) / s_scale
+        return c - jnp.where(a_c > 0.0, lateral, 0.0), c_lat, c_lon
 
     def bend_accel(self, traj: Trajectories) -> jax.Array:
         """Peak normal acceleration from the road's curvature over the executed part [m/s^2].
@@ -653,9 +655,11 @@ class TrafficEnv:
         fr = features.front_rear(sur, own, params.ego_length)
         f = reward.safety(fr, new_ego.v, params)
         e = reward.efficiency(new_ego.v, params.v_ref)
-        c, c_lat = self.comfort_parts(ego, traj.end_s, traj.end_l, params, self.bend_accel(traj))
+        c, c_lat, c_lon = self.comfort_parts(
+            ego, traj.end_s, traj.end_l, params, self.bend_accel(traj)
+        )
         jump = jnp.abs(traj.a_tau[0] - ego.a_tau) / (params.accel - params.decel)
-        terms = reward.combine(f, e, c, crashed, params, cfg.reward_split, c_lat, jump)
+        terms = reward.combine(f, e, c, crashed, params, cfg.reward_split, c_lat, jump, c_lon)
         info = {
             "reward": terms,
             "crashed": crashed,
