@@ -2,7 +2,8 @@
 
     PYTHONPATH=. python bench/branch_q.py runs/WORKDIR [--probe=stopped_car] [--steps=10]
         [--decisions=0,2,4,6,8] [--later=greedy|sample] [--small] [--trace] [--config.KEY=VALUE ...]
-    PYTHONPATH=. python bench/branch_q.py runs/WORKDIR --scenario=curved [--decisions=...]
+    PYTHONPATH=. python bench/branch_q.py runs/WORKDIR --scenario=curved|interaction
+        [--decisions=...]
 
 Runs the workdir's greedy planner through each variant of a probe scene
 (:mod:`jaxplan.evaluation.probes`) and, at the listed decisions, prints the lane-change
@@ -10,7 +11,8 @@ policy ``pi(p | s)`` beside ``Q(s, p)``: each path candidate taken at that decis
 policy after it (``--later``) for ``--steps`` decisions, the lane-change reward's return
 bootstrapped from the critic (:func:`jaxplan.agents.a2c.branch_values`, the branch
 estimator's targets). ``--scenario=curved`` does the same along the curved overtaking scene
-(Table 2; its three styles instead of the probe's variants). A network that keeps the lane
+(Table 2) and ``--scenario=interaction`` along the interaction scene (Table 3), each for its
+three styles instead of the probe's variants. A network that keeps the lane
 where ``Q`` says a change is better has a learning problem; one whose ``Q`` says keep has a
 reward or horizon problem.
 """
@@ -44,8 +46,15 @@ def main(argv: list[str]) -> dict:
         run_env = curved[0].env
         labels = [c.name for c in curved]
         scenes = [(c.state, c.params) for c in curved]
+    elif opts.get("scenario", "") == "interaction":
+        inter = [sc.interaction(env, base, style=style) for style in sc.STYLES]
+        run_env = inter[0].env
+        labels = [f"interaction, {style:8s}" for style in sc.STYLES]
+        scenes = [(c.state, c.params) for c in inter]
     elif "scenario" in opts:
-        raise SystemExit(f"--scenario={opts['scenario']!r} is invalid: must be 'curved'")
+        raise SystemExit(
+            f"--scenario={opts['scenario']!r} is invalid: must be 'curved' or 'interaction'"
+        )
     else:
         run_env = probes.probe_env(env)
         var = probes.small_variants(probe) if "small" in opts else probes.variants(probe)

@@ -8,7 +8,8 @@ for ``eval.py --out=NAME``) and prints, per target, the value
 of every seed and whether it is met:
 
 * curved scenario (Table 2): every style collision-free and past the end of the road's second
-  parked car (station 185 m + a car length); agile fastest, cautious smoothest;
+  parked car (station 185 m + a car length); every style collision-free at the end of the road
+  (``final_s`` >= the road length ``eval.py`` records); agile fastest, cautious smoothest;
 * interaction scenario (Table 3): no collision; the learned action increment >= 30% below the
   rule-based planner's;
 * random scenes: learned collisions <= 0.1% and <= IDM+MOBIL's; mean eq. 21 reward above both
@@ -43,6 +44,14 @@ def check(metrics: dict) -> dict[str, tuple[str, bool]]:
             ", ".join(f"{s} final_s {far[s]:.0f} m" for s in cur),
             ok,
         )
+        road = metrics.get("curved", {}).get("road_length_m")
+        if road is not None:  # metrics.json written before eval.py recorded it: not checked
+            ok = all(c["collision"] == 0 and far[s] >= road for s, c in cur.items())
+            out["curved: every style collision-free to the end of the road"] = (
+                f"road {road:.0f} m in {metrics['curved']['duration_s']:.0f} s: "
+                + ", ".join(f"{s} {far[s]:.0f} m" for s in cur),
+                ok,
+            )
         sp = {s: c["mean_speed"] for s, c in cur.items()}
         jk = {s: c["jerk"] for s, c in cur.items()}
         order = sp["agile"] >= sp["moderate"] >= sp["cautious"] and jk["cautious"] <= jk["agile"]

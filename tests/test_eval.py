@@ -82,6 +82,12 @@ def test_curved_scenario_matches_table2(env_base):
         assert obs.path_mask.tolist() == [False, True, True]
         # The S-road's bends reach the model: radius 40 m arcs in the curvature table.
         assert float(jnp.max(jnp.abs(p.road_kappa))) == pytest.approx(1 / 40, rel=1e-3)
+        # 30 m straight, 15 m ramp, 60 m arc, 2 x 15 m ramps, 60 m arc, 15 m ramp, 200 m
+        # straight: 410 m. The scene lasts long enough to drive it at v_ref with 15 s of
+        # waiting to spare.
+        assert float(scen.road.length) == pytest.approx(410.0, abs=0.5)
+        seconds = scen.num_decisions * scen.env.cfg.decision_period
+        assert seconds * 7.0 >= 410.0 + 15.0 * 7.0, seconds
     with pytest.raises(ValueError, match="style='sporty'"):
         sc.curved_overtaking(env, base, "sporty")
 
@@ -399,6 +405,8 @@ def test_eval_py_end_to_end(tmp_path, subprocess_env):
     sweep = res_json["sweep"]
     assert len(set(zip(sweep["lambda_e"], sweep["lambda_c"], strict=True))) == 9
     assert res_json["random_scenes"]["num_scenes"] == 4
+    assert res_json["curved"]["road_length_m"] == pytest.approx(410.0, abs=0.5)
+    assert res_json["curved"]["duration_s"] == pytest.approx(80.0)
     assert res_json["random_scenes"]["decisions"] == 6
     assert res_json["timing"]["rule_over_learned"] > 0
 

@@ -540,6 +540,10 @@ def _run_experiments(out_dir, env, base, programs, only, sizes, seed, prog):
                 results["metrics"][f"curved_{style}"] = {
                     n: _metrics(tr, scen.params, dt) for n, tr in traces.items()
                 }
+            results["curved"] = {
+                "duration_s": scen.num_decisions * env.cfg.decision_period,
+                "road_length_m": float(scen.road.length),
+            }
             figs["curved"] = curved
     if "random" in only:
         n, n_dec = sizes["num_scenes"], sizes["random_decisions"]

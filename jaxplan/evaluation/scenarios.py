@@ -30,6 +30,11 @@ from jaxplan.sim.validate import check_params, check_state
 LANE_WIDTH = table.default("lane_width")  # the paper's L, which Table 3's positions assume [m]
 PED_SPEED = table.default("ped_speed")  # walking speed of section 4.1's pedestrians [m/s]
 NO_WRAP = 10_000.0  # ring period of the open-road scenarios: nothing wraps within them [m]
+# Simulated time of the curved scenario (the paper gives none). The S-road is 410 m long: at
+# its 7 m/s reference speed that is 59 s, and 80 s leaves a planner 21 s of waiting for the
+# crossing pedestrian and the parked cars. 40 s ended every run near the crossing (180-204 m)
+# and hid a collision with the crossing pedestrian after 40 s (RESULTS.md).
+CURVED_DURATION = 80.0  # [s]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,7 +115,7 @@ def _env_like(env: TrafficEnv, max_vehicles: int, max_pedestrians: int, horizon:
 
 
 def curved_overtaking(
-    env: TrafficEnv, base: EnvParams, style: str = "moderate", duration: float = 40.0
+    env: TrafficEnv, base: EnvParams, style: str = "moderate", duration: float = CURVED_DURATION
 ) -> Scenario:
     """Section 4.1 / Table 2 on a two-lane S-road (see module docstring).
 
@@ -119,7 +124,8 @@ def curved_overtaking(
             C_p = 2 is the 3-candidate lane-indexed grid with the missing third lane masked).
         base: params to start from (reward constants, IDM constants).
         style: "cautious", "moderate" or "agile" (Table 2's lambda_e / lambda_c).
-        duration: simulated time [s].
+        duration: simulated time [s] (default :data:`CURVED_DURATION`, long enough to reach
+            the end of the road).
     """
     if style not in STYLES:
         raise ValueError(f"style={style!r} is invalid: must be one of {sorted(STYLES)}")
