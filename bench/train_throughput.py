@@ -11,7 +11,10 @@ Trains every phase of the config in a temporary workdir with the real host loop
 * ``seconds_to_plateau`` per network: wall time from the start of the run (compile included)
   until the chunk at which the mean reward per decision first reaches 95% of the way from its
   first-chunk value to its plateau (the mean of the last 20% of chunks);
-* ``env_steps_to_plateau`` per network: the same point in decisions of that network.
+* ``env_steps_to_plateau`` per network: the same point in decisions of that network;
+* ``phase_start_s`` per network: wall time from the start of the run to the end of the previous
+  phase's last chunk (0 for the first phase), and ``seconds_into_phase_to_plateau``: the
+  plateau time counted from there (the phase's own compile included).
 
 Devices: by default as ``train.py``, ``jaxplan.runtime.use_host_devices(1)``: one, unless
 ``JAXPLAN_HOST_DEVICES=N`` or an ``XLA_FLAGS`` with ``--xla_force_host_platform_device_count``
@@ -65,10 +68,13 @@ def main(argv: list[str]) -> int:
         "wall_s": wall,
         "seconds_to_plateau": {},
         "env_steps_to_plateau": {},
+        "phase_start_s": {},
+        "seconds_into_phase_to_plateau": {},
         "final_reward": {},
     }
     total_steps = 0
     steady = []
+    phase_start = 0.0
     for net in cfg.train.phases:
         rs = [r for r in rows if r["network"] == net]
         total_steps += rs[-1]["env_steps"]
@@ -80,12 +86,16 @@ def main(argv: list[str]) -> int:
         idx = int(np.argmax(y >= target)) if plateau >= y[0] else int(np.argmax(y <= target))
         out["seconds_to_plateau"][net] = rs[idx]["wall_s"]
         out["env_steps_to_plateau"][net] = rs[idx]["env_steps"]
+        out["phase_start_s"][net] = phase_start
+        out["seconds_into_phase_to_plateau"][net] = rs[idx]["wall_s"] - phase_start
         out["final_reward"][net] = plateau
         if not only_json:
             print(
                 f"{net}: reward {y[0]:.3f} -> plateau {plateau:.3f}; 95% at chunk {idx} "
-                f"({rs[idx]['env_steps']} decisions, {rs[idx]['wall_s']:.1f} s after start)"
+                f"({rs[idx]['env_steps']} decisions, {rs[idx]['wall_s']:.1f} s after start, "
+                f"{rs[idx]['wall_s'] - phase_start:.1f} s into the phase)"
             )
+        phase_start = rs[-1]["wall_s"]
     out["env_steps_per_s"] = total_steps / wall
     out["steady_env_steps_per_s"] = float(np.median(steady)) if steady else None
     if not only_json:
