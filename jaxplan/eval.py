@@ -3,12 +3,13 @@
     jaxplan-eval --workdir=DIR [--only=curved,interaction,random,sweep,figures]
                  [--num_scenes=10000] [--sweep_scenes=1000] [--no_gif] [--gif_frames=N]
                  [--no_progress] [--random_decisions=N] [--sweep_grid=10] [--sweep_decisions=40]
-                 [--seed=0] [--out=eval] [--config.KEY=VALUE ...]
+                 [--curved_decisions=N] [--seed=0] [--out=eval] [--config.KEY=VALUE ...]
 
 Writes metrics.json, metrics.md and the figures (Fig. 3, 6, 7, 9, the style Pareto plot and
 GIFs of both paper scenarios), reporting each stage on stderr (``--no_progress``: silent).
-``--random_decisions`` (default: the training horizon), ``--sweep_grid`` and
-``--sweep_decisions`` shrink the random-scene and sweep experiments for quick checks;
+``--random_decisions`` (default: the training horizon), ``--sweep_grid``, ``--sweep_decisions``
+and ``--curved_decisions`` (default: the whole 80 s curved scene) shrink the random-scene,
+sweep and curved experiments for quick checks;
 ``--gif_frames=N`` keeps each GIF's first N frames (default: every decision of the scene).
 ``--config.KEY=VALUE`` evaluates the trained networks under a changed config (scenes, reward,
 ``env.lane_change_check``; not the networks' shapes), best with ``--out=NAME`` so the results go
@@ -23,8 +24,8 @@ import sys
 USAGE = (
     "usage: python eval.py --workdir=DIR [--only=curved,interaction,random,sweep,figures] "
     "[--num_scenes=N] [--sweep_scenes=N] [--no_gif] [--gif_frames=N] [--no_progress] "
-    "[--random_decisions=N] [--sweep_grid=N] [--sweep_decisions=N] [--seed=N] [--out=NAME] "
-    "[--config.KEY=VALUE ...]"
+    "[--random_decisions=N] [--sweep_grid=N] [--sweep_decisions=N] [--curved_decisions=N] "
+    "[--seed=N] [--out=NAME] [--config.KEY=VALUE ...]"
 )
 
 
@@ -40,6 +41,7 @@ OPTIONS = (
     "random_decisions",
     "sweep_grid",
     "sweep_decisions",
+    "curved_decisions",
     "out",
 )
 # Integer options: (smallest, largest) allowed value and how the message says it.
@@ -50,6 +52,7 @@ INTS = {
     "random_decisions": (1, None, "an integer >= 1"),
     "sweep_grid": (1, None, "an integer >= 1"),
     "sweep_decisions": (1, None, "an integer >= 1"),
+    "curved_decisions": (1, None, "an integer >= 1"),
     "gif_frames": (1, None, "an integer >= 1"),
 }
 

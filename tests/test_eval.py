@@ -340,6 +340,7 @@ TINY_EVAL = (
     "--sweep_scenes=2",
     "--sweep_grid=3",
     "--random_decisions=6",
+    "--curved_decisions=20",
     "--sweep_decisions=6",
     "--gif_frames=3",
 )
@@ -406,7 +407,7 @@ def test_eval_py_end_to_end(tmp_path, subprocess_env):
     assert len(set(zip(sweep["lambda_e"], sweep["lambda_c"], strict=True))) == 9
     assert res_json["random_scenes"]["num_scenes"] == 4
     assert res_json["curved"]["road_length_m"] == pytest.approx(410.0, abs=0.5)
-    assert res_json["curved"]["duration_s"] == pytest.approx(80.0)
+    assert res_json["curved"]["duration_s"] == pytest.approx(10.0)  # --curved_decisions=20
     assert res_json["random_scenes"]["decisions"] == 6
     assert res_json["timing"]["rule_over_learned"] > 0
 

@@ -455,11 +455,12 @@ def test_eval_bad_out_or_override_is_one_line_error(arg, words, copy, capsys):
     assert snapshot(copy) == before
 
 
+@pytest.mark.parametrize("name", ["num_scenes", "curved_decisions"])
 @pytest.mark.parametrize("value", ["abc", "0", "1.5"])
-def test_eval_integer_options(value, tmp_path, capsys):
-    rc, err = run_eval(capsys, f"--workdir={tmp_path}", f"--num_scenes={value}")
+def test_eval_integer_options(name, value, tmp_path, capsys):
+    rc, err = run_eval(capsys, f"--workdir={tmp_path}", f"--{name}={value}")
     assert rc == 2
-    one_line_error(err, f"--num_scenes={value!r}", "an integer >= 1")
+    one_line_error(err, f"--{name}={value!r}", "an integer >= 1")
 
 
 # 8. A torn metrics line of a checkpointed chunk ---------------------------------------------

@@ -423,6 +423,7 @@ def evaluate(
     random_decisions: int | None = None,
     sweep_grid: int = 10,
     sweep_decisions: int = 40,
+    curved_decisions: int | None = None,
     progress: bool = True,
     overrides: dict[str, str] | None = None,
     out: str = "eval",
@@ -440,6 +441,8 @@ def evaluate(
         random_decisions: decisions per random scene (None: the training horizon).
         sweep_grid: the sweep's pairs are ``sweep_grid x sweep_grid`` (lambda_e, lambda_c).
         sweep_decisions: decisions per scene of the sweep.
+        curved_decisions: decisions of the curved scene (None: its whole
+            :data:`~jaxplan.evaluation.scenarios.CURVED_DURATION`).
         progress: report the stages and chunks on stderr (:class:`Progress`).
         overrides: config changes (``KEY: text``) to evaluate the trained networks under, e.g.
             ``{"env.lane_change_check": "true"}`` (scenes, reward, masks; not network shapes).
@@ -460,6 +463,11 @@ def evaluate(
         "random_decisions": env.cfg.horizon if random_decisions is None else random_decisions,
         "sweep_grid": sweep_grid,
         "sweep_decisions": sweep_decisions,
+        "curved_seconds": (
+            sc.CURVED_DURATION
+            if curved_decisions is None
+            else curved_decisions * env.cfg.decision_period
+        ),
     }
     stages = tuple(o for o in RUN_ORDER if o in only) + ("files",)
     prog = Progress(stages, enabled=progress)
@@ -534,7 +542,7 @@ def _run_experiments(out_dir, env, base, programs, only, sizes, seed, prog):
         with prog.stage("curved", f"Table 2, {len(sc.STYLES)} styles x {len(PLANNERS)} planners"):
             curved = {}
             for style in sc.STYLES:
-                scen = sc.curved_overtaking(env, base, style)
+                scen = sc.curved_overtaking(env, base, style, sizes["curved_seconds"])
                 traces = run_scenario(scen, programs, key)
                 curved[style] = (scen, traces)
                 results["metrics"][f"curved_{style}"] = {
