@@ -316,7 +316,7 @@ class TrafficEnv:
         end_l: jax.Array,
         params: EnvParams,
         a_n_peak: jax.Array | float = 0.0,
-    ) -> tuple[jax.Array, jax.Array]:
+    ) -> tuple[jax.Array, jax.Array, jax.Array]:
         """(C, C_lat, C_lon): eq. 25 as in :meth:`comfort`; ``C_lat = -|L_t - L_r| / l_scale``,
         what the path choice costs on its own (``reward.split = "modular"``,
         :func:`jaxplan.sim.reward.combine`); ``C_lon = -|S_t - S_r| / s_scale``, what the speed
