@@ -131,6 +131,38 @@ def _rule_based(cfg, state, params):
     return act, pl.candidate_scores(env, state, params)
 
 
+def test_idm_mobil_waits_in_its_lane_for_the_crossing_walker(env_base):
+    """IDM+MOBIL in the curved scenario from 160 m at 6 m/s in the right lane, the crossing
+    pedestrian (185 m) walking out of the ego's lane towards the right kerb (l = -1.5, vl < 0).
+    The left lane ahead is free, but no lane change starts at a crossing: the ego stays in its
+    lane at every decision, slows to a crawl before the walker (it turns back at l_lo = -4.5
+    and walks through the lane again), never touches it and drives on behind it, past 190 m in
+    25 s."""
+    from jaxplan.evaluation.rollout import rollout
+
+    env, base = env_base
+    scen = sc.curved_overtaking(env, base, "moderate")
+    st = scen.state
+    peds = st.peds.replace(l=st.peds.l.at[1].set(-1.5), vl=st.peds.vl.at[1].set(-1.2))
+    ego = st.ego.replace(s=jnp.float32(160.0), v=jnp.float32(6.0))
+    state = st.replace(ego=ego, peds=peds)
+    n = int(round(25.0 / scen.env.cfg.decision_period))
+    plan = pl.idm_mobil_planner(scen.env)
+    tr = jax.jit(lambda s, q: rollout(scen.env, plan, s, q, jax.random.PRNGKey(0), n))(
+        state, scen.params
+    )
+    assert np.asarray(tr.alive).all() and not np.asarray(tr.crashed).any()
+    np.testing.assert_allclose(np.asarray(tr.l), -1.75, atol=0.05)
+    s = np.asarray(tr.s)
+    assert s[-1] > 190.0, s
+    # It waited: below 0.5 m/s, its bumper short of the walker, while the walker was back
+    # across the ego's half-width (0.95 m) plus the walker's radius (0.3 m) of l = -1.75.
+    front = s + 0.5 * float(scen.params.ego_length)
+    in_lane = np.abs(np.asarray(tr.peds_l)[:, 1] + 1.75) < 0.95 + 0.3
+    waited = (np.asarray(tr.v) < 0.5) & (front < 185.0 - 0.3) & in_lane
+    assert waited.any(), (np.asarray(tr.v), np.asarray(tr.peds_l)[:, 1])
+
+
 def test_rule_based_picks_the_argmax_by_hand(paper_env_base):
     """Empty road, ego in the middle lane at v = v_ref = 13 m/s, moderate style.
 

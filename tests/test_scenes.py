@@ -263,8 +263,8 @@ def test_free_walker_crossing_claims_the_lanes_of_its_next_3_s():
     """A free walker (no kerb waits, the curved scenario's crossing pedestrian) on a 3-lane road
     (lanes 3.5 m wide, centres 3.5 / 0 / -3.5, lane 0 leftmost) walking left at 1.2 m/s sweeps
     3.6 m in 3 s: from the right kerb (l = -5.75, off the road) to -2.15, the right lane (2)
-    only; from l = -1.0 to 2.6, lanes 1 and 0 (it bounces at l_hi = 5.75, so from 4.0 it reaches
-    only 5.75: lane 0); standing still (vl = 0) or walking along the road it claims its own
+    only; from l = -1.0 to 2.6, lanes 1 and 0 (it turns back at l_hi = 5.75, so from 4.0 it
+    sweeps 4.0 .. 5.75 and back to 3.9: lane 0); standing still (vl = 0) or walking along the road it claims its own
     lane; a crossing pedestrian keeps claiming every lane ahead of it."""
     p = params()
     rows = [
@@ -277,6 +277,48 @@ def test_free_walker_crossing_claims_the_lanes_of_its_next_3_s():
     lo, hi = traffic.ped_lane_range(peds(rows, m=5), p)
     np.testing.assert_array_equal(lo, [2, 0, 0, 2, 0])
     np.testing.assert_array_equal(hi, [2, 1, 0, 2, 2])
+
+
+def test_free_walker_prediction_turns_back_where_it_walks_back():
+    """A free walker bounces between l_lo and l_hi (the curved scenario's crossing pedestrian:
+    -4.5 .. 4.5, 1 m beyond each edge of the 7 m road). Its predicted lateral offset is where
+    the simulation walks it, however many turns the time holds, and the lanes it claims over
+    the next 3 s include the ones it walks back into.
+
+    By hand, on the 2-lane road (lane 0 is l in [0, 3.5], lane 1 is [-3.5, 0]; a disc of 0.3 m):
+    walking right (vl = -1.2) at l = -4.0 it reaches l_lo after 0.42 s and walks back 3.1 m, to
+    -1.4: it sweeps -4.5 .. -1.4 and claims lane 1. Clipped at l_lo (no turn) it would sweep
+    -4.5 .. -4.0, off the road, and claim nothing. At l = -3.3 it reaches -2.1 (sweeps
+    -4.5 .. -2.1: lane 1); at l = 3.9 walking left it turns at 4.5 and reaches 1.5 (lane 0)."""
+    p = params(num_lanes=2.0)
+    rows = [
+        dict(l=-4.0, vl=-1.2, l_lo=-4.5, l_hi=4.5),
+        dict(l=-3.3, vl=-1.2, l_lo=-4.5, l_hi=4.5),
+        dict(l=3.9, vl=1.2, l_lo=-4.5, l_hi=4.5),
+        dict(l=0.0, vl=1.2, l_lo=-4.5, l_hi=4.5),
+    ]
+    w = peds(rows, m=4)
+    lo, hi = traffic.walker_swept(w, 3.0)
+    np.testing.assert_allclose(lo, [-4.5, -4.5, 1.5, 0.0], atol=1e-5)
+    np.testing.assert_allclose(hi, [-1.4, -2.1, 4.5, 3.6], atol=1e-5)
+    c_lo, c_hi = traffic.ped_lane_range(w, p)
+    np.testing.assert_array_equal(c_lo, [1, 1, 0, 0])
+    np.testing.assert_array_equal(c_hi, [1, 1, 0, 1])  # at l = 0 its disc touches lane 1 too
+    # Against the simulation, in numpy: reflect at each bound, steps of 0.05 s, up to 21 s
+    # (more than one full period of 15 s).
+    l = np.array([r["l"] for r in rows], np.float64)
+    vl = np.array([r["vl"] for r in rows], np.float64)
+    for n in range(1, 421):
+        l = l + vl * 0.05
+        over, under = l > 4.5, l < -4.5
+        l = np.where(over, 9.0 - l, np.where(under, -9.0 - l, l))
+        vl = np.where(over | under, -vl, vl)
+        if n % 20 == 0:
+            got = traffic.walker_lateral_at(w, jnp.float32(n * 0.05))
+            np.testing.assert_allclose(np.asarray(got), l, atol=1e-3, err_msg=f"t = {n * 0.05}")
+    # A crossing pedestrian stops at the far kerb instead.
+    kerb = peds([dict(l=-5.75, vl=1.2, l_lo=-5.75, l_hi=5.75, crossing=True)])
+    np.testing.assert_allclose(traffic.walker_lateral_at(kerb, 20.0)[0], 5.75)
 
 
 @pytest.mark.parametrize("prob", [0.0, 0.5, 1.0])

@@ -27,7 +27,13 @@ from jaxplan.sim import features, reward
 from jaxplan.sim.collision import ego_collision, off_road, wrap_ds
 from jaxplan.sim.env import EnvState, TrafficEnv
 from jaxplan.sim.features import Observation
-from jaxplan.sim.traffic import bend_speed, idm_accel, safe_distance, traffic_step
+from jaxplan.sim.traffic import (
+    bend_speed,
+    idm_accel,
+    safe_distance,
+    traffic_step,
+    walker_lateral_at,
+)
 from jaxplan.sim.types import Ego, EnvParams, lane_centres, lateral_velocity, nearest_lane
 
 Planner = Callable[[jax.Array, Observation, EnvState, EnvParams], jax.Array]
@@ -67,7 +73,8 @@ def predict_others(state: EnvState, params: EnvParams, dt: float):
     seconds), stopping at speed 0, and keeps the lateral speed of a lane change in progress
     until it reaches the target lane's centre. A vehicle ahead of the ego never accelerates in
     the prediction (a braking leader keeps braking; a faster one is not assumed to pull away).
-    Parked vehicles stand; pedestrians keep their velocity (a waiting one waits).
+    Parked vehicles stand; pedestrians keep their velocity (a waiting one waits; a free walker
+    turns back at its turn-around points: ``traffic.walker_lateral_at``).
 
     Args:
         state: the scene now; params: its params; dt: step used to read the accelerations [s].
@@ -99,7 +106,7 @@ def predict_others(state: EnvState, params: EnvParams, dt: float):
         )
         peds = p.replace(
             s=p.s + jnp.where(p.active, p.vs * t, 0.0),
-            l=jnp.clip(p.l + jnp.where(p.active, lateral_velocity(p) * t, 0.0), p.l_lo, p.l_hi),
+            l=jnp.where(p.active, walker_lateral_at(p, t), p.l),
         )
         return others, peds
 
@@ -247,7 +254,10 @@ def idm_mobil_planner(
     emergency candidate when ``a`` is below every other one). Lane: MOBIL (egoistic by default,
     ``politeness`` 0) compares the IDM acceleration in the neighbouring lanes; a change must
     keep the new follower's IDM braking above ``-b_safe`` and leave the safe distance of eq. 22
-    to both the new leader and the new follower. A change in progress is kept.
+    to both the new leader and the new follower, and no change starts at a crossing (a
+    pedestrian walking across the road within the ego's stopping distance to a standing
+    object by eq. 22 plus ``min_path_length`` ahead, or beside it): the ego waits in its
+    lane, as the rules of the road ask. A change in progress is kept.
     """
     cfg = env.cfg
     lanes = cfg.max_lanes
@@ -271,13 +281,23 @@ def idm_mobil_planner(
         onehot = lambda k: jnp.arange(lanes) == k  # noqa: E731
         occ, _ = features.ego_lanes(ego, params, lanes)
         a_cur, _, _ = accel_in(sur, onehot(cur) | occ, ego, v_des, params)
+        # No lane change at a crossing: while a pedestrian walking across the road is within
+        # the ego's stopping distance plus one lane change (a path spans at least
+        # min_path_length) ahead, or not yet passed, the ego waits in its lane.
+        peds = state.peds
+        gap_p = wrap_ds(peds.s - ego.s, params.ring_length) - 0.5 * params.ego_length - peds.radius
+        edge = 0.5 * params.num_lanes * params.lane_width + peds.radius
+        crosser = peds.active & (lateral_velocity(peds) != 0.0) & (jnp.abs(peds.l) <= edge + 1.0)
+        reach = safe_distance(ego.v, jnp.zeros_like(ego.v), params) + params.min_path_length
+        near = (gap_p > -params.ego_length - 2.0 * peds.radius) & (gap_p < reach)
+        at_crossing = jnp.any(crosser & near)
         best, best_gain = cur, jnp.asarray(threshold, jnp.float32)
         for step in (-1, 1):
             t = cur + step
             a_t, a_f, ok = accel_in(sur, onehot(t), ego, v_des, params)
             gain = a_t - a_cur + politeness * a_f
             exists = (t >= 0) & (t < params.num_lanes)
-            take = exists & ok & (gain > best_gain)
+            take = exists & ok & ~at_crossing & (gain > best_gain)
             best = jnp.where(take, t, best)
             best_gain = jnp.where(take, gain, best_gain)
         centre = lane_centres(params.num_lanes, params.lane_width, lanes)

@@ -118,6 +118,57 @@ def bend_speed(s: jax.Array, v_des: jax.Array, params: EnvParams) -> jax.Array:
 PED_CLAIM_AHEAD = 3.0  # a free walker crossing the road claims the lanes it reaches in this [s]
 
 
+def _walker_unfolded(peds: Pedestrians, t) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """A free walker's lateral motion unfolded: ``(u_now, u_then, width)``.
+
+    Between its turn-around points a free walker's ``l`` is a triangle wave of period
+    ``2 (l_hi - l_lo)`` (:func:`pedestrians_step` reflects it at each bound); ``u`` is the
+    distance walked from ``l_lo`` without the reflections, ``u_then = u_now + vl t``.
+    """
+    width = jnp.maximum(peds.l_hi - peds.l_lo, 1e-6)
+    vl = lateral_velocity(peds)
+    # Walking towards l_lo is the second half of the period: unfold it there.
+    u0 = jnp.where(vl < 0.0, 2.0 * width - (peds.l - peds.l_lo), peds.l - peds.l_lo)
+    return u0, u0 + jnp.abs(vl) * t, width
+
+
+def _fold(u: jax.Array, lo: jax.Array, width: jax.Array) -> jax.Array:
+    m = jnp.mod(u, 2.0 * width)
+    return lo + width - jnp.abs(m - width)
+
+
+def walker_lateral_at(peds: Pedestrians, t) -> jax.Array:
+    """Each pedestrian's lateral offset ``t`` seconds ahead at its present velocity [m].
+
+    A free walker is reflected at ``l_lo`` / ``l_hi`` as :func:`pedestrians_step` moves it (a
+    triangle wave, however many turns ``t`` holds); a crossing pedestrian stops at the far kerb;
+    a waiting one stays.
+    """
+    u0, u1, width = _walker_unfolded(peds, t)
+    free = _fold(u1, peds.l_lo, width)
+    ahead = jnp.clip(peds.l + lateral_velocity(peds) * t, peds.l_lo, peds.l_hi)
+    return jnp.where(peds.crossing, ahead, free)
+
+
+def walker_swept(peds: Pedestrians, t) -> tuple[jax.Array, jax.Array]:
+    """``(lo, hi)``: the lateral interval each pedestrian's centre sweeps over the next ``t`` s.
+
+    The end points now and after ``t``, widened to a turn-around point wherever the walk
+    reaches it (a free walker turned back at ``l_lo`` has swept down to ``l_lo`` and back up).
+    """
+    u0, u1, width = _walker_unfolded(peds, t)
+    l0, l1 = peds.l, walker_lateral_at(peds, t)
+    lo, hi = jnp.minimum(l0, l1), jnp.maximum(l0, l1)
+    # Fold points at u = k W: even k is l_lo, odd k is l_hi. Crossed: k in (k0, k1].
+    k0, k1 = jnp.floor(u0 / width), jnp.floor(u1 / width)
+    crossed = (k1 > k0) & ~peds.crossing
+    both = (k1 - k0) >= 2.0
+    k1_even = jnp.mod(k1, 2.0) == 0.0
+    lo = jnp.where(crossed & (both | k1_even), peds.l_lo, lo)
+    hi = jnp.where(crossed & (both | ~k1_even), peds.l_hi, hi)
+    return lo, hi
+
+
 def ped_lane_range(peds: Pedestrians, params: EnvParams) -> tuple[jax.Array, jax.Array]:
     """Lanes each pedestrian claims, ``(lo, hi)`` int32 (``lo > hi``: none).
 
@@ -125,13 +176,14 @@ def ped_lane_range(peds: Pedestrians, params: EnvParams) -> tuple[jax.Array, jax
     lane between it and the far kerb (outside hard mode), so traffic yields before it arrives.
     A free walker moving across the road (no kerb waits: the curved scenario's scripted one)
     claims the lanes its disc sweeps over the next ``PED_CLAIM_AHEAD`` = 3 s (3.6 m at
-    1.2 m/s), so the ego sees it coming rather than when it is already in the lane.
+    1.2 m/s, turned back at ``l_lo`` / ``l_hi`` as it walks: :func:`walker_swept`), so the ego
+    sees it coming rather than when it is already in the lane, and sees it coming back.
     """
     vl = lateral_velocity(peds)
-    l_next = jnp.clip(peds.l + vl * PED_CLAIM_AHEAD, peds.l_lo, peds.l_hi)
+    sw_lo, sw_hi = walker_swept(peds, PED_CLAIM_AHEAD)
     sweeping = ~peds.crossing & (vl != 0.0)
-    mid = jnp.where(sweeping, 0.5 * (peds.l + l_next), peds.l)
-    half = jnp.where(sweeping, 0.5 * jnp.abs(l_next - peds.l), 0.0) + peds.radius
+    mid = jnp.where(sweeping, 0.5 * (sw_lo + sw_hi), peds.l)
+    half = jnp.where(sweeping, 0.5 * (sw_hi - sw_lo), 0.0) + peds.radius
     lo, hi = occupied_lane_range(mid, half, params)
     last = jnp.asarray(params.num_lanes - 1.0, jnp.float32).astype(jnp.int32)
     ahead = peds.crossing & peds.walking & (params.hard < 0.5)
