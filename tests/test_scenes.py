@@ -264,8 +264,8 @@ def test_free_walker_crossing_claims_the_lanes_of_its_next_3_s():
     (lanes 3.5 m wide, centres 3.5 / 0 / -3.5, lane 0 leftmost) walking left at 1.2 m/s sweeps
     3.6 m in 3 s: from the right kerb (l = -5.75, off the road) to -2.15, the right lane (2)
     only; from l = -1.0 to 2.6, lanes 1 and 0 (it turns back at l_hi = 5.75, so from 4.0 it
-    sweeps 4.0 .. 5.75 and back to 3.9: lane 0); standing still (vl = 0) or walking along the road it claims its own
-    lane; a crossing pedestrian keeps claiming every lane ahead of it."""
+    sweeps 4.0 .. 5.75 and back to 3.9: lane 0); standing still (vl = 0) or walking along the
+    road it claims its own lane; a crossing pedestrian keeps claiming every lane ahead of it."""
     p = params()
     rows = [
         dict(l=-5.75, vl=1.2, l_lo=-5.75, l_hi=5.75),

@@ -145,7 +145,8 @@ def walker_lateral_at(peds: Pedestrians, t) -> jax.Array:
     a waiting one stays.
     """
     u0, u1, width = _walker_unfolded(peds, t)
-    free = _fold(u1, peds.l_lo, width)
+    # (One not walking across stays where it is, inside its bounds or not.)
+    free = jnp.where(lateral_velocity(peds) == 0.0, peds.l, _fold(u1, peds.l_lo, width))
     ahead = jnp.clip(peds.l + lateral_velocity(peds) * t, peds.l_lo, peds.l_hi)
     return jnp.where(peds.crossing, ahead, free)
 

@@ -1,0 +1,60 @@
+"""Decision-by-decision trace of one planner in the curved scenario (Table 2).
+
+    PYTHONPATH=. python bench/curved_trace.py WORKDIR [--planner=IDM+MOBIL|rule-based|learned]
+        [--style=moderate] [--from_s=150] [--to_s=200]
+
+Prints, for every decision whose ego station lies in ``[from_s, to_s]`` (and the decision a
+collision ends the scene at), the ego's station, lateral offset and speed, the chosen
+``(path, speed)`` action, the crossing pedestrian's lateral offset, the bumper gap to the front
+object in the ego's lanes (10000: none) and the collision kind (``sim.env.COLLISION_KINDS``).
+The learned planner's own view is ``bench/branch_q.py --scenario=curved``.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import jax
+import numpy as np
+
+from jaxplan.evaluation import scenarios as sc
+from jaxplan.evaluation.rollout import rollout
+from jaxplan.evaluation.run import PLANNERS, load_workdir, make_planners
+from jaxplan.sim.env import COLLISION_KINDS
+
+
+def _opt(argv, name, default):
+    return next((a.split("=", 1)[1] for a in argv if a.startswith(f"--{name}=")), default)
+
+
+def main(argv: list[str]) -> None:
+    wd = next(a for a in argv if not a.startswith("--"))
+    name, style = _opt(argv, "planner", "IDM+MOBIL"), _opt(argv, "style", "moderate")
+    lo, hi = float(_opt(argv, "from_s", 150.0)), float(_opt(argv, "to_s", 200.0))
+    if name not in PLANNERS:
+        raise SystemExit(f"--planner={name!r} is invalid: must be one of {list(PLANNERS)}")
+    _, env, base, nets, params = load_workdir(wd, {})
+    scen = sc.curved_overtaking(env, base, style)
+    plan = make_planners(scen.env, nets, params)[name]
+
+    def run(state, p):
+        return rollout(scen.env, plan, state, p, jax.random.PRNGKey(0), scen.num_decisions)
+
+    tr = jax.jit(run)(scen.state, scen.params)
+    s, l, v = (np.asarray(x) for x in (tr.s, tr.l, tr.v))
+    act, kind, alive = np.asarray(tr.action), np.asarray(tr.collision_kind), np.asarray(tr.alive)
+    ped_l, gap = np.asarray(tr.peds_l)[:, -1], np.asarray(tr.gap_front)
+    print(f"{name}, {style}: decision, s [m], l [m], v [m/s], (path, speed), walker l [m], gap")
+    for k in range(len(s)):
+        if not alive[k]:
+            break
+        if lo <= s[k] <= hi or kind[k]:
+            crash = f"  COLLISION: {COLLISION_KINDS[int(kind[k])]}" if kind[k] else ""
+            print(
+                f"{k:4d} {s[k]:7.1f} {l[k]:6.2f} {v[k]:5.2f} ({act[k, 0]}, {act[k, 1]})"
+                f" {ped_l[k]:6.2f} {min(gap[k], 10000.0):7.1f}{crash}"
+            )
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
