@@ -33,7 +33,10 @@ def _opt(argv, name, default):
 
 
 def main(argv: list[str]) -> None:
-    wd = next(a for a in argv if not a.startswith("--"))
+    wds = [a for a in argv if not a.startswith("--")]
+    if len(wds) != 1:
+        raise SystemExit(__doc__.strip().splitlines()[2].strip())
+    wd = wds[0]
     other = _opt(argv, "compare", None)
     seed, kind = int(_opt(argv, "seed", 0)), _opt(argv, "kind", "front")
     chunks, show = int(_opt(argv, "chunks", 10)), int(_opt(argv, "show", 4))
@@ -44,7 +47,12 @@ def main(argv: list[str]) -> None:
     _, env, base, nets, params = R.load_workdir(wd, {})
     planners = {wd: pl.learned_planner(nets, params)}
     if other:
-        _, _, _, nets2, params2 = R.load_workdir(other, {})
+        _, env2, _, nets2, params2 = R.load_workdir(other, {})
+        if env2.cfg != env.cfg:
+            raise SystemExit(
+                f"--compare={other!r} is invalid: its environment ({env2.cfg}) is not "
+                f"{wd!r}'s ({env.cfg}); compare workdirs of one environment config"
+            )
         planners[other] = pl.learned_planner(nets2, params2)
     base = R.random_scene_params(base)
     p = with_styles(base, jnp.full((BATCH,), base.lambda_e), jnp.full((BATCH,), base.lambda_c))

@@ -28,8 +28,13 @@ def _opt(argv, name, default):
 
 
 def main(argv: list[str]) -> None:
-    wd = next(a for a in argv if not a.startswith("--"))
+    wds = [a for a in argv if not a.startswith("--")]
+    if len(wds) != 1:
+        raise SystemExit(__doc__.strip().splitlines()[2].strip())
+    wd = wds[0]
     name, style = _opt(argv, "planner", "IDM+MOBIL"), _opt(argv, "style", "moderate")
+    if style not in sc.STYLES:
+        raise SystemExit(f"--style={style!r} is invalid: must be one of {list(sc.STYLES)}")
     lo, hi = float(_opt(argv, "from_s", 150.0)), float(_opt(argv, "to_s", 200.0))
     if name not in PLANNERS:
         raise SystemExit(f"--planner={name!r} is invalid: must be one of {list(PLANNERS)}")

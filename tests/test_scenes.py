@@ -304,18 +304,39 @@ def test_free_walker_prediction_turns_back_where_it_walks_back():
     c_lo, c_hi = traffic.ped_lane_range(w, p)
     np.testing.assert_array_equal(c_lo, [1, 1, 0, 0])
     np.testing.assert_array_equal(c_hi, [1, 1, 0, 1])  # at l = 0 its disc touches lane 1 too
-    # Against the simulation, in numpy: reflect at each bound, steps of 0.05 s, up to 21 s
-    # (more than one full period of 15 s).
-    l = np.array([r["l"] for r in rows], np.float64)
-    vl = np.array([r["vl"] for r in rows], np.float64)
+    # Over 10 s it turns at both bounds: from l = 4.0 walking left it sweeps the whole range;
+    # from l = 0 it walks 4.5 m up to 4.5 and 7.5 m back down, to -3.0. Starting at a bound:
+    # from -4.5 walking left it reaches -0.9 in 3 s, from 4.5 walking right 0.9, from -4.5
+    # walking right (out) it turns at once and reaches -0.9 too.
+    lo10, hi10 = traffic.walker_swept(peds(rows[2:4], m=2).replace(l=jnp.float32([4.0, 0.0])), 10.0)
+    np.testing.assert_allclose(lo10, [-4.5, -3.0], atol=1e-5)
+    np.testing.assert_allclose(hi10, [4.5, 4.5], atol=1e-5)
+    edge = [
+        dict(l=-4.5, vl=1.2, l_lo=-4.5, l_hi=4.5),
+        dict(l=4.5, vl=-1.2, l_lo=-4.5, l_hi=4.5),
+        dict(l=-4.5, vl=-1.2, l_lo=-4.5, l_hi=4.5),
+    ]
+    lo_e, hi_e = traffic.walker_swept(peds(edge, m=3), 3.0)
+    np.testing.assert_allclose(lo_e, [-4.5, 0.9, -4.5], atol=1e-5)
+    np.testing.assert_allclose(hi_e, [-0.9, 4.5, -0.9], atol=1e-5)
+    # Against the simulation: in numpy (reflect at each bound) and by traffic.pedestrians_step
+    # itself, steps of 0.05 s, up to 21 s (more than one full period of 15 s).
+    all_rows = rows + edge
+    w = peds(all_rows, m=len(all_rows))
+    l = np.array([r["l"] for r in all_rows], np.float64)
+    vl = np.array([r["vl"] for r in all_rows], np.float64)
+    stepped = w
+    step = jax.jit(lambda q: traffic.pedestrians_step(q, 0.05))
     for n in range(1, 421):
         l = l + vl * 0.05
         over, under = l > 4.5, l < -4.5
         l = np.where(over, 9.0 - l, np.where(under, -9.0 - l, l))
         vl = np.where(over | under, -vl, vl)
+        stepped = step(stepped)
         if n % 20 == 0:
-            got = traffic.walker_lateral_at(w, jnp.float32(n * 0.05))
-            np.testing.assert_allclose(np.asarray(got), l, atol=1e-3, err_msg=f"t = {n * 0.05}")
+            got = np.asarray(traffic.walker_lateral_at(w, jnp.float32(n * 0.05)))
+            np.testing.assert_allclose(got, l, atol=1e-3, err_msg=f"numpy, t = {n * 0.05}")
+            np.testing.assert_allclose(got, stepped.l, atol=1e-3, err_msg=f"step, t = {n * 0.05}")
     # A crossing pedestrian stops at the far kerb instead.
     kerb = peds([dict(l=-5.75, vl=1.2, l_lo=-5.75, l_hi=5.75, crossing=True)])
     np.testing.assert_allclose(traffic.walker_lateral_at(kerb, 20.0)[0], 5.75)

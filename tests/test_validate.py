@@ -70,6 +70,34 @@ def test_bad_states_name_the_field(state, field, value, words):
     check_state(state, P)
 
 
+def test_a_free_walker_crossing_must_start_within_its_turn_around_points(state):
+    """A free walker with a lateral speed 1 m outside [l_lo, l_hi] is refused, naming its l and
+    the bounds; the same walker at a bound, a walker along the road (vl = 0) outside its bounds,
+    and a crossing pedestrian (it waits on a kerb) pass."""
+    m = state.peds.s.shape[0]
+    one = jnp.arange(m) == 0
+
+    def walker(l, vl, crossing=False):
+        p = state.peds
+        return state.replace(
+            peds=p.replace(
+                l=jnp.where(one, l, p.l),
+                vl=jnp.where(one, vl, p.vl),
+                l_lo=jnp.where(one, -4.5, p.l_lo),
+                l_hi=jnp.where(one, 4.5, p.l_hi),
+                active=p.active | one,
+                crossing=jnp.where(one, crossing, p.crossing),
+            )
+        )
+
+    with pytest.raises(ValueError) as e:
+        check_state(walker(-5.5, 1.2), P)
+    assert "peds.l=-5.5 is invalid" in str(e.value) and "[-4.5, 4.5]" in str(e.value)
+    check_state(walker(-4.5, 1.2), P)
+    check_state(walker(-5.5, 0.0), P)
+    check_state(walker(-5.5, 1.2, crossing=True), P)
+
+
 @pytest.mark.parametrize(
     "action, words",
     [

@@ -123,7 +123,9 @@ def _walker_unfolded(peds: Pedestrians, t) -> tuple[jax.Array, jax.Array, jax.Ar
 
     Between its turn-around points a free walker's ``l`` is a triangle wave of period
     ``2 (l_hi - l_lo)`` (:func:`pedestrians_step` reflects it at each bound); ``u`` is the
-    distance walked from ``l_lo`` without the reflections, ``u_then = u_now + vl t``.
+    distance walked from ``l_lo`` without the reflections, ``u_then = u_now + |vl| t``. The
+    walker must start within its bounds (``validate.check_state`` refuses one outside them):
+    :func:`pedestrians_step` walks one outside in a straight line.
     """
     width = jnp.maximum(peds.l_hi - peds.l_lo, 1e-6)
     vl = lateral_velocity(peds)

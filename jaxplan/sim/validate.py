@@ -64,7 +64,8 @@ def check_state(state, params: EnvParams):
     """Checks an (unbatched or batched) ``EnvState`` that a user built; returns it.
 
     The ego's speed finite and >= 0, its yaw within ``MAX_YAW`` of the road tangent, every
-    position finite; the others' speeds finite and >= 0.
+    position finite; the others' speeds finite and >= 0; a free walker with a lateral speed
+    between its turn-around points.
 
     Raises:
         ValueError: naming the field, its value and what is allowed.
@@ -91,6 +92,23 @@ def check_state(state, params: EnvParams):
     bad("others.v", others.v, lambda x: x >= 0, "finite speeds >= 0 m/s")
     for name in ("s", "l", "yaw"):
         bad(f"others.{name}", getattr(others, name), *finite)
+    # A free walker crossing the road bounces between l_lo and l_hi only from inside them
+    # (traffic.pedestrians_step); the prediction of it (traffic.walker_lateral_at) assumes so.
+    peds = jax.device_get(state.peds)
+    l, lo, hi = (np.asarray(x, np.float64).reshape(-1) for x in (peds.l, peds.l_lo, peds.l_hi))
+    across = (
+        np.asarray(peds.active).reshape(-1)
+        & ~np.asarray(peds.crossing).reshape(-1)
+        & (np.asarray(peds.vl).reshape(-1) != 0.0)
+    )
+    outside = across & ~((lo <= l) & (l <= hi))
+    if outside.any():
+        k = int(np.argmax(outside))
+        raise ValueError(
+            f"peds.l={float(l[k])!r} is invalid for a free walker with a lateral speed: must "
+            f"lie within its turn-around points [l_lo, l_hi] = [{float(lo[k])!r}, "
+            f"{float(hi[k])!r}]"
+        )
     return state
 
 
