@@ -18,6 +18,7 @@ import sys
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _cli import one_workdir, opt
 
 from jaxplan.evaluation import planners as pl
 from jaxplan.evaluation import run as R
@@ -28,19 +29,12 @@ from jaxplan.sim.scenarios import with_styles
 BATCH = 1000
 
 
-def _opt(argv, name, default):
-    return next((a.split("=", 1)[1] for a in argv if a.startswith(f"--{name}=")), default)
-
-
 def main(argv: list[str]) -> None:
-    wds = [a for a in argv if not a.startswith("--")]
-    if len(wds) != 1:
-        raise SystemExit(__doc__.strip().splitlines()[2].strip())
-    wd = wds[0]
-    other = _opt(argv, "compare", None)
-    seed, kind = int(_opt(argv, "seed", 0)), _opt(argv, "kind", "front")
-    chunks, show = int(_opt(argv, "chunks", 10)), int(_opt(argv, "show", 4))
-    before = int(_opt(argv, "before", 8))
+    wd = one_workdir(argv, __doc__)
+    other = opt(argv, "compare", None)
+    seed, kind = int(opt(argv, "seed", 0)), opt(argv, "kind", "front")
+    chunks, show = int(opt(argv, "chunks", 10)), int(opt(argv, "show", 4))
+    before = int(opt(argv, "before", 8))
     if kind not in COLLISION_KINDS[1:]:
         raise SystemExit(f"--kind={kind!r} is invalid: must be one of {list(COLLISION_KINDS[1:])}")
     code = COLLISION_KINDS.index(kind)

@@ -16,6 +16,7 @@ import sys
 
 import jax
 import numpy as np
+from _cli import one_workdir, opt
 
 from jaxplan.evaluation import scenarios as sc
 from jaxplan.evaluation.rollout import rollout
@@ -23,19 +24,12 @@ from jaxplan.evaluation.run import PLANNERS, load_workdir, make_planners
 from jaxplan.sim.env import COLLISION_KINDS
 
 
-def _opt(argv, name, default):
-    return next((a.split("=", 1)[1] for a in argv if a.startswith(f"--{name}=")), default)
-
-
 def main(argv: list[str]) -> None:
-    wds = [a for a in argv if not a.startswith("--")]
-    if len(wds) != 1:
-        raise SystemExit(__doc__.strip().splitlines()[2].strip())
-    wd = wds[0]
-    name, style = _opt(argv, "planner", "IDM+MOBIL"), _opt(argv, "style", "moderate")
+    wd = one_workdir(argv, __doc__)
+    name, style = opt(argv, "planner", "IDM+MOBIL"), opt(argv, "style", "moderate")
     if style not in sc.STYLES:
         raise SystemExit(f"--style={style!r} is invalid: must be one of {list(sc.STYLES)}")
-    lo, hi = float(_opt(argv, "from_s", 150.0)), float(_opt(argv, "to_s", 200.0))
+    lo, hi = float(opt(argv, "from_s", 150.0)), float(opt(argv, "to_s", 200.0))
     if name not in PLANNERS:
         raise SystemExit(f"--planner={name!r} is invalid: must be one of {list(PLANNERS)}")
     _, env, base, nets, params = load_workdir(wd, {})

@@ -18,6 +18,7 @@ import sys
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _cli import opt
 
 from jaxplan.evaluation import planners as pl
 from jaxplan.evaluation import probes as pr
@@ -25,17 +26,13 @@ from jaxplan.evaluation.rollout import rollout_batch
 from jaxplan.evaluation.run import load_workdir
 
 
-def _opt(argv, name, default):
-    return next((a.split("=", 1)[1] for a in argv if a.startswith(f"--{name}=")), default)
-
-
 def main(argv: list[str]) -> None:
     wd = next(a for a in argv if not a.startswith("--"))
-    lanes, ego_lane = int(_opt(argv, "lanes", 3)), int(_opt(argv, "ego_lane", 1))
-    which = _opt(argv, "planner", "both")
+    lanes, ego_lane = int(opt(argv, "lanes", 3)), int(opt(argv, "ego_lane", 1))
+    which = opt(argv, "planner", "both")
     _, env, base, nets, params = load_workdir(wd, {})
     dt = env.cfg.decision_period
-    from_dec = int(round(float(_opt(argv, "from_s", 15.0)) / dt))
+    from_dec = int(round(float(opt(argv, "from_s", 15.0)) / dt))
     window = int(round(pr.WINDOW / dt))  # the decisions the probe judges the band over
     if "--keep_lane" in argv:
         learned = pl.keep_lane_planner(env, nets, params)
