@@ -12,6 +12,7 @@ from jaxplan.sim.collision import (
     off_road,
     rectangles_overlap,
 )
+from jaxplan.sim.fastmath import sin_cos
 from jaxplan.sim.types import Ego, EnvParams, Pedestrians, Vehicles
 
 F32 = jnp.float32
@@ -177,6 +178,41 @@ def test_ego_collision_rotated_ego():
     peds = _peds([100.0], [0.0], [True])
     _, with_veh, _ = ego_collision_jit(_ego(0.0, 0.0, jnp.pi / 2), others, peds, p)
     np.testing.assert_array_equal(with_veh, [False, True])
+    # The rotated car 3.1 m to the left, with the headings' (sin, cos) given by the caller (the
+    # rule-based planner's form): (1, 0) for the ego turned by 90 degrees, (0, 1) for the cars.
+    trig = ((F32(1.0), F32(0.0)), (jnp.zeros(2, F32), jnp.ones(2, F32)))
+    ego = _ego(0.0, 0.0, jnp.pi / 2)
+    _, with_veh, _ = jax.jit(ego_collision)(ego, others, peds, p, trig)
+    np.testing.assert_array_equal(with_veh, [False, True])
+
+
+def test_ego_collision_with_given_headings_matches_computed_ones():
+    """``ego_collision(..., trig)`` with the sines and cosines of the same headings gives
+    exactly what it computes itself, over 2000 random ego / car / pedestrian placements."""
+    rng = np.random.default_rng(11)
+    n = 2000
+    p = EnvParams(ring_length=300.0)
+    ego_s, ego_l = rng.uniform(0, 300, n), rng.uniform(-4, 4, n)
+    ego_yaw = rng.uniform(-0.8, 0.8, n)
+    o_s = (ego_s[:, None] + rng.uniform(-8, 8, (n, 6))) % 300.0
+    o_l, o_yaw = rng.uniform(-5, 5, (n, 6)), rng.uniform(-0.6, 0.6, (n, 6))
+    p_s = (ego_s[:, None] + rng.uniform(-4, 4, (n, 2))) % 300.0
+    p_l = rng.uniform(-3, 3, (n, 2))
+
+    def both(es, el, ey, os_, ol, oy, ps, pl):
+        ego = _ego(es, el, ey)
+        others = _vehicles(os_, ol, [True] * 6).replace(yaw=oy)
+        peds = _peds(ps, pl, [True, True])
+        trig = (sin_cos(ey), sin_cos(oy))
+        return ego_collision(ego, others, peds, p), ego_collision(ego, others, peds, p, trig)
+
+    f32 = lambda a: jnp.asarray(a, F32)  # noqa: E731
+    args = [f32(a) for a in (ego_s, ego_l, ego_yaw, o_s, o_l, o_yaw, p_s, p_l)]
+    own, given = jax.jit(jax.vmap(both))(*args)
+    hits = np.asarray(own[1])
+    assert 0.05 < hits.mean() < 0.6  # the placements test both outcomes
+    for a, b in zip(own, given, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 def test_off_road():

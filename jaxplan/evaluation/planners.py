@@ -26,6 +26,7 @@ from jaxplan.planning.candidates import station_profile
 from jaxplan.sim import features, reward
 from jaxplan.sim.collision import ego_collision, off_road, wrap_ds
 from jaxplan.sim.env import EnvState, TrafficEnv
+from jaxplan.sim.fastmath import materialise, sin_cos
 from jaxplan.sim.features import Observation
 from jaxplan.sim.traffic import (
     bend_speed,
@@ -173,13 +174,19 @@ def candidate_scores(env: TrafficEnv, state: EnvState, params: EnvParams) -> dic
         return features.ego_lanes(me, params, cfg.max_lanes)[1]
 
     lanes = jax.vmap(jax.vmap(lanes_of))(end.l, grid.end_l)  # (Cp, Cs, max_lanes)
+    # Computed once and stored (fastmath.materialise): left to XLA's CPU fusion, the prediction
+    # and the candidates' samples are recomputed inside the loop over every candidate sample and
+    # body below (BENCHMARKS.md, "the rule-based planner's scoring": 2.2x).
+    # The sines and cosines of the headings too: the prediction keeps every vehicle's yaw.
+    samples = materialise((grid.s, grid.l, grid.v, grid.yaw, lanes, sin_cos(grid.yaw)))
+    others_trig = materialise(sin_cos(state.others.yaw))
 
     def at_time(k):
         t = k * spec.dt
-        others, peds = at(t)
+        others, peds = materialise(at(t))
         rear_counts = t <= params.reaction_time + 1e-6
 
-        def one(s, l, v, yaw, own):
+        def one(s, l, v, yaw, own, trig):
             me = ego.replace(s=s, l=l, v=v, yaw=yaw)
             sur = features.surroundings(me, others, peds, params, cfg.max_lanes)
             fr = features.front_rear(sur, own, params.ego_length)
@@ -189,14 +196,14 @@ def candidate_scores(env: TrafficEnv, state: EnvState, params: EnvParams) -> dic
                 jnp.where(fr.has_f, f_front, 1.0),
                 jnp.where(fr.has_r & rear_counts, f_rear, 1.0),
             )
-            _, with_v, with_p = ego_collision(me, others, peds, params)
+            _, with_v, with_p = ego_collision(me, others, peds, params, (trig, others_trig))
             with_v = with_v & (rear_counts | ~_rear_contact(me, others, params))
             out = off_road(l, yaw, params.ego_length, params.ego_half_width, params)
             return f, jnp.any(with_v) | jnp.any(with_p) | out
 
-        return jax.vmap(jax.vmap(one))(
-            grid.s[..., k], grid.l[..., k], grid.v[..., k], grid.yaw[..., k], lanes
-        )
+        g_s, g_l, g_v, g_yaw, g_lanes, (g_sin, g_cos) = samples
+        at_k = (g_s[..., k], g_l[..., k], g_v[..., k], g_yaw[..., k], g_lanes)
+        return jax.vmap(jax.vmap(one))(*at_k, (g_sin[..., k], g_cos[..., k]))
 
     f_k, crash_k = jax.vmap(at_time)(k_idx)  # (n_d d, Cp, Cs)
     f_dec = jnp.min(f_k.reshape((n_d, d) + f_k.shape[1:]), axis=1)  # (n_d, Cp, Cs)

@@ -71,10 +71,20 @@ def rectangles_overlap(
 def _sat(dx, dy, yaw1, hl1, hw1, yaw2, hl2, hw2) -> jax.Array:
     """The separating-axis test on scalar components (no trailing (2,) axes: this is the hot
     path, and XLA's CPU backend vectorises plain elementwise arithmetic far better)."""
-    yaw1 = jnp.asarray(yaw1, jnp.float32)
-    yaw2 = jnp.asarray(yaw2, jnp.float32)
-    s1, c1 = sin_cos(yaw1)
-    s2, c2 = sin_cos(yaw2)
+    s1, c1 = sin_cos(jnp.asarray(yaw1, jnp.float32))
+    s2, c2 = sin_cos(jnp.asarray(yaw2, jnp.float32))
+    return sat_trig(dx, dy, (s1, c1), hl1, hw1, (s2, c2), hl2, hw2)
+
+
+def sat_trig(dx, dy, trig1, hl1, hw1, trig2, hl2, hw2) -> jax.Array:
+    """:func:`_sat` with each body's heading given as ``(sin yaw, cos yaw)``.
+
+    For callers that test many pairs of the same bodies (the rule-based planner's candidates
+    against every other vehicle): they compute, and store, each heading's sine and cosine once,
+    where XLA's CPU fusion would otherwise recompute them in every pair.
+    """
+    s1, c1 = trig1
+    s2, c2 = trig2
     # |cos| and |sin| of the relative heading: the projections of one body's axes on the other's.
     cr = jnp.abs(c1 * c2 + s1 * s2)
     sr = jnp.abs(s1 * c2 - c1 * s2)
@@ -116,7 +126,11 @@ def disc_rectangle_overlap(
 
 
 def ego_collision(
-    ego: Ego, others: Vehicles, peds: Pedestrians, params: EnvParams
+    ego: Ego,
+    others: Vehicles,
+    peds: Pedestrians,
+    params: EnvParams,
+    trig: tuple[tuple[jax.Array, jax.Array], tuple[jax.Array, jax.Array]] | None = None,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Whether the ego's body overlaps any active vehicle or pedestrian.
 
@@ -128,24 +142,30 @@ def ego_collision(
         others: other vehicles, shapes ``(N,)``.
         peds: pedestrians, shapes ``(M,)``.
         params: ``ring_length``, ``ego_length``, ``ego_half_width`` are used.
+        trig: ``((sin, cos) of ego.yaw, (sin, cos) of others.yaw)`` if the caller has them
+            (:func:`sat_trig`); None computes them here.
 
     Returns:
         ``(any, with_vehicle, with_ped)``: scalar bool, ``(N,)`` bool, ``(M,)`` bool.
     """
     ring = params.ring_length
+    if trig is None:
+        trig = (sin_cos(jnp.asarray(ego.yaw, jnp.float32)), None)
+    if trig[1] is None:
+        trig = (trig[0], sin_cos(jnp.asarray(others.yaw, jnp.float32)))
     ds_v = wrap_ds(others.s - ego.s, ring)
-    with_vehicle = others.active & _sat(
+    with_vehicle = others.active & sat_trig(
         ds_v,
         others.l - ego.l,
-        ego.yaw,
+        trig[0],
         0.5 * params.ego_length,
         params.ego_half_width,
-        others.yaw,
+        trig[1],
         0.5 * others.length,
         others.half_width,
     )
     # Pedestrian disc in the ego's frame: distance to the closest point of the ego's rectangle.
-    s, c = sin_cos(ego.yaw)
+    s, c = trig[0]
     dx, dy = wrap_ds(peds.s - ego.s, ring), peds.l - ego.l
     x, y = dx * c + dy * s, -dx * s + dy * c
     hl, hw = 0.5 * params.ego_length, params.ego_half_width
