@@ -15,8 +15,10 @@ sweep and curved experiments for quick checks;
 ``env.lane_change_check``; not the networks' shapes), best with ``--out=NAME`` so the results go
 to DIR/NAME/ instead of DIR/eval/. The
 persistent compilation cache is on (``jaxplan.runtime``), so a second evaluation of the same
-workdir compiles little. ``python -m jaxplan.eval`` and ``python eval.py`` run the same
-main. This file is intentionally kept short.
+workdir compiles little. On a CPU-only machine it runs on two host devices, the random scenes
+and the style sweep sharded over them (``JAXPLAN_HOST_DEVICES=N`` asks for N, ``1`` for one).
+``python -m jaxplan.eval`` and ``python eval.py`` run the same main. This file is intentionally
+kept short.
 """
 
 import sys
@@ -90,6 +92,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from jaxplan import runtime
 
+    # Two host devices on a CPU-only machine: the random scenes and the sweep are sharded over
+    # them (JAXPLAN_HOST_DEVICES=N asks for N; BENCHMARKS.md, "eval.py on two host devices").
+    runtime.use_host_devices(2)
     runtime.use_compilation_cache()  # persistent XLA cache, as for train.py (jaxplan.runtime)
     from jaxplan.evaluation import run
 

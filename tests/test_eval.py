@@ -505,3 +505,55 @@ def test_rollout_batch_is_rollout_per_scene(env_base):
     alive = np.asarray(got.alive)
     assert alive[1, 0] and not alive[1, 1:].any(), alive  # scene 1 crashed at decision 0
     assert alive[[0, 2]].all(), alive
+
+
+def test_random_scenes_and_sweep_sharded_over_two_devices_match_one(subprocess_env):
+    """eval.py shards its batched programs over the host devices (``Programs.mesh``): the random
+    scenes (IDM+MOBIL, 4 scenes x 5 decisions) and a style sweep (the learned planner, 2 pairs
+    x 2 scenes x 3 decisions) give on two devices what they give on one: every metric equal to
+    float rounding, the collision counts exactly."""
+    script = """
+import json
+import jax, jax.numpy as jnp
+import numpy as np
+from jaxplan import config as cfglib
+from jaxplan.agents.a2c import Networks
+from jaxplan.evaluation import run
+from jaxplan.sim.scenarios import env_from_config
+assert len(jax.devices()) == 2, jax.devices()
+env, base = env_from_config(cfglib.load())
+nets = Networks(env, (16, 16))
+net_params = nets.init(jax.random.PRNGKey(3))
+out = {}
+for n in (1, 2):
+    prog = run.Programs(nets, net_params, devices=jax.devices()[:n])
+    assert (prog.mesh is None) == (n == 1)
+    base_r = run.random_scene_params(base)
+    p = run.with_styles(base_r, jnp.full((4,), 0.5), jnp.full((4,), 0.5))
+    keys = jax.random.split(jax.random.PRNGKey(5), 4)
+    kp = prog.shard((keys, p), 4)
+    if n == 2:
+        assert len(kp[0].sharding.device_set) == 2
+    m = prog.scene_metrics(env, "IDM+MOBIL", 5)(*kp)
+    sw = prog.sweep_pairs(env, 2, 3)(jnp.asarray([0.2, 0.8]), jnp.asarray([0.5, 0.3]), base_r,
+                                     jax.random.PRNGKey(7))
+    out[n] = {"random": {k: np.asarray(v).tolist() for k, v in m.items()},
+              "sweep": {k: np.asarray(v).tolist() for k, v in sw.items()}}
+print(json.dumps(out))
+"""
+    res = subprocess.run(
+        [sys.executable, "-c", script],
+        env=subprocess_env(2),
+        capture_output=True,
+        cwd=ROOT,
+        timeout=600,
+    )
+    assert res.returncode == 0, res.stderr.decode()[-3000:]
+    out = json.loads(res.stdout.decode().strip().splitlines()[-1])
+    for part in ("random", "sweep"):
+        one, two = out["1"][part], out["2"][part]
+        assert set(one) == set(two) and one
+        for k in one:
+            a, b = np.asarray(one[k], float), np.asarray(two[k], float)
+            assert a.shape == b.shape and a.shape[0] == (4 if part == "random" else 2), k
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6, err_msg=f"{part}.{k}")

@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import ml_collections
 import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from jaxplan import config as cfglib
 from jaxplan import experiment
@@ -98,13 +99,52 @@ class Programs:
     same environment reuses it: the three curved-road styles share one rollout per planner, the
     random scenes' chunks one program per planner, the style sweep's chunks of pairs one.
 
+    The batched programs (random scenes, style sweep) run sharded over ``devices`` (default
+    ``jax.devices()``: the host devices ``eval.py`` asks for, ``jaxplan.runtime``): each
+    device rolls out its share of the scenes. A batch that does not divide by the device count
+    runs unsharded. Sharding changes no result (``tests/test_eval.py``).
+
     Args:
         nets: the two networks; net_params: their trained parameters (the learned planner).
+        devices: the devices to shard the scene batches over (None: ``jax.devices()``).
     """
 
-    def __init__(self, nets: Networks, net_params: dict):
+    def __init__(self, nets: Networks, net_params: dict, devices=None):
         self.nets, self.net_params = nets, net_params
         self._cache: dict[tuple, Any] = {}
+        devices = list(jax.devices() if devices is None else devices)
+        self.mesh = Mesh(np.asarray(devices), ("batch",)) if len(devices) > 1 else None
+
+    def _batch_sharding(self, batch: int):
+        """The sharding of arrays whose leading axis is a batch of ``batch`` scenes, or None."""
+        if self.mesh is None or batch % self.mesh.size:
+            return None
+        return NamedSharding(self.mesh, PartitionSpec("batch"))
+
+    def shard(self, tree, batch: int):
+        """``tree`` with its ``(batch, ...)`` leaves placed over the devices (outside ``jit``)."""
+        sh = self._batch_sharding(batch)
+        if sh is None:
+            return tree
+        repl = NamedSharding(self.mesh, PartitionSpec())
+
+        def put(x):
+            return jax.device_put(x, sh if x.ndim and x.shape[0] == batch else repl)
+
+        return jax.tree.map(put, tree)
+
+    def constrain(self, tree, batch: int):
+        """:meth:`shard` inside ``jit``: a sharding constraint on the ``(batch, ...)`` leaves."""
+        sh = self._batch_sharding(batch)
+        if sh is None:
+            return tree
+
+        def con(x):
+            if x.ndim and x.shape[0] == batch:
+                return jax.lax.with_sharding_constraint(x, sh)
+            return x
+
+        return jax.tree.map(con, tree)
 
     def _get(self, key: tuple, build):
         if key not in self._cache:
@@ -181,7 +221,9 @@ class Programs:
                 n_pairs = le.shape[0]
                 rep = lambda x: jnp.repeat(x, num_scenes)  # noqa: E731
                 keys = jnp.tile(jax.random.split(key, num_scenes), (n_pairs, 1))
-                m = scenes(keys, with_styles(base, rep(le), rep(lc)))
+                p = with_styles(base, rep(le), rep(lc))
+                keys, p = self.constrain((keys, p), n_pairs * num_scenes)
+                m = scenes(keys, p)
                 return jax.tree.map(lambda x: x.reshape(n_pairs, num_scenes).mean(1), m)
 
             return jax.jit(pairs)
@@ -354,6 +396,7 @@ def random_scenes(
     batch = min(batch, num_scenes)
     base = random_scene_params(base)
     params = with_styles(base, jnp.full((batch,), base.lambda_e), jnp.full((batch,), base.lambda_c))
+    params = programs.shard(params, batch)
     chunks = -(-num_scenes // batch)
     bar = (progress or Progress((), enabled=False)).bar(chunks * len(PLANNERS), "random scenes")
     results = {}
@@ -363,7 +406,7 @@ def random_scenes(
             out = []
             for c in range(chunks):
                 keys = jax.random.split(jax.random.fold_in(key, c), batch)
-                out.append(_host(f(keys, params)))
+                out.append(_host(f(programs.shard(keys, batch), params)))
                 bar.update()
             results[name] = {k: np.concatenate([o[k] for o in out])[:num_scenes] for k in out[0]}
     return results

@@ -35,7 +35,15 @@ from jaxplan.planning.candidates import (
 )
 from jaxplan.sim import features, reward
 from jaxplan.sim.collision import ego_collision, off_road
-from jaxplan.sim.fastmath import ring_mod, rng_randint, rng_split, rng_uniform, sin_cos, wrap_ds
+from jaxplan.sim.fastmath import (
+    materialise,
+    ring_mod,
+    rng_randint,
+    rng_split,
+    rng_uniform,
+    sin_cos,
+    wrap_ds,
+)
 from jaxplan.sim.traffic import crossing_clear, pedestrians_step, safe_speed, traffic_step
 from jaxplan.sim.types import (
     Ego,
@@ -627,7 +635,10 @@ class TrafficEnv:
         invalid = (a[0] != i) | (a[1] != j) | ~path_mask[i] | ~speed_mask[j]
         l_end = self.path_ends(ego, params)[i]
         plans = jax.tree.map(lambda x: x[j], self.speed_plans(ego, params))
-        traj = self._couple(ego, l_end, plans, params)
+        # Stored once (fastmath.materialise): the collision checks, the traffic's view of the
+        # ego and the reward all read the executed trajectory, and XLA's CPU fusion would
+        # otherwise evaluate its quartics again inside each of them, per other vehicle.
+        traj = materialise(self._couple(ego, l_end, plans, params))
         target = nearest_lane(l_end, params.num_lanes, params.lane_width)
 
         def pose(k):

@@ -564,7 +564,10 @@ def traffic_step(
     go_left = can_change & ok_left & (~ok_right | (inc_left >= inc_right))
     go_right = can_change & ok_right & ~go_left
     target = jnp.where(go_left, lane - 1, jnp.where(go_right, lane + 1, others.target_lane))
-    target = target.astype(jnp.int32)
+    # Stored once: every field of the result depends on the target lane or the acceleration,
+    # and XLA's CPU fusion would otherwise evaluate the IDM and MOBIL chains behind them once
+    # per field (BENCHMARKS.md, "the environment step after the fusion fix").
+    target, accel = materialise((target.astype(jnp.int32), accel))
 
     # Lateral motion towards the target centre.
     c_tgt = _lane_centre(target, params)
