@@ -751,6 +751,9 @@ class TrafficEnv:
             clear = crossing_clear(peds, others, start, params)
             peds_end = pedestrians_step(peds, dt_traffic, clear, params)
             ds = wrap_ds(moved.s - others.s, ring)
+            # The headings hold within an update: their sines and cosines, stored once, serve
+            # every check (computed inside each pair otherwise: BENCHMARKS.md).
+            others_trig = materialise(sin_cos(moved.yaw))
             for q in range(1, per + 1):
                 f = q / per
                 between = moved.replace(
@@ -760,7 +763,8 @@ class TrafficEnv:
                     pedestrians_step(peds, q * spec.dt, clear, params) if q < per else peds_end
                 )
                 me = pose(u * per + q)
-                hit, with_v, with_p = ego_collision(me, between, walking, params)
+                trig = (materialise(sin_cos(me.yaw)), others_trig)
+                hit, with_v, with_p = ego_collision(me, between, walking, params, trig)
                 out = off_road(me.l, me.yaw, params.ego_length, params.ego_half_width, params)
                 k_now, f_now = collision_kind(me, between, with_v, with_p, out, params)
                 first = ~crashed & (hit | out)

@@ -337,10 +337,12 @@ def _nearest_bodies(s: jax.Array, bodies: _Bodies, ring_length: jax.Array, searc
     """
     n, n_bodies = s.shape[0], bodies.s.shape[0]
     me = jnp.arange(n)
-    cols = [
-        (wrap_ds(bodies.s[j] - s, ring_length), bodies.present[j] & (me != j))
-        for j in range(n_bodies)
-    ]
+    cols = materialise(
+        [
+            (wrap_ds(bodies.s[j] - s, ring_length), bodies.present[j] & (me != j))
+            for j in range(n_bodies)
+        ]
+    )
 
     def dist(j, q_lo, q_hi, ahead):
         ds, ok = cols[j]
