@@ -22,11 +22,11 @@ import jax
 import jax.numpy as jnp
 import ml_collections
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from jax.sharding import NamedSharding, PartitionSpec
 
 from jaxplan import config as cfglib
 from jaxplan import experiment
-from jaxplan.agents.a2c import Networks
+from jaxplan.agents.a2c import Networks, batch_sharding, make_mesh
 from jaxplan.evaluation import metrics as mt
 from jaxplan.evaluation import planners as pl
 from jaxplan.evaluation import scenarios as sc
@@ -113,13 +113,13 @@ class Programs:
         self.nets, self.net_params = nets, net_params
         self._cache: dict[tuple, Any] = {}
         devices = list(jax.devices() if devices is None else devices)
-        self.mesh = Mesh(np.asarray(devices), ("batch",)) if len(devices) > 1 else None
+        self.mesh = make_mesh(devices) if len(devices) > 1 else None
 
     def _batch_sharding(self, batch: int):
         """The sharding of arrays whose leading axis is a batch of ``batch`` scenes, or None."""
         if self.mesh is None or batch % self.mesh.size:
             return None
-        return NamedSharding(self.mesh, PartitionSpec("batch"))
+        return batch_sharding(self.mesh)
 
     def shard(self, tree, batch: int):
         """``tree`` with its ``(batch, ...)`` leaves placed over the devices (outside ``jit``)."""

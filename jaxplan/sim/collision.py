@@ -150,9 +150,10 @@ def ego_collision(
     """
     ring = params.ring_length
     if trig is None:
-        trig = (sin_cos(jnp.asarray(ego.yaw, jnp.float32)), None)
-    if trig[1] is None:
-        trig = (trig[0], sin_cos(jnp.asarray(others.yaw, jnp.float32)))
+        trig = (
+            sin_cos(jnp.asarray(ego.yaw, jnp.float32)),
+            sin_cos(jnp.asarray(others.yaw, jnp.float32)),
+        )
     ds_v = wrap_ds(others.s - ego.s, ring)
     with_vehicle = others.active & sat_trig(
         ds_v,
