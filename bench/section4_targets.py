@@ -14,7 +14,8 @@ of every seed and whether it is met:
   rule-based planner's;
 * random scenes: learned collisions <= 0.1% and <= IDM+MOBIL's; mean eq. 21 reward above both
   baselines;
-* style sweep: mean speed monotone in lambda_e, and >= 15% apart between lambda_e = 0.1 and 0.9.
+* style sweep: mean speed monotone in lambda_e, and >= 15% apart between lambda_e = 0.1 and 0.9
+  (with the baselines' rise beside it where ``eval.py --sweep_planners`` swept them too).
 """
 
 from __future__ import annotations
@@ -86,17 +87,22 @@ def check(metrics: dict) -> dict[str, tuple[str, bool]]:
             w > best,
         )
     if "sweep" in metrics:
-        sw = metrics["sweep"]
-        le, sp = np.asarray(sw["lambda_e"]), np.asarray(sw["mean_speed"])
-        grid = np.unique(le)
-        means = np.array([sp[le == e].mean() for e in grid])
-        mono = bool(np.all(np.diff(means) >= 0))
-        rise = means[-1] / means[0] - 1.0
-        out["sweep: speed monotone in lambda_e, >= 15% apart"] = (
-            f"{means[0]:.2f} -> {means[-1]:.2f} m/s ({100 * rise:+.1f}%), monotone {mono}",
-            mono and rise >= 0.15,
-        )
+        means, mono, rise = sweep_rise(metrics["sweep"])
+        text = f"{means[0]:.2f} -> {means[-1]:.2f} m/s ({100 * rise:+.1f}%), monotone {mono}"
+        # The baselines swept on the same scenes (eval.py --sweep_planners), for reference.
+        for name, sw in metrics.get("sweep_baselines", {}).items():
+            b_means, b_mono, b_rise = sweep_rise(sw)
+            text += f"; {name} {100 * b_rise:+.1f}%, monotone {b_mono}"
+        out["sweep: speed monotone in lambda_e, >= 15% apart"] = (text, mono and rise >= 0.15)
     return out
+
+
+def sweep_rise(sw: dict) -> tuple[np.ndarray, bool, float]:
+    """A sweep's mean speed per lambda_e (mean over lambda_c), whether it never falls, and its
+    rise from the smallest to the largest lambda_e."""
+    le, sp = np.asarray(sw["lambda_e"]), np.asarray(sw["mean_speed"])
+    means = np.array([sp[le == e].mean() for e in np.unique(le)])
+    return means, bool(np.all(np.diff(means) >= 0)), float(means[-1] / means[0] - 1.0)
 
 
 def main(argv: list[str]) -> dict:

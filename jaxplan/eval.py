@@ -3,13 +3,17 @@
     jaxplan-eval --workdir=DIR [--only=curved,interaction,random,sweep,figures]
                  [--num_scenes=10000] [--sweep_scenes=1000] [--no_gif] [--gif_frames=N]
                  [--no_progress] [--random_decisions=N] [--sweep_grid=10] [--sweep_decisions=40]
-                 [--curved_decisions=N] [--seed=0] [--out=eval] [--config.KEY=VALUE ...]
+                 [--curved_decisions=N] [--sweep_planners=learned[,rule-based,IDM+MOBIL]]
+                 [--seed=0] [--out=eval] [--config.KEY=VALUE ...]
 
 Writes metrics.json, metrics.md and the figures (Fig. 3, 6, 7, 9, the style Pareto plot and
 GIFs of both paper scenarios), reporting each stage on stderr (``--no_progress``: silent).
 ``--random_decisions`` (default: the training horizon), ``--sweep_grid``, ``--sweep_decisions``
 and ``--curved_decisions`` (default: the whole 80 s curved scene) shrink the random-scene,
 sweep and curved experiments for quick checks;
+``--sweep_planners`` runs the style sweep for each planner listed, on the same scenes (default:
+the learned one; ``learned,rule-based`` adds the greedy eq. 21 planner as a reference, and
+``sweep_speed.png`` plots each one's mean speed against lambda_e);
 ``--gif_frames=N`` keeps each GIF's first N frames (default: every decision of the scene).
 ``--config.KEY=VALUE`` evaluates the trained networks under a changed config (scenes, reward,
 ``env.lane_change_check``; not the networks' shapes), best with ``--out=NAME`` so the results go
@@ -27,7 +31,8 @@ USAGE = (
     "usage: python eval.py --workdir=DIR [--only=curved,interaction,random,sweep,figures] "
     "[--num_scenes=N] [--sweep_scenes=N] [--no_gif] [--gif_frames=N] [--no_progress] "
     "[--random_decisions=N] [--sweep_grid=N] [--sweep_decisions=N] [--curved_decisions=N] "
-    "[--seed=N] [--out=NAME] [--config.KEY=VALUE ...]"
+    "[--sweep_planners=learned,rule-based,IDM+MOBIL] [--seed=N] [--out=NAME] "
+    "[--config.KEY=VALUE ...]"
 )
 
 
@@ -44,6 +49,7 @@ OPTIONS = (
     "sweep_grid",
     "sweep_decisions",
     "curved_decisions",
+    "sweep_planners",
     "out",
 )
 # Integer options: (smallest, largest) allowed value and how the message says it.
@@ -102,6 +108,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         ints = _ints(opts)
         overrides = {k[len("config.") :]: v for k, v in opts.items() if k.startswith("config.")}
+        if "sweep_planners" in opts:
+            ints["sweep_planners"] = tuple(opts["sweep_planners"].split(","))
         res = run.evaluate(
             opts["workdir"],
             only=only,

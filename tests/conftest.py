@@ -74,3 +74,29 @@ def subprocess_env(tmp_path):
         return env
 
     return make
+
+
+@pytest.fixture
+def run_script(subprocess_env):
+    """``run(script, devices=2, timeout=600) -> dict``: runs ``python -c script`` from the
+    repository root on ``devices`` host devices (:func:`subprocess_env`) and returns the JSON
+    object of its last line of stdout; a failed run fails the test with its stderr's end."""
+    import json
+    import pathlib
+    import subprocess
+    import sys
+
+    root = pathlib.Path(__file__).resolve().parent.parent
+
+    def run(script: str, devices: int = 2, timeout: float = 600) -> dict:
+        res = subprocess.run(
+            [sys.executable, "-c", script],
+            env=subprocess_env(devices),
+            capture_output=True,
+            cwd=root,
+            timeout=timeout,
+        )
+        assert res.returncode == 0, res.stderr.decode()[-3000:]
+        return json.loads(res.stdout.decode().strip().splitlines()[-1])
+
+    return run

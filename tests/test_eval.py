@@ -507,7 +507,39 @@ def test_rollout_batch_is_rollout_per_scene(env_base):
     assert alive[[0, 2]].all(), alive
 
 
-def test_random_scenes_and_sweep_sharded_over_two_devices_match_one(subprocess_env):
+def test_sweep_of_a_baseline_is_its_scenes_at_each_style(env_base):
+    """``sweep_pairs(..., planner)`` runs that planner: each pair's row is the mean over the
+    pair's scenes of ``scene_metrics`` with the pair's style weights (worked out here with
+    numpy). IDM+MOBIL ignores the style, so it drives every pair the same (same speed, lane
+    changes, collisions), while eq. 21's reward, weighted by the style, differs between pairs."""
+    from jaxplan.agents.a2c import Networks
+    from jaxplan.evaluation import run
+
+    env, base = env_base
+    nets = Networks(env, (16, 16))
+    prog = run.Programs(nets, nets.init(jax.random.PRNGKey(3)), devices=jax.devices()[:1])
+    base_r = run.random_scene_params(base)
+    le, lc = np.array([0.2, 0.8], np.float32), np.array([0.5, 0.3], np.float32)
+    key = jax.random.PRNGKey(7)
+    sw = prog.sweep_pairs(env, 3, 4, "IDM+MOBIL")(jnp.asarray(le), jnp.asarray(lc), base_r, key)
+    keys = jax.random.split(key, 3)
+    f = prog.scene_metrics(env, "IDM+MOBIL", 4)
+    for i in range(2):
+        p = run.with_styles(base_r, jnp.full((3,), le[i]), jnp.full((3,), lc[i]))
+        m = f(keys, p)
+        for k, v in m.items():
+            np.testing.assert_allclose(
+                float(sw[k][i]), np.mean(np.asarray(v, np.float64)), rtol=1e-5, atol=1e-6,
+                err_msg=k,
+            )  # fmt: skip
+    for k in ("mean_speed", "final_s", "lane_changes", "collision", "jerk"):
+        assert float(sw[k][0]) == float(sw[k][1]), k
+    assert abs(float(sw["reward"][0]) - float(sw["reward"][1])) > 1e-3, sw["reward"]
+    with pytest.raises(ValueError, match="unknown planner 'greedy'"):
+        run.style_sweep(env, base, prog, key, 2, 2, 2, planner="greedy")
+
+
+def test_random_scenes_and_sweep_sharded_over_two_devices_match_one(run_script):
     """eval.py shards its batched programs over the host devices (``Programs.mesh``): the random
     scenes (IDM+MOBIL, 4 scenes x 5 decisions) and a style sweep (the learned planner, 2 pairs
     x 2 scenes x 3 decisions) give on two devices what they give on one: every metric equal to
@@ -541,15 +573,7 @@ for n in (1, 2):
               "sweep": {k: np.asarray(v).tolist() for k, v in sw.items()}}
 print(json.dumps(out))
 """
-    res = subprocess.run(
-        [sys.executable, "-c", script],
-        env=subprocess_env(2),
-        capture_output=True,
-        cwd=ROOT,
-        timeout=600,
-    )
-    assert res.returncode == 0, res.stderr.decode()[-3000:]
-    out = json.loads(res.stdout.decode().strip().splitlines()[-1])
+    out = run_script(script, devices=2)
     for part in ("random", "sweep"):
         one, two = out["1"][part], out["2"][part]
         assert set(one) == set(two) and one

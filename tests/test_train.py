@@ -1,6 +1,5 @@
 """A2C training: learning beats a random policy, sharding, kill-and-resume, workdir errors."""
 
-import json
 import pathlib
 import subprocess
 import sys
@@ -96,7 +95,7 @@ def test_kill_and_resume_matches_unkilled(reference_run, tmp_path, subprocess_en
     assert (wd / "params.msgpack").read_bytes() == (reference_run / "params.msgpack").read_bytes()
 
 
-def test_two_devices_match_one(tmp_path, subprocess_env):
+def test_two_devices_match_one(tmp_path, run_script):
     script = f"""
 import json, sys
 from jaxplan import config as cfglib, experiment
@@ -115,15 +114,7 @@ for n in (1, 2):
     out[n] = read(wd + "/metrics.jsonl")
 print(json.dumps(out))
 """
-    res = subprocess.run(
-        [sys.executable, "-c", script],
-        env=subprocess_env(2),
-        capture_output=True,
-        cwd=ROOT,
-        timeout=300,
-    )
-    assert res.returncode == 0, res.stderr.decode()[-3000:]
-    out = json.loads(res.stdout.decode().strip().splitlines()[-1])
+    out = run_script(script, devices=2, timeout=300)
     one, two = _strip(out["1"]), _strip(out["2"])
     assert len(one) == len(two) > 0
     for a, b in zip(one, two, strict=True):

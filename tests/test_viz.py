@@ -146,9 +146,20 @@ def test_animate(runs, tmp_path):
         path = animate(scen, tr, tmp_path / f"{name}.gif")
         with Image.open(path) as im:
             assert im.format == "GIF" and im.n_frames == T  # all alive (+1 capped at T)
-    path = animate(runs["curved"][0], runs["curved"][1], tmp_path / "short.gif", max_frames=3)
+    path = animate(
+        runs["curved"][0], runs["curved"][1], tmp_path / "short.gif", max_frames=3, fps=5
+    )
     with Image.open(path) as im:
         assert im.n_frames == 3
+        # 5 frames per second = 200 ms per frame, played in a loop; the camera follows the ego,
+        # so no two frames are the same picture.
+        assert im.info["duration"] == 200 and im.info["loop"] == 0
+        frames = []
+        for k in range(3):
+            im.seek(k)
+            frames.append(np.asarray(im.convert("RGB")))
+        assert frames[0].shape == (245, 420, 3)  # 6 x 3.5 in at 70 dpi
+        assert all(not np.array_equal(frames[i], frames[j]) for i, j in ((0, 1), (1, 2)))
     assert path.stat().st_size < 200_000
 
 

@@ -445,6 +445,8 @@ def test_eval_config_overrides_go_to_their_own_folder(copy, capsys):
         ("--out=", ["out=''", "a plain folder name"]),
         ("--config.env.no_such_key=1", ["env.no_such_key"]),
         ("--config.env.lane_change_check=maybe", ["env.lane_change_check"]),
+        ("--sweep_planners=learned,greedy", ["'greedy'", "rule-based", "IDM+MOBIL"]),
+        ("--sweep_planners=learned,learned", ["('learned', 'learned')", "each once"]),
     ],
 )
 def test_eval_bad_out_or_override_is_one_line_error(arg, words, copy, capsys):

@@ -208,14 +208,16 @@ class Programs:
         key = ("scene_metrics", env.cfg, name, num_decisions)
         return self._get(key, lambda: jax.jit(self._scenes(env, name, num_decisions)))
 
-    def sweep_pairs(self, env: TrafficEnv, num_scenes: int, num_decisions: int):
-        """Jitted ``f(lam_e (P,), lam_c (P,), base, key) -> metrics (P,)``: per style pair, the
-        learned planner's mean over ``num_scenes`` scenes (the same scenes for every pair).
+    def sweep_pairs(
+        self, env: TrafficEnv, num_scenes: int, num_decisions: int, planner: str = "learned"
+    ):
+        """Jitted ``f(lam_e (P,), lam_c (P,), base, key) -> metrics (P,)``: per style pair,
+        ``planner``'s mean over ``num_scenes`` scenes (the same scenes for every pair).
 
         The ``P x num_scenes`` runs are one flat batch (pair-major) of :meth:`_scenes`."""
 
         def build():
-            scenes = self._scenes(env, "learned", num_decisions)
+            scenes = self._scenes(env, planner, num_decisions)
 
             def pairs(le, lc, base, key):
                 n_pairs = le.shape[0]
@@ -228,7 +230,7 @@ class Programs:
 
             return jax.jit(pairs)
 
-        return self._get(("sweep", env.cfg, num_scenes, num_decisions), build)
+        return self._get(("sweep", env.cfg, num_scenes, num_decisions, planner), build)
 
 
 class Progress:
@@ -422,8 +424,10 @@ def style_sweep(
     num_decisions: int = 40,
     pairs_per_call: int = 10,
     progress: Progress | None = None,
+    planner: str = "learned",
 ) -> dict[str, np.ndarray]:
-    """The learned planner over ``grid x grid`` (lambda_e, lambda_c) pairs x ``num_scenes``.
+    """``planner`` (of :data:`PLANNERS`) over ``grid x grid`` (lambda_e, lambda_c) pairs x
+    ``num_scenes``.
 
     Each jitted call ``vmap``s over ``pairs_per_call`` pairs and the scenes (the same scenes for
     every pair); the last call is padded with repeats of the last pair, cut from the result.
@@ -433,13 +437,16 @@ def style_sweep(
     n = int(lam_e.shape[0])
     per = min(pairs_per_call, n)
     calls = -(-n // per)
-    f = programs.sweep_pairs(env, num_scenes, num_decisions)
+    if planner not in PLANNERS:
+        raise ValueError(f"unknown planner {planner!r}: choose from {', '.join(PLANNERS)}")
+    f = programs.sweep_pairs(env, num_scenes, num_decisions, planner)
     base = random_scene_params(base)
     pad = lambda a: jnp.concatenate([a, jnp.full((calls * per - n,), a[-1])])  # noqa: E731
     le, lc = pad(lam_e), pad(lam_c)
     t0 = time.perf_counter()
     out = []
-    with (progress or Progress((), enabled=False)).bar(calls, "style pairs") as bar:
+    desc = "style pairs" if planner == "learned" else f"style pairs, {planner}"
+    with (progress or Progress((), enabled=False)).bar(calls, desc) as bar:
         for c in range(calls):
             out.append(
                 _host(f(le[c * per : (c + 1) * per], lc[c * per : (c + 1) * per], base, key))
@@ -449,6 +456,14 @@ def style_sweep(
     res["wall_s"] = np.asarray(time.perf_counter() - t0)
     res["lambda_e"], res["lambda_c"] = np.asarray(lam_e), np.asarray(lam_c)
     return res
+
+
+def _pareto_name(planner: str) -> str:
+    """The style sweep's Pareto figure of ``planner``: ``pareto_styles.png`` for the learned
+    one, ``pareto_styles_rule_based.png``, ``pareto_styles_idm_mobil.png`` for the baselines."""
+    if planner == "learned":
+        return "pareto_styles.png"
+    return "pareto_styles_" + planner.lower().replace("+", "_").replace("-", "_") + ".png"
 
 
 def _summ(values: np.ndarray) -> dict[str, float]:
@@ -470,6 +485,7 @@ def evaluate(
     progress: bool = True,
     overrides: dict[str, str] | None = None,
     out: str = "eval",
+    sweep_planners: tuple[str, ...] = ("learned",),
 ) -> dict[str, Any]:
     """Runs the selected experiments and writes ``workdir/eval/`` (see module docstring).
 
@@ -490,10 +506,23 @@ def evaluate(
         overrides: config changes (``KEY: text``) to evaluate the trained networks under, e.g.
             ``{"env.lane_change_check": "true"}`` (scenes, reward, masks; not network shapes).
         out: the output folder's name inside the workdir (a plain name, no path).
+        sweep_planners: the planners (of :data:`PLANNERS`) the style sweep runs, each on the
+            same scenes: the learned one's goes to ``metrics.json["sweep"]`` and
+            ``pareto_styles.png``, a baseline's to ``["sweep_baselines"][name]`` and
+            ``pareto_styles_<name>.png``; ``sweep_speed.png`` plots them all. A sweep replaces
+            every sweep result of an earlier evaluation in the same folder.
     """
     bad = [o for o in only if o not in EXPERIMENTS]
     if bad:
         raise ValueError(f"unknown experiment {bad[0]!r}: choose from {', '.join(EXPERIMENTS)}")
+    sweep_planners = tuple(sweep_planners)
+    bad = [p for p in sweep_planners if p not in PLANNERS]
+    if bad or not sweep_planners or len(set(sweep_planners)) != len(sweep_planners):
+        what = f"unknown planner {bad[0]!r}" if bad else f"sweep_planners={sweep_planners!r}"
+        raise ValueError(
+            f"{what} is invalid: the sweep's planners are one or more of {', '.join(PLANNERS)}, "
+            "each once"
+        )
     wd = pathlib.Path(workdir)
     if not out or pathlib.PurePath(out).name != out or out in (".", ".."):
         raise ValueError(f"out={out!r} is invalid: must be a plain folder name, like 'eval'")
@@ -506,6 +535,7 @@ def evaluate(
         "random_decisions": env.cfg.horizon if random_decisions is None else random_decisions,
         "sweep_grid": sweep_grid,
         "sweep_decisions": sweep_decisions,
+        "sweep_planners": sweep_planners,
         "curved_seconds": (
             sc.CURVED_DURATION
             if curved_decisions is None
@@ -611,10 +641,21 @@ def _run_experiments(out_dir, env, base, programs, only, sizes, seed, prog):
             }
     if "sweep" in only:
         g, n, n_dec = sizes["sweep_grid"], sizes["sweep_scenes"], sizes["sweep_decisions"]
-        with prog.stage("sweep", f"{g}x{g} styles x {n} scenes x {n_dec} decisions, learned"):
-            sw = style_sweep(env, base, programs, key, g, n, n_dec, progress=prog)
-            results["sweep"] = {k: np.asarray(v).tolist() for k, v in sw.items()}
-            figs["sweep"] = sw
+        names = sizes["sweep_planners"]
+        what = f"{g}x{g} styles x {n} scenes x {n_dec} decisions, {', '.join(names)}"
+        with prog.stage("sweep", what):
+            # A sweep replaces every sweep result of an earlier evaluation (one set of sizes).
+            results.pop("sweep", None)
+            results.pop("sweep_baselines", None)
+            figs["sweep"] = {}
+            for name in names:
+                sw = style_sweep(env, base, programs, key, g, n, n_dec, progress=prog, planner=name)
+                row = {k: np.asarray(v).tolist() for k, v in sw.items()}
+                if name == "learned":
+                    results["sweep"] = row
+                else:
+                    results.setdefault("sweep_baselines", {})[name] = row
+                figs["sweep"][name] = sw
 
     atomic_write(mpath, json.dumps(results, indent=2) + "\n")
     return results, figs
@@ -674,17 +715,23 @@ def _write_outputs(out_dir, wd, figs, results, gif, all_figures, gif_frames=None
             )
             results["files"].append("curved_moderate_learned.gif")
     if "sweep" in figs:
-        sw = figs["sweep"]
-        save(
-            vf.pareto(
+        # The sweep's figures of an earlier evaluation that this one does not redraw go.
+        fresh = {"sweep_speed.png"} | {_pareto_name(n) for n in figs["sweep"]}
+        for name in [f for f in results["files"] if f.startswith(("pareto_styles", "sweep_"))]:
+            if name not in fresh:
+                results["files"].remove(name)
+                (out_dir / name).unlink(missing_ok=True)
+        for name, sw in figs["sweep"].items():
+            fig = vf.pareto(
                 sw["lambda_e"],
                 sw["lambda_c"],
                 sw["efficiency"],
                 sw["comfort"],
                 sw["safety"],
                 sw["collision"],
-            ),
-            "pareto_styles.png",
-        )
+                planner=name,
+            )
+            save(fig, _pareto_name(name))
+        save(vf.sweep_speed(figs["sweep"]), "sweep_speed.png")
     results["files"] = sorted(set(results["files"]))
     atomic_write(out_dir / "metrics.json", json.dumps(results, indent=2) + "\n")

@@ -16,9 +16,9 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from matplotlib.animation import FuncAnimation, PillowWriter  # noqa: E402
 from matplotlib.collections import LineCollection, PolyCollection  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
+from PIL import Image  # noqa: E402
 
 from jaxplan.viz.figures import (  # noqa: E402
     DECISION_PERIOD,
@@ -154,9 +154,24 @@ def animate(
         ax.set_ylim(cy - 0.5 * WINDOW[1], cy + 0.5 * WINDOW[1])
         return ego, others, peds, fan_lines, fan_off, chosen_line, label
 
-    anim = FuncAnimation(fig, frame, frames=n, blit=False)
+    # One draw per frame, read straight from the canvas: FuncAnimation + PillowWriter drew every
+    # frame twice (its draw_idle, then savefig's own draw), half of the GIF's time
+    # (BENCHMARKS.md, "the GIFs").
+    images = []
+    for t in range(n):
+        frame(t)
+        fig.canvas.draw()
+        rgba = np.asarray(fig.canvas.buffer_rgba())
+        images.append(Image.fromarray(rgba[..., :3].copy(), "RGB"))  # opaque: as PillowWriter
+    plt.close(fig)
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    anim.save(str(path), writer=PillowWriter(fps=fps), dpi=dpi)
-    plt.close(fig)
+    images[0].save(
+        path,
+        format="GIF",
+        save_all=True,
+        append_images=images[1:],
+        duration=int(1000 / fps),
+        loop=0,
+    )
     return path

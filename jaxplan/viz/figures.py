@@ -461,13 +461,16 @@ def pareto_front(x, y) -> np.ndarray:
     return keep[np.argsort(x[keep], kind="stable")]
 
 
-def pareto(lam_e, lam_c, efficiency, comfort, safety, collision, tol: float = 0.15):
+def pareto(
+    lam_e, lam_c, efficiency, comfort, safety, collision, tol: float = 0.15, planner: str = ""
+):
     """Efficiency vs comfort over a (lambda_e, lambda_c) grid, with the Pareto front.
 
     All arguments are 1-D arrays over the grid points (means over scenes). Colour: the weight
     share ``lambda_e / (lambda_e + lambda_c)``; marker area: the mean safety F; a red edge whose
     width grows with the collision rate. The paper's styles are annotated at the nearest grid
-    point when one lies within ``tol`` of it in (lambda_e, lambda_c).
+    point when one lies within ``tol`` of it in (lambda_e, lambda_c). ``planner`` names the
+    planner in the title.
     """
     lam_e, lam_c, eff, com, saf, col = (
         np.asarray(a, np.float64).reshape(-1)
@@ -585,9 +588,38 @@ def pareto(lam_e, lam_c, efficiency, comfort, safety, collision, tol: float = 0.
     ax.legend(handles=handles, loc="best", fontsize=8, framealpha=0.9)
     ax.set_xlabel("efficiency E (mean per decision) [-]")
     ax.set_ylabel("comfort C (mean per decision) [-]")
-    ax.set_title(r"Style sweep over ($\lambda_e$, $\lambda_c$): efficiency vs comfort")
+    who = f"{planner}: " if planner else ""
+    ax.set_title(who + r"style sweep over ($\lambda_e$, $\lambda_c$): efficiency vs comfort")
     ax.grid(alpha=0.3)
     ax.margins(0.12)
+    fig.tight_layout()
+    return fig
+
+
+def sweep_speed(sweeps: dict) -> plt.Figure:
+    """Mean speed against lambda_e, one line per planner: the style sweep's target quantity.
+
+    ``sweeps`` maps a planner's name to its sweep (1-D ``lambda_e``, ``lambda_c`` and
+    ``mean_speed`` over the grid points, means over scenes). Each line is the mean over the
+    grid's lambda_c values at each lambda_e; the band spans their smallest to largest; the
+    legend gives the rise from the smallest to the largest lambda_e.
+    """
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for k, (name, sw) in enumerate(sweeps.items()):
+        le, sp = np.asarray(sw["lambda_e"], float), np.asarray(sw["mean_speed"], float)
+        grid = np.unique(le)
+        per = [sp[le == e] for e in grid]
+        mean = np.array([p.mean() for p in per])
+        colour = _color(name, k, PLANNER_COLORS)
+        rise = 100.0 * (mean[-1] / mean[0] - 1.0) if mean[0] > 0 else float("nan")
+        ax.plot(grid, mean, "o-", color=colour, lw=1.6, ms=4, label=f"{name} ({rise:+.1f}%)")
+        lo, hi = np.array([p.min() for p in per]), np.array([p.max() for p in per])
+        ax.fill_between(grid, lo, hi, color=colour, alpha=0.15, lw=0)
+    ax.set_xlabel(r"$\lambda_e$ [-]")
+    ax.set_ylabel("mean speed [m/s]")
+    ax.set_title(r"Style sweep: mean speed (mean and range over $\lambda_c$)")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=9)
     fig.tight_layout()
     return fig
 
