@@ -1,6 +1,6 @@
 """Wall time to the lane-keep reward ``train.py`` reaches: jaxplan vs Stable-Baselines3 A2C.
 
-    python bench/time_to_reward.py [--target=1.3335] [--cap_s=600] [--num_envs=8]
+    python bench/time_to_reward.py [--target=1.1714] [--cap_s=600] [--num_envs=8]
         [--vec=dummy,subproc] [--window=4000] [--jaxplan_cache=cold,warm] [--full]
         [--skip_jaxplan] [--skip_sb3] [--json]
 
@@ -10,7 +10,7 @@ is stopped as soon as its lane-keep reward per decision first reaches ``--target
 ``--cap_s``:
 
 * **jaxplan**: ``python train.py --config.train.phases="('lane_keep',)" --no_progress`` (the
-  default config otherwise: A2C, 1024 scenes x 10 decisions per update) in a temporary workdir.
+  default config otherwise: PPO, 1024 scenes x 10 decisions per update) in a temporary workdir.
   The reward is ``lk_reward`` of its ``metrics.jsonl``: the mean over a chunk's training
   decisions (10 updates = 102,400 decisions, sampled from the policy) of the lane-keep reward
   (``RewardTerms.lane_keep``: F + lambda_e E - the collision penalty, the reward that phase
@@ -57,9 +57,10 @@ import time
 from typing import Any
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-# 95% of the rise of train.py's default lane-keep phase now (``--full``: 1.0550 -> plateau 1.3482);
-# the issue's 1.295 was that of an earlier, 1 M-decision run (BENCHMARKS.md)
-TARGET = 1.3335
+# 95% of the rise of train.py's default lane-keep phase now (``--full`` on 2026-12-17: 0.9377 ->
+# plateau 1.1837; PPO with the boundary-jump cost). The earlier defaults' targets were 1.3335 (A2C,
+# the paper's lane-keep reward) and the issue's 1.295 (an earlier, 1 M-decision run): BENCHMARKS.md
+TARGET = 1.1714
 REWARD_KEYS = ("lk_reward", "reward")  # the lane-keep phase logs both; lk_reward first
 SB3_MISSING = (
     "skipped: stable-baselines3 is not installed (pip install 'jaxplan[sb3]', which brings "

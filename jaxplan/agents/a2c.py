@@ -310,6 +310,7 @@ def collect(
     mesh: Mesh | None = None,
     step: str = "batch",
     branches: int = 1,
+    first_act: ActFn | None = None,
 ) -> tuple[RolloutCarry, Transition]:
     """``num_steps`` decisions of ``B`` auto-resetting scenarios as one ``lax.scan``.
 
@@ -326,6 +327,8 @@ def collect(
         branches: the batch is ``branches`` copies of ``B / branches`` scenarios (copy-major):
             every copy steps with the same per-scenario keys (common random numbers), so copies
             that took different actions differ by those actions alone (the branch estimator).
+        first_act: the policy of the first decision only (default: ``act``), chosen by a
+            ``lax.cond`` inside the one scan, so the env step is traced and compiled once.
 
     Returns:
         The advanced carry and the time-major ``(num_steps, B, ...)`` :class:`Transition`.
@@ -333,9 +336,14 @@ def collect(
     v_step = batched_step(env, mesh, step)
     n = carry.ep_len.shape[0]
 
-    def one(c: RolloutCarry, _):
+    def one(c: RolloutCarry, t):
         key, k_act, k_step = jax.random.split(c.key, 3)
-        action, logp, ent = act(k_act, c.obs, c.env_state, env_params)
+        if first_act is None:
+            action, logp, ent = act(k_act, c.obs, c.env_state, env_params)
+        else:
+            action, logp, ent = jax.lax.cond(
+                t == 0, first_act, act, k_act, c.obs, c.env_state, env_params
+            )
         keys = jax.random.split(k_step, n // branches)
         if branches > 1:
             keys = jnp.concatenate([keys] * branches, axis=0)
@@ -380,7 +388,10 @@ def collect(
         )
         return c, tr
 
-    return jax.lax.scan(one, carry, None, length=num_steps)
+    # The decision index only where the first decision has its own policy (the other programs
+    # stay the same, compiled ones found in the persistent cache).
+    xs = None if first_act is None else jnp.arange(num_steps, dtype=jnp.int32)
+    return jax.lax.scan(one, carry, xs, length=num_steps)
 
 
 def _map_scenes(f: Callable, carry: RolloutCarry) -> RolloutCarry:
@@ -444,10 +455,10 @@ def branch_values(
         g = jax.random.gumbel(key, (b, nb))  # one draw per scene, shared by its copies
         return decide(jnp.argmax(lc + tile(g), -1).astype(jnp.int32), obs)
 
-    carry, traj = collect(env, act_first, carry, ep, 1, reward_of, mesh, branches=nb)
-    if num_steps > 1:
-        carry, tr1 = collect(env, act_later, carry, ep, num_steps - 1, reward_of, mesh, branches=nb)
-        traj = jax.tree.map(lambda x, y: jnp.concatenate([x, y], 0), traj, tr1)
+    # One scan: the forced path at the first decision, the policy after it (one env step traced).
+    carry, traj = collect(
+        env, act_later, carry, ep, num_steps, reward_of, mesh, branches=nb, first_act=act_first
+    )
     i = HEADS.index("lc")
     v = networks.value(params, traj.obs, "lc")
     v_boot = networks.value(params, traj.final_obs, "lc")
