@@ -604,7 +604,7 @@ def sweep_speed(sweeps: dict) -> plt.Figure:
     grid's lambda_c values at each lambda_e; the band spans their smallest to largest; the
     legend gives the rise from the smallest to the largest lambda_e.
     """
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig, ax = plt.subplots(figsize=(7.0, 4.4))
     for k, (name, sw) in enumerate(sweeps.items()):
         le, sp = np.asarray(sw["lambda_e"], float), np.asarray(sw["mean_speed"], float)
         grid = np.unique(le)
