@@ -185,10 +185,16 @@ def candidate_scores(env: TrafficEnv, state: EnvState, params: EnvParams) -> dic
         t = k * spec.dt
         others, peds = materialise(at(t))
         rear_counts = t <= params.reaction_time + 1e-6
+        # What the surroundings hold apart from the station differences (the lanes each body
+        # occupies or claims, its speed and size) does not depend on the candidate: computed
+        # once per sample time, not in every candidate's search (BENCHMARKS.md, "the lanes of
+        # the bodies").
+        sur_t = materialise(features.surroundings(ego, others, peds, params, cfg.max_lanes))
+        body_s = materialise(jnp.concatenate([others.s, peds.s]))
 
         def one(s, l, v, yaw, own, trig):
             me = ego.replace(s=s, l=l, v=v, yaw=yaw)
-            sur = features.surroundings(me, others, peds, params, cfg.max_lanes)
+            sur = sur_t.replace(ds=materialise(wrap_ds(body_s - s, params.ring_length)))
             fr = features.front_rear(sur, own, params.ego_length)
             f_front = reward.safety_score(fr.gap_f, safe_distance(v, fr.v_f, params), RAW_FLOOR)
             f_rear = reward.safety_score(fr.gap_r, safe_distance(fr.v_r, v, params), RAW_FLOOR)
@@ -198,7 +204,7 @@ def candidate_scores(env: TrafficEnv, state: EnvState, params: EnvParams) -> dic
             )
             _, with_v, with_p = ego_collision(me, others, peds, params, (trig, others_trig))
             with_v = with_v & (rear_counts | ~_rear_contact(me, others, params))
-            out = off_road(l, yaw, params.ego_length, params.ego_half_width, params)
+            out = off_road(l, yaw, params.ego_length, params.ego_half_width, params, trig)
             return f, jnp.any(with_v) | jnp.any(with_p) | out
 
         g_s, g_l, g_v, g_yaw, g_lanes, (g_sin, g_cos) = samples

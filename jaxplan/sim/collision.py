@@ -176,7 +176,12 @@ def ego_collision(
 
 
 def off_road(
-    l: jax.Array, yaw: jax.Array, length: jax.Array, half_width: jax.Array, params: EnvParams
+    l: jax.Array,
+    yaw: jax.Array,
+    length: jax.Array,
+    half_width: jax.Array,
+    params: EnvParams,
+    trig: tuple[jax.Array, jax.Array] | None = None,
 ) -> jax.Array:
     """Whether any body corner lies beyond the outer lane edges.
 
@@ -190,11 +195,12 @@ def off_road(
         length: body length [m], broadcasts.
         half_width: half body width [m], broadcasts.
         params: ``num_lanes``, ``lane_width``, ``offroad_margin`` are used.
+        trig: ``(sin yaw, cos yaw)`` if the caller has them already (None: computed here).
 
     Returns:
         bool of the broadcast shape.
     """
     edge = 0.5 * params.num_lanes * params.lane_width + params.offroad_margin
-    sin, cos = sin_cos(yaw)
+    sin, cos = sin_cos(yaw) if trig is None else trig
     reach = 0.5 * length * jnp.abs(sin) + half_width * jnp.abs(cos)
     return jnp.abs(jnp.asarray(l, jnp.float32)) + reach > edge
