@@ -24,7 +24,7 @@ import json
 import pathlib
 import sys
 
-import numpy as np
+from jaxplan.evaluation.seeds import sweep_rise
 
 PAST_SECOND_CAR = 185.0 + 4.5  # the curved scenario's second parked car, plus its length [m]
 STYLES = ("cautious", "moderate", "agile")
@@ -95,14 +95,6 @@ def check(metrics: dict) -> dict[str, tuple[str, bool]]:
             text += f"; {name} {100 * b_rise:+.1f}%, monotone {b_mono}"
         out["sweep: speed monotone in lambda_e, >= 15% apart"] = (text, mono and rise >= 0.15)
     return out
-
-
-def sweep_rise(sw: dict) -> tuple[np.ndarray, bool, float]:
-    """A sweep's mean speed per lambda_e (mean over lambda_c), whether it never falls, and its
-    rise from the smallest to the largest lambda_e."""
-    le, sp = np.asarray(sw["lambda_e"]), np.asarray(sw["mean_speed"])
-    means = np.array([sp[le == e].mean() for e in np.unique(le)])
-    return means, bool(np.all(np.diff(means) >= 0)), float(means[-1] / means[0] - 1.0)
 
 
 def main(argv: list[str]) -> dict:

@@ -48,3 +48,16 @@ def test_unevaluated_workdir_is_named(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "bare/eval/metrics.json does not exist" in err and "eval.py" in err
     assert seeds.main(["--bogus"]) == 2
+
+
+def test_sweep_rise_by_hand():
+    """A 2 x 2 sweep (lambda_e 0.1, 0.9 x lambda_c 0.1, 0.9): the mean speed over lambda_c at
+    lambda_e = 0.1 is (10 + 12) / 2 = 11, at 0.9 (13 + 14.5) / 2 = 13.75, a rise of 25%."""
+    sw = {"lambda_e": [0.1, 0.1, 0.9, 0.9], "mean_speed": [10.0, 12.0, 13.0, 14.5]}
+    grid, per = seeds.speed_by_lambda_e(sw)
+    assert list(grid) == [0.1, 0.9] and [list(p) for p in per] == [[10.0, 12.0], [13.0, 14.5]]
+    means, mono, rise = seeds.sweep_rise(sw)
+    assert list(means) == [11.0, 13.75] and mono and abs(rise - 0.25) < 1e-12
+    means, mono, rise = seeds.sweep_rise({**sw, "mean_speed": [12.0, 12.0, 11.0, 11.0]})
+    assert not mono and abs(rise - (11.0 / 12.0 - 1.0)) < 1e-12
+    assert np.isnan(seeds.sweep_rise({**sw, "mean_speed": [0.0, 0.0, 1.0, 1.0]})[2])

@@ -17,6 +17,8 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
+
 # The columns of the printed table (every metric is in the returned dict).
 COLUMNS = (
     "collision",
@@ -28,6 +30,22 @@ COLUMNS = (
     "boundary_jump",
     "jerk",
 )
+
+
+def speed_by_lambda_e(sweep: dict) -> tuple[np.ndarray, list[np.ndarray]]:
+    """A style sweep's grid of lambda_e values and, for each, the mean speeds of its pairs (one
+    per lambda_c). ``sweep`` holds 1-D ``lambda_e`` and ``mean_speed`` over the grid points."""
+    le, sp = np.asarray(sweep["lambda_e"], float), np.asarray(sweep["mean_speed"], float)
+    grid = np.unique(le)
+    return grid, [sp[le == e] for e in grid]
+
+
+def sweep_rise(sweep: dict) -> tuple[np.ndarray, bool, float]:
+    """A sweep's mean speed per lambda_e (the mean over lambda_c), whether it never falls, and
+    its rise from the smallest to the largest lambda_e (NaN when the first mean is 0)."""
+    means = np.array([p.mean() for p in speed_by_lambda_e(sweep)[1]])
+    rise = float(means[-1] / means[0] - 1.0) if means[0] > 0 else float("nan")
+    return means, bool(np.all(np.diff(means) >= 0)), rise
 
 
 def load(workdirs: Sequence[str | pathlib.Path]) -> list[dict[str, Any]]:

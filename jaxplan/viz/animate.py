@@ -132,7 +132,7 @@ def animate(
     ax.set_title(f"{scenario.name}: ego (red), chosen (green), candidates (blue)", fontsize=8)
     crashed_at = np.flatnonzero(tr["crashed"][:n])
 
-    def frame(t: int):
+    def frame(t: int) -> None:
         ego.set_xy(ego_box[t])
         others.set_verts(list(o_box[t, o_act]))
         others.set_facecolors(colours[o_act])
@@ -152,7 +152,6 @@ def animate(
         cy = ey[t] + LOOK_AHEAD * np.sin(eh[t])
         ax.set_xlim(cx - 0.5 * WINDOW[0], cx + 0.5 * WINDOW[0])
         ax.set_ylim(cy - 0.5 * WINDOW[1], cy + 0.5 * WINDOW[1])
-        return ego, others, peds, fan_lines, fan_off, chosen_line, label
 
     # One draw per frame, read straight from the canvas: FuncAnimation + PillowWriter drew every
     # frame twice (its draw_idle, then savefig's own draw), half of the GIF's time

@@ -17,6 +17,7 @@ import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 
+from jaxplan.evaluation.seeds import speed_by_lambda_e, sweep_rise  # noqa: E402
 from jaxplan.geometry import road as rd  # noqa: E402
 from jaxplan.params import STYLES  # noqa: E402
 from jaxplan.viz.traversal import draw_road  # noqa: E402
@@ -606,13 +607,11 @@ def sweep_speed(sweeps: dict) -> plt.Figure:
     """
     fig, ax = plt.subplots(figsize=(7.0, 4.4))
     for k, (name, sw) in enumerate(sweeps.items()):
-        le, sp = np.asarray(sw["lambda_e"], float), np.asarray(sw["mean_speed"], float)
-        grid = np.unique(le)
-        per = [sp[le == e] for e in grid]
-        mean = np.array([p.mean() for p in per])
+        grid, per = speed_by_lambda_e(sw)
+        mean, _, rise = sweep_rise(sw)
         colour = _color(name, k, PLANNER_COLORS)
-        rise = 100.0 * (mean[-1] / mean[0] - 1.0) if mean[0] > 0 else float("nan")
-        ax.plot(grid, mean, "o-", color=colour, lw=1.6, ms=4, label=f"{name} ({rise:+.1f}%)")
+        label = f"{name} ({100.0 * rise:+.1f}%)"
+        ax.plot(grid, mean, "o-", color=colour, lw=1.6, ms=4, label=label)
         lo, hi = np.array([p.min() for p in per]), np.array([p.max() for p in per])
         ax.fill_between(grid, lo, hi, color=colour, alpha=0.15, lw=0)
     ax.set_xlabel(r"$\lambda_e$ [-]")
