@@ -878,18 +878,24 @@ def test_lane_keep_comfort_share_charges_its_speed_change():
     integrates twice to ``a_j T^2 (1/2 + 1/6 - 1/6)``); T = 2 s and the station scale is
     ``(a_e - d_e) T^2 / 2 = 10`` m. With kappa = 0.5 and lambda_c = 0.5: the a_e = 2 candidate
     (C_lon = -0.4) costs 0.1, the d_e = -3 one (C_lon = -0.6) 0.15, holding the speed nothing;
-    eq. 21 and the lane-change reward are unchanged.
+    eq. 21 and the lane-change reward are unchanged. ``lk_comfort_brake = b`` scales the slower
+    candidates' charge by b: the emergency d_m = -5 one (C_lon = -1.0) costs 0.25 b, the -3 one
+    0.15 b, the faster one 0.1 whatever b.
     """
     step = jax.jit(DEFAULT_ENV.step)
     base = dict(accel=2.0, decel=-3.0, lambda_c=0.5)
     keep = DEFAULT_ENV.keep_lane_action_index(jnp.asarray(1, I32))
     ego = make_ego(v=10.0)
-    for j, drop in ((1, 0.15), (2, 0.0), (3, 0.1)):  # grid -5, -3, 0, 2 (emergency first)
-        r = {}
-        for w in (0.0, 0.5):
-            params = P(lk_comfort_weight=w, **base)
-            r[w] = step(KEY, make_state(ego), act(keep, j), params)[5]["reward"]
-        np.testing.assert_allclose(r[0.0].lane_keep - r[0.5].lane_keep, drop, atol=1e-5)
+    cases = {1.0: (0.25, 0.15, 0.0, 0.1), 0.4: (0.1, 0.06, 0.0, 0.1), 0.0: (0.0, 0.0, 0.0, 0.1)}
+    for b, drops in cases.items():
+        for j, drop in enumerate(drops):  # grid -5, -3, 0, 2 (emergency first)
+            r = {}
+            for w in (0.0, 0.5):
+                params = P(lk_comfort_weight=w, lk_comfort_brake=b, **base)
+                r[w] = step(KEY, make_state(ego), act(keep, j), params)[5]["reward"]
+            np.testing.assert_allclose(
+                r[0.0].lane_keep - r[0.5].lane_keep, drop, atol=1e-5, err_msg=f"b={b}, j={j}"
+            )
         np.testing.assert_allclose(
             [r[0.5].total, r[0.5].lane_change], [r[0.0].total, r[0.0].lane_change], atol=1e-6
         )

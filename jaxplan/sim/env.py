@@ -328,7 +328,9 @@ class TrafficEnv:
         """(C, C_lat, C_lon): eq. 25 as in :meth:`comfort`; ``C_lat = -|L_t - L_r| / l_scale``,
         what the path choice costs on its own (``reward.split = "modular"``,
         :func:`jaxplan.sim.reward.combine`); ``C_lon = -|S_t - S_r| / s_scale``, what the speed
-        choice costs on its own (``reward.lk_comfort_weight``)."""
+        choice costs on its own (``reward.lk_comfort_weight``), where an end-point short of
+        ``S_r`` (a slower candidate) counts only ``params.lk_comfort_brake`` of its distance
+        (default 1: eq. 25's station part exactly; 0: only speeding up costs lane keeping)."""
         ref_s = ego.s + ego.v * sin_cos(ego.yaw)[1] * self.cfg.spec.horizon
         ref_l = lane_centres(params.num_lanes, params.lane_width, self.cfg.max_lanes)[
             jnp.clip(ego.target_lane, 0, params.num_lanes - 1).astype(jnp.int32)
@@ -338,7 +340,8 @@ class TrafficEnv:
         a_c = params.comfort_lat_accel
         lateral = jnp.maximum(jnp.abs(a_n_peak) - a_c, 0.0) / jnp.maximum(a_c, 1e-3)
         c_lat = -jnp.abs(end_l - ref_l) / l_scale
-        c_lon = -jnp.abs(end_s - ref_s) / s_scale
+        ds = end_s - ref_s  # > 0: the candidate speeds up, < 0: it slows down
+        c_lon = -(jnp.maximum(ds, 0.0) + params.lk_comfort_brake * jnp.maximum(-ds, 0.0)) / s_scale
         return c - jnp.where(a_c > 0.0, lateral, 0.0), c_lat, c_lon
 
     def bend_accel(self, traj: Trajectories) -> jax.Array:

@@ -105,7 +105,8 @@ def combine(
 
     ``c_lon`` (``TrafficEnv.comfort_parts``: eq. 25's station part, ``-|S_t - S_r| / s_scale``)
     adds ``params.lk_comfort_weight x lambda_c x c_lon`` to the lane-keep reward in every split:
-    a share of the comfort cost of a speed change, charged to the network that chooses it.
+    a share of the comfort cost of a speed change, charged to the network that chooses it
+    (``params.lk_comfort_brake`` < 1 charges a slower candidate less than a faster one).
     Without it lane keeping pays nothing for holding an acceleration, and behind a slower leader
     it drives bang-bang (RESULTS.md).
     """
