@@ -896,6 +896,6 @@ def test_lane_keep_comfort_share_charges_its_speed_change():
             np.testing.assert_allclose(
                 r[0.0].lane_keep - r[0.5].lane_keep, drop, atol=1e-5, err_msg=f"b={b}, j={j}"
             )
-        np.testing.assert_allclose(
-            [r[0.5].total, r[0.5].lane_change], [r[0.0].total, r[0.0].lane_change], atol=1e-6
-        )
+            np.testing.assert_allclose(
+                [r[0.5].total, r[0.5].lane_change], [r[0.0].total, r[0.0].lane_change], atol=1e-6
+            )
