@@ -144,6 +144,12 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "train.keep_checkpoints": (_ge(1), "an integer >= 1"),
     "train.lc_keep_init": (lambda x: 0 <= x < 1, "a probability in [0, 1) (0: uniform)"),
     "train.init_params": (lambda x: isinstance(x, str), "a path to a params.msgpack, or ''"),
+    "train.lk_comfort_ramp": (
+        lambda x: (
+            len(x) == 2 and all(isinstance(f, (int, float)) for f in x) and 0 <= x[0] <= x[1] <= 1
+        ),
+        "a pair (start, full) of fractions with 0 <= start <= full <= 1",
+    ),
 }
 
 # Relations between fields: (check, message).

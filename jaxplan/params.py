@@ -374,10 +374,17 @@ LATER_KEYS: dict[str, Any] = {
     "train.lc_temperature": 0.1,
     "train.lc_branch_policy": "sample",
     "train.lc_env_steps": 0,
+    "train.lk_comfort_ramp": (0.0, 0.0),
 }
 
 
 def _same(value: Any, default: Any) -> bool:
+    if isinstance(default, (tuple, list)):
+        return (
+            isinstance(value, (tuple, list))
+            and len(value) == len(default)
+            and all(_same(v, d) for v, d in zip(value, default, strict=True))
+        )
     if isinstance(default, str) or isinstance(value, str):
         return value == default
     if isinstance(default, bool) or isinstance(value, bool):

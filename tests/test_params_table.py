@@ -326,6 +326,7 @@ def test_config_json_without_the_new_keys_loads_and_keeps_its_hash(tmp_path):
         "lc_temperature",
         "lc_branch_policy",
         "lc_env_steps",
+        "lk_comfort_ramp",  # a pair: (0, 0) read back from JSON as [0.0, 0.0]
     ):
         del old["train"][leaf]
     path = tmp_path / "config.json"
@@ -338,6 +339,14 @@ def test_config_json_without_the_new_keys_loads_and_keeps_its_hash(tmp_path):
     # A new key away from its default does change the hash (a different run).
     changed = cfglib.parse_args(["--config.env.idm_a=1.25"])[0]
     assert ckpt.config_hash(cfglib.to_json(changed)) != ckpt.config_hash(cfglib.to_json(cfg))
+    default = cfglib.load("default")
+    ramped = cfglib.parse_args(["--config.train.lk_comfort_ramp=(0.25,0.5)"])[0]
+    assert ckpt.config_hash(cfglib.to_json(ramped)) != ckpt.config_hash(cfglib.to_json(default))
+    # The pair at its default, as JSON reads it back (a list), keeps the hash of a file without it.
+    listed = json.loads(cfglib.to_json(default))
+    assert listed["train"]["lk_comfort_ramp"] == [0.0, 0.0]
+    del listed["train"]["lk_comfort_ramp"]
+    assert ckpt.config_hash(listed) == ckpt.config_hash(cfglib.to_json(default))
 
 
 def test_every_default_config_key_has_a_comment_with_a_unit():

@@ -123,6 +123,43 @@ def test_a2c_is_one_step_per_rollout(ppo_runs):
     assert ppo_steps == 3 * 2 * 4  # updates x epochs x minibatches (not 3 x (2 + 4))
 
 
+def _chunk_metrics(cfg, chunks):
+    tr = a2c.make_train(cfg, "lane_keep")
+    runner = jax.jit(tr.init)(jax.random.PRNGKey(3))
+    step = jax.jit(tr.update_chunk)
+    rows = []
+    for _ in range(chunks):
+        runner, m = step(runner)
+        rows.append(jax.device_get(m))
+    return rows
+
+
+def test_lane_keep_comfort_charge_ramps_in_over_the_phase():
+    """``train.lk_comfort_ramp = (0.5, 1)`` over TINY's 3 updates (one per chunk) charges
+    shares 0, 0, 1/3 of ``reward.lk_comfort_weight`` (update u is at fraction u / 3 of the
+    phase): the first two updates are those of a run without the charge, number for number, the
+    third pays less lane keeping reward than it; the charge in full (no ramp) already costs the
+    first update. Eq. 21 is never charged."""
+
+    def cfg(*o):
+        tiny = [a for a in TINY if not a.startswith("--config.train.updates_per_chunk")]
+        return cfglib.parse_args([*tiny, "--config.train.updates_per_chunk=1", *o])[0]
+
+    w1 = "--config.reward.lk_comfort_weight=1.0"
+    ramp = _chunk_metrics(cfg(w1, "--config.train.lk_comfort_ramp=(0.5,1.0)"), 3)
+    none = _chunk_metrics(cfg("--config.reward.lk_comfort_weight=0.0"), 3)
+    full = _chunk_metrics(cfg(w1), 1)
+    np.testing.assert_allclose([r["lk_comfort_share"] for r in ramp], [0, 0, 1 / 3], atol=1e-6)
+    assert "lk_comfort_share" not in none[0]  # no ramp: the metric (and the code) is absent
+    for u in range(2):
+        for k in ("lk_reward", "total_reward", "speed", "lk_actor_grad_norm"):
+            assert ramp[u][k] == none[u][k], (u, k)
+    assert ramp[2]["total_reward"] == none[2]["total_reward"]
+    assert ramp[2]["lk_reward"] < none[2]["lk_reward"] - 1e-4
+    assert full[0]["total_reward"] == none[0]["total_reward"]
+    assert full[0]["lk_reward"] < none[0]["lk_reward"] - 1e-4
+
+
 def test_trainer_is_frozen():
     tr = a2c.make_train(cfg_of(), "lane_keep")
     with pytest.raises(dataclasses.FrozenInstanceError):
@@ -141,6 +178,7 @@ def test_trainer_is_frozen():
         ("--config.train.entropy_floor=-0.1", ("train.entropy_floor", "[0, 1)")),
         ("--config.train.lc_estimator=vine", ("train.lc_estimator", "'vine'", "'branch'")),
         ("--config.train.lc_temperature=0", ("train.lc_temperature", "> 0")),
+        ("--config.train.lk_comfort_ramp=(0.8,0.2)", ("train.lk_comfort_ramp", "start <= full")),
     ],
 )
 def test_bad_learner_config_is_one_line_error(override, words):

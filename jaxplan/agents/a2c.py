@@ -641,6 +641,25 @@ def make_train(config: ml_collections.ConfigDict, phase: str, mesh: Mesh | None 
             update=jnp.zeros((), jnp.int32),
         )
 
+    ramp_start, ramp_full = (float(f) for f in tc.get("lk_comfort_ramp", (0.0, 0.0)))
+    ramped = "lk" in heads and ramp_full > 0.0
+
+    def comfort_share(update: jax.Array) -> jax.Array:
+        """The share of ``reward.lk_comfort_weight`` charged at ``update`` of a lane-keep phase:
+        0 before ``ramp_start`` of the phase, rising linearly to 1 at ``ramp_full``."""
+        frac = update.astype(jnp.float32) / max(num_updates, 1)
+        if ramp_full == ramp_start:
+            return (frac >= ramp_start).astype(jnp.float32)
+        return jnp.clip((frac - ramp_start) / (ramp_full - ramp_start), 0.0, 1.0)
+
+    def scene_params(runner: Runner) -> EnvParams:
+        """The runner's scene params with the lane-keep comfort charge ramped in (if set)."""
+        if not ramped:
+            return runner.env_params
+        ep = runner.env_params
+        share = comfort_share(runner.update)
+        return ep.replace(lk_comfort_weight=ep.lk_comfort_weight * share)
+
     def entropy_coef(update: jax.Array) -> jax.Array:
         frac = jnp.minimum(update.astype(jnp.float32) / max(num_updates - 1, 1), 1.0)
         return tc.entropy_coef + (tc.entropy_coef_end - tc.entropy_coef) * frac
@@ -693,7 +712,8 @@ def make_train(config: ml_collections.ConfigDict, phase: str, mesh: Mesh | None 
     def update(runner: Runner, _):
         params = runner.params
         act = behaviour(env, networks, params, phase, "sample")
-        carry, traj = collect(env, act, runner.carry, runner.env_params, n_steps, reward_of, mesh)
+        ep = scene_params(runner)
+        carry, traj = collect(env, act, runner.carry, ep, n_steps, reward_of, mesh)
         tg = targets_of(params, traj, carry.obs)
         ent_coef = entropy_coef(runner.update)
         flat = lambda x: x.reshape((steps_per_update,) + x.shape[2:])  # noqa: E731
@@ -728,7 +748,10 @@ def make_train(config: ml_collections.ConfigDict, phase: str, mesh: Mesh | None 
         runner = runner.replace(
             states=states, carry=carry.replace(key=key), update=runner.update + 1
         )
-        return runner, _update_metrics(traj, tg, aux, norms, ent_coef)
+        m = _update_metrics(traj, tg, aux, norms, ent_coef)
+        if ramped:
+            m["lk_comfort_share"] = comfort_share(runner.update - 1)  # the update just done
+        return runner, m
 
     def _update_metrics(traj: Transition, tg, aux, norms, ent_coef) -> dict:
         info = traj.info

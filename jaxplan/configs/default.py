@@ -88,5 +88,8 @@ def get_config() -> ml_collections.ConfigDict:
     c.train.lc_estimator = "branch"  # lane-change gradient: sampled path, or branch (all) [-]
     c.train.lc_temperature = 0.1  # branch: the policy's target is softmax(Q / this) [return]
     c.train.lc_branch_policy = "greedy"  # branch: lane-change policy after the first decision [-]
+    # Lane-keep phases: reward.lk_comfort_weight rises linearly from 0 at the first fraction of
+    # the phase to its value at the second; (0, 0) charges it in full from the start.
+    c.train.lk_comfort_ramp = (0.0, 0.0)  # (start, full) fractions of the phase [-]
     c.train.init_params = ""  # params.msgpack to start the first phase from ("": fresh) [-]
     return c
