@@ -9,7 +9,8 @@ of every seed and whether it is met:
 
 * curved scenario (Table 2): every style collision-free and past the end of the road's second
   parked car (station 185 m + a car length); every style collision-free at the end of the road
-  (``final_s`` >= the road length ``eval.py`` records); agile fastest, cautious smoothest;
+  (``final_s`` >= the road length ``eval.py`` records); agile fastest, cautious smoothest,
+  moderate between, all strictly (styles that drive alike are not in order);
 * interaction scenario (Table 3): no collision; the learned action increment >= 30% below the
   rule-based planner's;
 * random scenes: learned collisions <= 0.1% and <= IDM+MOBIL's; mean eq. 21 reward above both
@@ -55,7 +56,11 @@ def check(metrics: dict) -> dict[str, tuple[str, bool]]:
             )
         sp = {s: c["mean_speed"] for s, c in cur.items()}
         jk = {s: c["jerk"] for s, c in cur.items()}
-        order = sp["agile"] >= sp["moderate"] >= sp["cautious"] and jk["cautious"] <= jk["agile"]
+        # Strict: three styles that drive alike (equal speeds, equal jerk) are not in order.
+        order = (
+            sp["agile"] > sp["moderate"] > sp["cautious"]
+            and jk["cautious"] < jk["moderate"] < jk["agile"]
+        )
         out["curved: agile fastest, cautious smoothest"] = (
             ", ".join(f"{s} {sp[s]:.2f} m/s jerk {jk[s]:.2f}" for s in cur),
             bool(order),
