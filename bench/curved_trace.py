@@ -1,13 +1,15 @@
-"""Decision-by-decision trace of one planner in the curved scenario (Table 2).
+"""Decision-by-decision trace of one planner in the curved (Table 2) or interaction scenario.
 
     PYTHONPATH=. python bench/curved_trace.py WORKDIR [--planner=IDM+MOBIL|rule-based|learned]
-        [--style=moderate] [--from_s=150] [--to_s=200]
+        [--style=moderate] [--from_s=150] [--to_s=200] [--scenario=curved|interaction]
 
 Prints, for every decision whose ego station lies in ``[from_s, to_s]`` (and the decision a
 collision ends the scene at), the ego's station, lateral offset and speed, the chosen
 ``(path, speed)`` action, the crossing pedestrian's lateral offset, the bumper gap to the front
 object in the ego's lanes (10000: none) and the collision kind (``sim.env.COLLISION_KINDS``).
 The learned planner's own view is ``bench/branch_q.py --scenario=curved``.
+``--scenario=interaction`` traces the interaction scene (Table 3) instead, every decision by
+default (there the walker column is empty), to read its follow / change / keep phases off.
 """
 
 from __future__ import annotations
@@ -29,11 +31,21 @@ def main(argv: list[str]) -> None:
     name, style = opt(argv, "planner", "IDM+MOBIL"), opt(argv, "style", "moderate")
     if style not in sc.STYLES:
         raise SystemExit(f"--style={style!r} is invalid: must be one of {list(sc.STYLES)}")
-    lo, hi = float(opt(argv, "from_s", 150.0)), float(opt(argv, "to_s", 200.0))
+    which = opt(argv, "scenario", "curved")
+    if which not in ("curved", "interaction"):
+        raise SystemExit(
+            f"--scenario={which!r} is invalid: must be one of ['curved', 'interaction']"
+        )
+    wide = which == "interaction"  # every decision unless asked otherwise
+    lo = float(opt(argv, "from_s", -1e9 if wide else 150.0))
+    hi = float(opt(argv, "to_s", 1e9 if wide else 200.0))
     if name not in PLANNERS:
         raise SystemExit(f"--planner={name!r} is invalid: must be one of {list(PLANNERS)}")
     _, env, base, nets, params = load_workdir(wd, {})
-    scen = sc.curved_overtaking(env, base, style)
+    if wide:
+        scen = sc.interaction(env, base, style=style)
+    else:
+        scen = sc.curved_overtaking(env, base, style)
     plan = make_planners(scen.env, nets, params)[name]
 
     def run(state, p):
@@ -43,7 +55,10 @@ def main(argv: list[str]) -> None:
     s, l, v = (np.asarray(x) for x in (tr.s, tr.l, tr.v))
     act, kind, alive = np.asarray(tr.action), np.asarray(tr.collision_kind), np.asarray(tr.alive)
     ped_l, gap = np.asarray(tr.peds_l)[:, -1], np.asarray(tr.gap_front)
-    print(f"{name}, {style}: decision, s [m], l [m], v [m/s], (path, speed), walker l [m], gap")
+    print(
+        f"{name}, {style}, {which}: decision, s [m], l [m], v [m/s], (path, speed), "
+        "walker l [m], gap"
+    )
     for k in range(len(s)):
         if not alive[k]:
             break
