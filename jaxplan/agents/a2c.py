@@ -652,14 +652,6 @@ def make_train(config: ml_collections.ConfigDict, phase: str, mesh: Mesh | None 
             return (frac >= ramp_start).astype(jnp.float32)
         return jnp.clip((frac - ramp_start) / (ramp_full - ramp_start), 0.0, 1.0)
 
-    def scene_params(runner: Runner) -> EnvParams:
-        """The runner's scene params with the lane-keep comfort charge ramped in (if set)."""
-        if not ramped:
-            return runner.env_params
-        ep = runner.env_params
-        share = comfort_share(runner.update)
-        return ep.replace(lk_comfort_weight=ep.lk_comfort_weight * share)
-
     def entropy_coef(update: jax.Array) -> jax.Array:
         frac = jnp.minimum(update.astype(jnp.float32) / max(num_updates - 1, 1), 1.0)
         return tc.entropy_coef + (tc.entropy_coef_end - tc.entropy_coef) * frac
@@ -712,7 +704,10 @@ def make_train(config: ml_collections.ConfigDict, phase: str, mesh: Mesh | None 
     def update(runner: Runner, _):
         params = runner.params
         act = behaviour(env, networks, params, phase, "sample")
-        ep = scene_params(runner)
+        ep = runner.env_params
+        if ramped:  # the lane-keep comfort charge ramped in over the phase
+            share = comfort_share(runner.update)
+            ep = ep.replace(lk_comfort_weight=ep.lk_comfort_weight * share)
         carry, traj = collect(env, act, runner.carry, ep, n_steps, reward_of, mesh)
         tg = targets_of(params, traj, carry.obs)
         ent_coef = entropy_coef(runner.update)
@@ -750,7 +745,7 @@ def make_train(config: ml_collections.ConfigDict, phase: str, mesh: Mesh | None 
         )
         m = _update_metrics(traj, tg, aux, norms, ent_coef)
         if ramped:
-            m["lk_comfort_share"] = comfort_share(runner.update - 1)  # the update just done
+            m["lk_comfort_share"] = share
         return runner, m
 
     def _update_metrics(traj: Transition, tg, aux, norms, ent_coef) -> dict:
