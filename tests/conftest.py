@@ -100,3 +100,21 @@ def run_script(subprocess_env):
         return json.loads(res.stdout.decode().strip().splitlines()[-1])
 
     return run
+
+
+@pytest.fixture(scope="session")
+def bench_module():
+    """``load(name)``: the module ``bench/NAME.py``, imported from its file (``bench/`` is a
+    folder of scripts, not a package)."""
+    import importlib.util
+    import pathlib
+
+    bench = pathlib.Path(__file__).resolve().parent.parent / "bench"
+
+    def load(name: str):
+        spec = importlib.util.spec_from_file_location(name, bench / f"{name}.py")
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module
+
+    return load

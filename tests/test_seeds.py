@@ -63,17 +63,6 @@ def test_sweep_rise_by_hand():
     assert np.isnan(seeds.sweep_rise({**sw, "mean_speed": [0.0, 0.0, 1.0, 1.0]})[2])
 
 
-def _section4_targets():
-    import importlib.util
-    import pathlib
-
-    path = pathlib.Path(__file__).parents[1] / "bench" / "section4_targets.py"
-    spec = importlib.util.spec_from_file_location("section4_targets", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 @pytest.mark.parametrize(
     "speeds, jerks, met",
     [
@@ -84,7 +73,7 @@ def _section4_targets():
         ((5.0, 6.0, 7.0), (3.0, 2.0, 1.0), False),  # agile the smoothest
     ],
 )
-def test_curved_style_order_is_strict(speeds, jerks, met):
+def test_curved_style_order_is_strict(speeds, jerks, met, bench_module):
     """Table 2's order (agile fastest, cautious smoothest, moderate between) is met only
     strictly: styles that drive alike, as one trained network did (6.26 m/s, jerk 2.98 each),
     are not in order."""
@@ -92,5 +81,5 @@ def test_curved_style_order_is_strict(speeds, jerks, met):
         f"curved_{s}": {"learned": {"mean_speed": v, "jerk": j, "collision": 0, "final_s": 500.0}}
         for s, v, j in zip(("cautious", "moderate", "agile"), speeds, jerks, strict=True)
     }
-    out = _section4_targets().check({"metrics": m})
+    out = bench_module("section4_targets").check({"metrics": m})
     assert out["curved: agile fastest, cautious smoothest"][1] is met

@@ -3,24 +3,17 @@ skip message (the timings themselves are in BENCHMARKS.md)."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import pathlib
 
 import numpy as np
 import pytest
 
 from jaxplan.io.metrics import MetricsLog
 
-PATH = pathlib.Path(__file__).resolve().parents[1] / "bench" / "time_to_reward.py"
-
 
 @pytest.fixture(scope="module")
-def ttr():
-    spec = importlib.util.spec_from_file_location("time_to_reward", PATH)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+def ttr(bench_module):
+    return bench_module("time_to_reward")
 
 
 def _row(network, chunk, lk, **extra):
