@@ -20,7 +20,9 @@ changes nothing.
   ``$JAXPLAN_CACHE_DIR`` (default ``~/.cache/jaxplan/xla``; ``JAXPLAN_CACHE_DIR=off``
   disables it). A ``JAX_COMPILATION_CACHE_DIR`` set by the user wins. Compiled programs that
   took at least ``min_compile_s`` to compile are written there and reused by later processes
-  with the same program, jax version and flags.
+  with the same program, jax version and flags; ``JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS``
+  set by the user sets that threshold (the tests use 0: their eager comparisons compile
+  hundreds of tiny programs, each cheaper to read back than to compile again).
 
 Typical entry point::
 
@@ -182,18 +184,41 @@ def cache_dir() -> str | None:
     return os.path.expanduser(path or DEFAULT_CACHE_DIR)
 
 
-def use_compilation_cache(path: str | None = None, min_compile_s: float = 0.5) -> str | None:
+MIN_COMPILE_VAR = "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"
+DEFAULT_MIN_COMPILE_S = 0.5
+
+
+def min_compile_seconds() -> float:
+    """The cache's threshold [s]: ``$JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS``, else 0.5."""
+    text = os.environ.get(MIN_COMPILE_VAR, "").strip()
+    if not text:
+        return DEFAULT_MIN_COMPILE_S
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not value >= 0:  # NaN too
+        raise ValueError(f"{MIN_COMPILE_VAR}={text!r} is invalid: a number of seconds >= 0")
+    return value
+
+
+def use_compilation_cache(
+    path: str | None = None, min_compile_s: float | None = None
+) -> str | None:
     """Turns on JAX's persistent compilation cache; returns its directory (None: disabled).
 
     Args:
         path: the directory (None: :func:`cache_dir`).
-        min_compile_s: only programs that took at least this long to compile are stored.
+        min_compile_s: only programs that took at least this long to compile [s] are stored
+            (None: ``$JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS``, else 0.5).
     """
     import jax
 
     path = path or cache_dir()
     if path is None:
         return None
+    if min_compile_s is None:
+        min_compile_s = min_compile_seconds()
     os.makedirs(path, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", float(min_compile_s))

@@ -48,3 +48,16 @@ def test_cache_dir(monkeypatch, tmp_path):
     assert runtime.use_compilation_cache() is None
     monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "user"))
     assert runtime.cache_dir() == str(tmp_path / "user")
+
+
+def test_cache_threshold_from_the_environment(monkeypatch):
+    monkeypatch.delenv(runtime.MIN_COMPILE_VAR, raising=False)
+    assert runtime.min_compile_seconds() == 0.5
+    monkeypatch.setenv(runtime.MIN_COMPILE_VAR, " 0 ")
+    assert runtime.min_compile_seconds() == 0.0
+    monkeypatch.setenv(runtime.MIN_COMPILE_VAR, "1.25")
+    assert runtime.min_compile_seconds() == 1.25
+    for bad in ("fast", "-1", "nan"):
+        monkeypatch.setenv(runtime.MIN_COMPILE_VAR, bad)
+        with pytest.raises(ValueError, match=f"{runtime.MIN_COMPILE_VAR}='{bad}' is invalid"):
+            runtime.min_compile_seconds()

@@ -79,7 +79,8 @@ def load_workdir(workdir: str | pathlib.Path, overrides: dict[str, str] | None =
     cfg = workdir_config(cfg_path, overrides)
     env, base = env_from_config(cfg)
     nets = Networks(env, cfg.train.hidden)
-    params = experiment.load_params(wd / "params.msgpack", nets.init(jax.random.PRNGKey(0)))
+    template = jax.jit(nets.init)(jax.random.PRNGKey(0))  # jitted: one program, not dozens
+    params = experiment.load_params(wd / "params.msgpack", template)
     return cfg, env, base, nets, params
 
 
@@ -278,8 +279,13 @@ def _host(tree):
     return jax.tree.map(np.asarray, tree)
 
 
+# One program per trace length: eagerly, each of scene_metrics' jnp operations would compile one
+# of its own (BENCHMARKS.md, "eager work in eval.py").
+_scene_metrics = jax.jit(mt.scene_metrics, static_argnames="dt")
+
+
 def _metrics(trace: Trace, params: EnvParams, dt: float) -> dict[str, float]:
-    m = mt.scene_metrics(trace, dt, params.num_lanes, params.lane_width)
+    m = _scene_metrics(trace, dt=dt, num_lanes=params.num_lanes, lane_width=params.lane_width)
     return {k: float(v) for k, v in m.items()}
 
 
@@ -351,7 +357,7 @@ def batched_decision_times(
     planners' own cost. Alternating, median of ``repeats`` calls, divided by ``batch``.
     """
     params = with_styles(base, jnp.full((batch,), base.lambda_e), jnp.full((batch,), base.lambda_c))
-    states = jax.vmap(env.reset_env)(jax.random.split(key, batch), params)
+    states = jax.jit(jax.vmap(env.reset_env))(jax.random.split(key, batch), params)
     fns = {n: programs.decide_batch(env, n) for n in names}
     for f in fns.values():
         jax.block_until_ready(f(states, params))

@@ -6,12 +6,14 @@ Host-only: nothing jitted imports this module.
 
 from __future__ import annotations
 
+import functools
 import pathlib
 import sys
 
 import matplotlib
 
 matplotlib.use("Agg")
+import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
@@ -19,6 +21,18 @@ import numpy as np  # noqa: E402
 from jaxplan.geometry import road as rd  # noqa: E402
 from jaxplan.planning.candidates import CandidateSpec, candidate_grid  # noqa: E402
 from jaxplan.planning.rollout import to_global  # noqa: E402
+
+# Jitted as a whole: eagerly, each of their few dozen jnp operations compiles a program of its
+# own, which made the figures of eval.py take seconds (BENCHMARKS.md, "eager work in eval.py").
+_frenet_to_cartesian = jax.jit(rd.frenet_to_cartesian)
+
+
+@functools.partial(jax.jit, static_argnames="spec")
+def _candidates_global(road, s0, l0, v0, yaw0, l_min, l_max, spec):
+    """Global x, y [m] of every candidate of the grid and its speeds [m/s]."""
+    tr = candidate_grid(s0, l0, v0, yaw0, l_min, l_max, spec)
+    x, y, _ = to_global(road, tr)
+    return x, y, tr.v
 
 
 def draw_road(ax, road: rd.Road, num_lanes: int, lane_width: float, s_max: float | None = None):
@@ -28,7 +42,7 @@ def draw_road(ax, road: rd.Road, num_lanes: int, lane_width: float, s_max: float
     offsets = half - lane_width * np.arange(num_lanes + 1)
     # Every line in one (eager) call: (lines, stations).
     grid_s, grid_l = np.broadcast_arrays(s[None, :], offsets[:, None])
-    xs, ys, _ = rd.frenet_to_cartesian(road, jnp.asarray(grid_s), jnp.asarray(grid_l))
+    xs, ys, _ = _frenet_to_cartesian(road, jnp.asarray(grid_s), jnp.asarray(grid_l))
     xs, ys = np.asarray(xs), np.asarray(ys)
     for k in range(num_lanes + 1):
         edge = k in (0, num_lanes)
@@ -60,9 +74,8 @@ def traversal_figure(num_path: int = 5, num_speed: int = 5, v0: float = 10.0):
     for ax, (title, road, s0, l0, yaw0) in zip(axes, cases, strict=True):
         draw_road(ax, road, lanes, width, s_max=s0 + 60.0)
         half = 0.5 * (lanes - 1) * width
-        tr = candidate_grid(s0, l0, v0, yaw0, -half, half, spec)
-        x, y, _ = to_global(road, tr)
-        x, y = np.asarray(x), np.asarray(y)
+        x, y, v = _candidates_global(road, s0, l0, v0, yaw0, -half, half, spec=spec)
+        x, y, v = np.asarray(x), np.asarray(y), np.asarray(v)
         for j in range(num_speed):
             color = cmap(j / max(num_speed - 1, 1))
             for i in range(num_path):
@@ -73,9 +86,9 @@ def traversal_figure(num_path: int = 5, num_speed: int = 5, v0: float = 10.0):
                 color=color,
                 s=14,
                 zorder=3,
-                label=f"end speed {float(tr.v[0, j, -1]) if num_path else 0:.1f} m/s",
+                label=f"end speed {float(v[0, j, -1]) if num_path else 0:.1f} m/s",
             )
-        x0, y0, _ = rd.frenet_to_cartesian(road, jnp.float32(s0), jnp.float32(l0))
+        x0, y0, _ = _frenet_to_cartesian(road, jnp.float32(s0), jnp.float32(l0))
         ax.scatter([x0], [y0], marker="s", color="crimson", s=40, zorder=4, label="ego")
         ax.set_title(title)
         ax.set_xlabel("x [m]")
