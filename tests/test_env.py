@@ -17,6 +17,7 @@ with pedestrians, parked cars and bends. The default model's own numbers are tes
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import chex
 import jax
@@ -805,9 +806,9 @@ STEP_BATCH = jax.jit(lambda k, s, a, p: ENV.step_batch(k, s, a, p, params_axis=0
 
 
 def test_step_batch_matches_vmapped_step():
-    # TrafficEnv.step_batch resets only the scenes that ended (at most K = 1 of 4 per call, all
-    # of them through the fallback when more end): the same outputs as jax.vmap(step) (STEP_V),
-    # for per-scenario params, over steps where none, one (<= K) and all (> K) scenes end.
+    # TrafficEnv.step_batch resets only the scenes that ended, K = 1 of 4 per round of its
+    # refill loop (none, one round, or four when all end): the same outputs as jax.vmap(step)
+    # (STEP_V), for per-scenario params, over steps where none, one and all (> K) scenes end.
     b = 4
     keys, params = _batch(b, jax.random.key(5))
     states = RESET_V(keys, params)
@@ -833,7 +834,27 @@ def test_step_batch_matches_vmapped_step():
         chex.assert_trees_all_close(got, want, rtol=1e-5, atol=1e-5)
         ended.append(int(np.sum(np.asarray(want[3] | want[4]))))
         states = want[1]
-    assert ended[0] == 1 and ended[2] == b and 0 in ended, ended  # some, the fallback, none
+    assert ended[0] == 1 and ended[2] == b and 0 in ended, ended  # one round, b rounds, none
+
+
+def test_step_batch_vmapped_over_seeds_matches_vmapped_step():
+    # train.num_seeds > 1 vmaps the rollout over seeds, and the refill loop then runs as many
+    # rounds as the seed with the most ended scenes: 4 (seed 0, every scene at its last
+    # decision) while seed 1 has none. Each seed's outputs are still jax.vmap(step)'s.
+    b = 4
+    keys, params = _batch(b, jax.random.key(6))
+    states = RESET_V(keys, params)
+    last = states.replace(t=jnp.full((b,), CFG.horizon - 1, I32))
+    seeds = jax.tree.map(lambda x, y: jnp.stack([x, y]), last, states)
+    params2 = jax.tree.map(lambda x: jnp.stack([x, x]), params)
+    actions = jax.random.randint(jax.random.key(7), (2, b, 2), 0, 3)
+    step_keys = jax.random.split(jax.random.key(8), 2 * b).reshape(2, b)
+    got = jax.jit(jax.vmap(STEP_BATCH))(step_keys, seeds, actions, params2)
+    for i, n_ended in ((0, b), (1, 0)):
+        seed_i = functools.partial(lambda x, i: x[i], i=i)
+        want = STEP_V(step_keys[i], jax.tree.map(seed_i, seeds), actions[i], params)
+        chex.assert_trees_all_close(jax.tree.map(seed_i, got), want, rtol=1e-5, atol=1e-5)
+        assert int(np.sum(np.asarray(want[3] | want[4]))) == n_ended
 
 
 def test_boundary_jump_costs_lane_keeping_only():

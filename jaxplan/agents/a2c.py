@@ -286,8 +286,8 @@ def batched_step(env: TrafficEnv, mesh: Mesh | None = None, how: str = "batch") 
             that ended; per device under ``jax.shard_map`` when the mesh has several, so each
             device gathers its own ended scenes); ``"vmap"``: ``jax.vmap(env.step)`` (a full
             reset every step). The same outputs (``tests/test_trainer.py``). Under ``jax.vmap``
-            (``train.num_seeds > 1``) ``step_batch``'s ``lax.cond`` becomes a select that runs
-            both branches: still the same outputs, at about the cost of ``"vmap"``.
+            (``train.num_seeds > 1``) ``step_batch``'s refill loop runs as many rounds as the
+            seed with the most ended scenes needs: still the same outputs.
     """
     if how not in ROLLOUT_STEPS:
         raise ValueError(f"how={how!r} is invalid: must be one of {ROLLOUT_STEPS}")

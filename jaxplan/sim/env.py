@@ -555,14 +555,16 @@ class TrafficEnv:
 
         The same outputs as the vmapped :meth:`step` (the same keys, the same reset scene
         ``reset_env(k_reset, params)`` for every scenario that ended, the same ``info``), but
-        ``reset_env`` and its observation run only for the scenarios that ended: at most ``K``
-        of them per call (``jnp.nonzero(done, size=K)``, gathered, then scattered back); when
-        more than ``K`` end in one call (a whole batch reaching the horizon together) every
-        scenario is reset as in :meth:`step` (``lax.cond``). One observation per scene and step
-        instead of two.
+        ``reset_env`` and its observation run only for the scenarios that ended, ``K`` at a
+        time (``jnp.nonzero(done, size=K)``, gathered, then scattered back) in a
+        ``lax.while_loop`` that stops when none is left: no reset at all in a call where no
+        scenario ended, one round of ``K`` in the common case, ``ceil(B / K)`` rounds when a
+        whole batch reaches the horizon together. ``reset_env`` is traced once (the earlier
+        ``lax.cond`` between a full and a partial reset traced it twice). One observation per
+        scene and step instead of two.
 
-        Call it at the top level of a jitted function or ``lax.scan``: under ``jax.vmap`` (several
-        seeds) the ``lax.cond`` becomes a select that computes both branches (correct, slower).
+        Call it at the top level of a jitted function or ``lax.scan``. Under ``jax.vmap``
+        (several seeds) the loop runs as many rounds as the seed that needs most (correct).
         With the batch sharded over several devices, call it per device (``jax.shard_map`` over
         the batch axis) so that each device gathers its own ended scenes.
 
@@ -592,25 +594,27 @@ class TrafficEnv:
             s = jax.vmap(self.reset_env, in_axes=(0, ax))(keys_r, p)
             return s, jax.vmap(self.observe, in_axes=(0, ax))(s, p)
 
-        def every(_):
-            s, o = fresh(k_reset, params)
-            return _where_rows(done, s, nxt), _where_rows(done, o, final_obs)
-
-        def some(_):
-            (idx,) = jnp.nonzero(done, size=k, fill_value=b)  # b: out of range, dropped below
-            rows = jnp.minimum(idx, b - 1)
-            p = params if ax is None else jax.tree.map(lambda x: x[rows], params)
-            s, o = fresh(k_reset[rows], p)
-
-            def put(old, new):
-                return old.at[idx].set(new, mode="drop")
-
-            return jax.tree.map(put, nxt, s), jax.tree.map(put, final_obs, o)
-
         if k >= b:
-            state_out, obs_out = every(None)
+            s, o = fresh(k_reset, params)
+            state_out, obs_out = _where_rows(done, s, nxt), _where_rows(done, o, final_obs)
         else:
-            state_out, obs_out = jax.lax.cond(jnp.sum(done) > k, every, some, None)
+
+            def refill_some(carry):
+                st, ob, left = carry
+                (idx,) = jnp.nonzero(left, size=k, fill_value=b)  # b: out of range, dropped
+                rows = jnp.minimum(idx, b - 1)
+                p = params if ax is None else jax.tree.map(lambda x: x[rows], params)
+                s, o = fresh(k_reset[rows], p)
+
+                def put(old, new):
+                    return old.at[idx].set(new, mode="drop")
+
+                left = left.at[idx].set(False, mode="drop")
+                return jax.tree.map(put, st, s), jax.tree.map(put, ob, o), left
+
+            state_out, obs_out, _ = jax.lax.while_loop(
+                lambda carry: jnp.any(carry[2]), refill_some, (nxt, final_obs, done)
+            )
         info = dict(info, final_obs=final_obs, final_state=nxt)
         return obs_out, state_out, rew, terminated, truncated, info
 
