@@ -10,7 +10,10 @@ first trace also fills the caches of the jitted helpers inside, so it is reporte
 * ``step``: ``TrafficEnv.step`` of one scene;
 * ``vmap_step``: ``jax.vmap(step)`` over ``--batch`` scenes (what the evaluation's and the gym
   wrapper's programs trace);
-* ``vmap_reset``: ``jax.vmap(reset)``.
+* ``vmap_reset``: ``jax.vmap(reset)``;
+* ``step_batch``: ``TrafficEnv.step_batch`` over the batch (what training and
+  ``bench/env_throughput.py`` trace), with the size of its lowered program
+  (``step_batch_hlo_chars``, the StableHLO text of ``jax.jit(...).lower``).
 
 The environment is the default config's (``configs/default.py``). One JSON line per run.
 
@@ -20,6 +23,7 @@ Usage: ``python bench/trace_time.py [--batch=64] [--repeats=3]``
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import statistics
 import time
@@ -50,6 +54,7 @@ def main(argv=None) -> dict:
         "step": (env.step, (key, state, action, params)),
         "vmap_step": (jax.vmap(env.step), (keys, s_b, a_b, p_b)),
         "vmap_reset": (jax.vmap(env.reset), (keys, p_b)),
+        "step_batch": (functools.partial(env.step_batch, params_axis=0), (keys, s_b, a_b, p_b)),
     }
     out: dict = {"batch": b, "backend": jax.default_backend()}
     for name, (fn, fargs) in cases.items():
@@ -62,6 +67,8 @@ def main(argv=None) -> dict:
         out[f"{name}_first_s"] = round(times[0], 3)
         out[f"{name}_s"] = round(statistics.median(times[1:]), 3)
         out[f"{name}_eqns"] = len(jaxpr.jaxpr.eqns)
+    lowered = jax.jit(cases["step_batch"][0]).lower(*cases["step_batch"][1])
+    out["step_batch_hlo_chars"] = len(lowered.as_text())
     print(json.dumps(out))
     return out
 

@@ -2,7 +2,9 @@
 the tests' subprocesses.
 
 Compiled programs are stored in ``$JAXPLAN_CACHE_DIR`` (default ``~/.cache/jaxplan/xla``) and
-reused by the next run of the tests; ``JAXPLAN_CACHE_DIR=off`` runs without it.
+reused by the next run of the tests; ``JAXPLAN_CACHE_DIR=off`` runs without it. The tests store
+every program, however fast it compiled (threshold 0; ``train.py`` and ``eval.py`` keep 0.5 s):
+the eager comparisons compile hundreds of one-operation programs.
 
 XLA flags are part of the cache's key. The tests run on one host device, and say so in
 ``XLA_FLAGS`` exactly as the ``subprocess_env`` fixture's one-device subprocesses do, so that a
