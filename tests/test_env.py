@@ -17,7 +17,7 @@ with pedestrians, parked cars and bends. The default model's own numbers are tes
 from __future__ import annotations
 
 import dataclasses
-import functools
+import operator
 
 import chex
 import jax
@@ -851,7 +851,7 @@ def test_step_batch_vmapped_over_seeds_matches_vmapped_step():
     step_keys = jax.random.split(jax.random.key(8), 2 * b).reshape(2, b)
     got = jax.jit(jax.vmap(STEP_BATCH))(step_keys, seeds, actions, params2)
     for i, n_ended in ((0, b), (1, 0)):
-        seed_i = functools.partial(lambda x, i: x[i], i=i)
+        seed_i = operator.itemgetter(i)
         want = STEP_V(step_keys[i], jax.tree.map(seed_i, seeds), actions[i], params)
         chex.assert_trees_all_close(jax.tree.map(seed_i, got), want, rtol=1e-5, atol=1e-5)
         assert int(np.sum(np.asarray(want[3] | want[4]))) == n_ended

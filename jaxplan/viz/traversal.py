@@ -40,7 +40,7 @@ def draw_road(ax, road: rd.Road, num_lanes: int, lane_width: float, s_max: float
     s = np.arange(0.0, float(road.length if s_max is None else s_max), 0.5)
     half = 0.5 * num_lanes * lane_width
     offsets = half - lane_width * np.arange(num_lanes + 1)
-    # Every line in one (eager) call: (lines, stations).
+    # Every line in one (jitted) call: (lines, stations).
     grid_s, grid_l = np.broadcast_arrays(s[None, :], offsets[:, None])
     xs, ys, _ = _frenet_to_cartesian(road, jnp.asarray(grid_s), jnp.asarray(grid_l))
     xs, ys = np.asarray(xs), np.asarray(ys)
