@@ -275,3 +275,128 @@ def test_safe_states_behind_a_braking_leader_never_touch():
         s, v = path[:, -1], tr.v[:, 1, 0, 5]
     assert min_gap.min() > 0.0, min_gap.min()
     assert v.max() < 0.05
+
+
+# --------------------------------------------------------------------------- follow candidate
+FOLLOW = CandidateSpec(follow=True)  # the default grid plus the follow candidate (last index)
+FOLLOW_ENV = TrafficEnv(ENV.cfg.__class__(spec=FOLLOW, lane_actions="relative"))
+S0_IDM, T_R, G = 2.0, 1.0, 0.5  # idm_s0, eq. 22's reaction time and stop gap [m, s, m]
+
+
+def _jam_np(v_lead):
+    """The follow candidate's jam distance: 2 m behind a leader at 2 m/s or more, 7 m behind a
+    standing one, linear between."""
+    return S0_IDM + 5.0 * np.clip(1.0 - np.asarray(v_lead) / 2.0, 0.0, 1.0)
+
+
+def _idm_np(v, v_des, gap, v_lead):
+    """The ego's IDM written out in float64: a_e = 2, b = |d_e| = 3, T = t_r, s0 of _jam_np."""
+    s_star = _jam_np(v_lead) + np.maximum(
+        0.0, v * T_R + v * (v - v_lead) / (2 * np.sqrt(A_E * 3.0))
+    )
+    a = A_E * (1 - (v / v_des) ** 4 - (s_star / np.maximum(gap, 0.1)) ** 2)
+    return np.clip(a, -D_M, A_E)
+
+
+def test_follow_candidate_is_the_last_index_and_needs_its_acceleration():
+    assert FOLLOW.num_speed_total == 5 and FOLLOW.follow_index == 4
+    assert SPEC.follow_index is None and FOLLOW.uniform_index == SPEC.uniform_index == 2
+    np.testing.assert_allclose(
+        speed_accels(A_E, D_E, D_M, FOLLOW, jnp.float32(0.7)), [-5.0, -3.0, 0.0, 2.0, 0.7]
+    )
+    with pytest.raises(ValueError, match="a_follow=None"):
+        speed_accels(A_E, D_E, D_M, FOLLOW)
+    with pytest.raises(ValueError, match="follow=True needs speed_profile='start_accel'"):
+        CandidateSpec(follow=True, speed_profile="paper")
+    # The grid (Cp, 5): the follow candidate's trajectory is the start_accel quartic of 0.7.
+    g = candidate_grid(0.0, 0.0, 10.0, 0.0, -3.5, 3.5, FOLLOW, a_follow=jnp.float32(0.7))
+    chex.assert_shape(g.v, (3, 5, 21))
+    np.testing.assert_allclose(g.a_tau[1, 4, 0], 0.7, atol=1e-4)
+    np.testing.assert_allclose(g.v[1, 4, -1], 10.0 + 5.0 / 6.0 * 0.7 * T, atol=1e-4)
+
+
+def test_follow_acceleration_is_the_egos_idm_behind_the_object_in_its_lanes():
+    """env.follow_accel against the IDM written out in numpy, for leaders at many gaps and speeds
+    in the ego's lane, a vehicle in the next lane that it must ignore, and a free road."""
+    rng = np.random.default_rng(5)
+    n = 64
+    v = rng.uniform(0.0, 20.0, n)
+    v_lead = rng.uniform(0.0, 20.0, n)
+    gap = rng.uniform(1.0, 80.0, n)  # bumper to bumper
+
+    def scene(v0, g, vl):
+        rows = [(g + 4.5, 0.0, vl, False), (2.0, 3.5, 0.0, True)]  # leader; parked car beside
+        return EnvState(ego=_ego(v0), others=_vehicles(rows), peds=_no_peds(), t=jnp.zeros((), I32))
+
+    states = jax.vmap(scene)(*(jnp.asarray(x, F32) for x in (v, gap, v_lead)))
+    params = PARAMS.replace(ring_length=jnp.float32(10_000.0))
+    got = jax.jit(jax.vmap(FOLLOW_ENV.follow_accel, in_axes=(0, None)))(states, params)
+    want = _idm_np(v, float(PARAMS.v_ref), gap, v_lead)
+    np.testing.assert_allclose(np.asarray(got), want, rtol=1e-4, atol=1e-4)
+    free = EnvState(ego=_ego(8.0), others=_vehicles([]), peds=_no_peds(), t=jnp.zeros((), I32))
+    np.testing.assert_allclose(
+        FOLLOW_ENV.follow_accel(free, params), _idm_np(8.0, 13.0, 1e4, 0.0), rtol=1e-5
+    )
+    assert ENV.follow_accel(free, params) is None  # the default grid has no follow candidate
+
+
+def test_follow_steady_state_is_outside_the_safe_distance():
+    """Behind a leader at a constant u < v_des the follow candidate settles where IDM's
+    acceleration is zero, gap (s0 + u t_r) / sqrt(1 - (u / v_des)^4); eq. 22's safe distance at
+    equal speeds is u t_r + G. With s0 >= 2 m > G = 0.5 m the first exceeds the second, and at
+    the safe distance itself the candidate brakes (so it never settles inside it). Behind a
+    standing object it stops 7 m short of it (room to pull out round it)."""
+    from jaxplan.sim.traffic import ego_follow_accel
+
+    u = np.linspace(0.0, 12.5, 26)
+    v_des = 13.0
+    gap_eq = (_jam_np(u) + u * T_R) / np.sqrt(1 - (u / v_des) ** 4)
+    np.testing.assert_allclose(gap_eq[0], 7.0)  # standing leader, v = 0: the 7 m jam distance
+    np.testing.assert_allclose(
+        gap_eq[u >= 2.0], (2.0 + u[u >= 2.0]) / np.sqrt(1 - (u[u >= 2.0] / v_des) ** 4)
+    )
+    d_safe = np.asarray(safe_distance(u, u, PARAMS), np.float64)
+    np.testing.assert_allclose(d_safe, u * T_R + G, rtol=1e-6)
+    assert (gap_eq > d_safe).all()
+    f = lambda g: np.asarray(ego_follow_accel(u, v_des, g, u, PARAMS))  # noqa: E731
+    np.testing.assert_allclose(f(gap_eq), 0.0, atol=1e-4)
+    assert (f(d_safe) < 0.0).all()
+
+
+def test_always_following_passes_the_lane_keep_probes():
+    """The follow candidate on the keep-lane path, every decision: behind the slower leader it
+    settles at a safe gap with its speed steady within 0.3 m/s over the last 10 s, and on a
+    free road it reaches v_ref and holds it (the probes' own judges, small grids). The grid's
+    three steps cannot: holding or alternating them is what the probes fail."""
+    from jaxplan.evaluation import probes
+
+    def always_follow(key, obs, state, params):
+        keep = FOLLOW_ENV.keep_lane_action(state, params)
+        return jnp.stack([keep, jnp.asarray(FOLLOW.follow_index, I32)]).astype(I32)
+
+    rates, detail = probes.run_probes(
+        always_follow, FOLLOW_ENV, PARAMS, ("slower_leader", "free_road"), grid="small"
+    )
+    assert rates == {"slower_leader": 1.0, "free_road": 1.0}, probes.describe(detail)
+
+
+@pytest.mark.parametrize("path", [0, 2])
+def test_from_the_follow_standstill_a_lane_change_clears_the_parked_car(path):
+    """Standing where the follow candidate stops behind a parked car (7 m, bumper to bumper), a
+    change into the free lane beside it with the a_e candidate passes it without contact; from
+    2 m (the jam distance behind a moving leader) the same change hits it: why the follow
+    candidate keeps 7 m behind a standing object."""
+    params = PARAMS.replace(ring_length=jnp.float32(10_000.0))
+    step = jax.jit(FOLLOW_ENV.step_env)
+    a_e = int(FOLLOW.emergency) + FOLLOW.num_speed - 1
+    crashed = {}
+    for gap in (7.0, 2.0):
+        st = _state(0.0, [(gap + 4.5, 0.0, 0.0, True)])  # centres 4.5 m + gap apart
+        hit = False
+        for k in range(12):  # 6 s: past the car
+            st, _, term, _ = step(jax.random.key(k), st, jnp.asarray([path, a_e], I32), params)
+            hit |= bool(term)
+        crashed[gap] = hit
+        if not hit:
+            assert float(st.ego.s) > gap + 9.0 and abs(float(st.ego.l)) > 3.0  # past, next lane
+    assert crashed == {7.0: False, 2.0: True}

@@ -225,7 +225,8 @@ def test_rule_based_never_prefers_a_collision(env_base):
     act, scores = _rule_based(scen.env.cfg, state, scen.params)
     i, j = (int(x) for x in act)
     keep = int(scen.env.keep_lane_action(state, scen.params))
-    fast = scen.env.cfg.spec.num_speed_total - 1
+    spec = scen.env.cfg.spec
+    fast = int(spec.emergency) + spec.num_speed - 1  # a_e (the follow candidate comes after)
     collides = np.asarray(scores["collides"])
     assert collides[keep, fast] and not collides[i, j]
     rank = np.asarray(scores["rank"])

@@ -44,7 +44,14 @@ from jaxplan.sim.fastmath import (
     sin_cos,
     wrap_ds,
 )
-from jaxplan.sim.traffic import crossing_clear, pedestrians_step, safe_speed, traffic_step
+from jaxplan.sim.traffic import (
+    bend_speed,
+    crossing_clear,
+    ego_follow_accel,
+    pedestrians_step,
+    safe_speed,
+    traffic_step,
+)
 from jaxplan.sim.types import (
     Ego,
     EnvParams,
@@ -134,7 +141,7 @@ class TrafficEnv:
     # ----------------------------------------------------------------------------- helpers
     @property
     def num_actions(self) -> tuple[int, int]:
-        """(C_p, C_s) with the emergency speed candidate counted."""
+        """(C_p, C_s) with the emergency and follow speed candidates counted."""
         return self.cfg.spec.num_path, self.cfg.spec.num_speed_total
 
     @property
@@ -215,14 +222,40 @@ class TrafficEnv:
         ]
         return jnp.argmin(jnp.abs(self.path_ends(ego, params) - centre)).astype(jnp.int32)
 
-    def speed_plans(self, ego: Ego, params: EnvParams) -> SpeedPlans:
-        """End conditions of the speed candidates, each (C_s,) (eqs. 7-9)."""
-        vs = ego.v * sin_cos(ego.yaw)[1]
-        return speed_plans(vs, params.accel, params.decel, params.max_decel, self.cfg.spec)
+    def follow_accel(self, state: EnvState, params: EnvParams) -> jax.Array | None:
+        """The follow candidate's acceleration in this scene [m/s^2]; None without one.
 
-    def speed_spans(self, ego: Ego, params: EnvParams) -> jax.Array:
+        The ego's IDM (:func:`~jaxplan.sim.traffic.ego_follow_accel`) behind the nearest object
+        ahead in the lanes the ego occupies and its target lane (the object eq. 23's safety
+        reward measures), towards ``v_ref`` capped for the bend ahead at ``max_lat_accel``.
+        """
+        if not self.cfg.spec.follow:
+            return None
+        ego = state.ego
+        sur = features.surroundings(ego, state.others, state.peds, params, self.cfg.max_lanes)
+        _, own = features.ego_lanes(ego, params, self.cfg.max_lanes)
+        fr = features.front_rear(sur, own, params.ego_length)
+        v_des = bend_speed(ego.s, params.v_ref, params, params.max_lat_accel)
+        return ego_follow_accel(ego.v, v_des, fr.gap_f, fr.v_f, params)
+
+    def speed_plans(
+        self, ego: Ego, params: EnvParams, a_follow: jax.Array | None = None
+    ) -> SpeedPlans:
+        """End conditions of the speed candidates, each (C_s,) (eqs. 7-9).
+
+        ``a_follow``: the follow candidate's acceleration (:meth:`follow_accel`), needed when
+        the spec has one.
+        """
+        vs = ego.v * sin_cos(ego.yaw)[1]
+        return speed_plans(
+            vs, params.accel, params.decel, params.max_decel, self.cfg.spec, a_follow
+        )
+
+    def speed_spans(
+        self, ego: Ego, params: EnvParams, a_follow: jax.Array | None = None
+    ) -> jax.Array:
         """End-station spans of the speed candidates, (C_s,) [m] (eqs. 8-9)."""
-        return self.speed_plans(ego, params).span
+        return self.speed_plans(ego, params, a_follow).span
 
     def road_kappa(self, params: EnvParams):
         """Station -> road curvature [1/m] of this scenario (for the candidates' a_n)."""
@@ -246,20 +279,24 @@ class TrafficEnv:
     def candidates(self, state: EnvState, params: EnvParams) -> Trajectories:
         """The full ``C_p x C_s`` grid of the ego's coupled trajectories (eq. 11)."""
         ego = state.ego
-        plans = jax.tree.map(lambda x: x[None, :], self.speed_plans(ego, params))
+        plans = self.speed_plans(ego, params, self.follow_accel(state, params))
+        plans = jax.tree.map(lambda x: x[None, :], plans)
         return self._couple(ego, self.path_ends(ego, params)[:, None], plans, params)
 
-    def action_masks(self, ego: Ego, params: EnvParams) -> tuple[jax.Array, jax.Array]:
+    def action_masks(
+        self, ego: Ego, params: EnvParams, a_follow: jax.Array | None = None
+    ) -> tuple[jax.Array, jax.Array]:
         """(path mask (C_p,), speed mask (C_s,)) bool: True where the action is allowed.
 
         Paths: the lane exists. Speeds (feasibility): on the lane-keeping path the candidate's
         normal acceleration from the road's curvature stays within ``max_lat_accel`` over the
-        decision; the lowest candidate (the hardest braking) is always allowed.
+        decision; the lowest candidate (the hardest braking) is always allowed. ``a_follow``:
+        as for :meth:`speed_plans`.
         """
         _, path_mask = self.path_lanes(ego, params)
         cfg = self.cfg
         d = cfg.decision_steps
-        plans = self.speed_plans(ego, params)
+        plans = self.speed_plans(ego, params, a_follow)
         t_k = jnp.arange(1, d + 1, dtype=jnp.float32) * cfg.spec.dt
         vs = ego.v * sin_cos(ego.yaw)[1]
         q, s_dot, _ = station_profile(vs, plans.span, plans.v_end, plans.t_stop, t_k)
@@ -277,7 +314,7 @@ class TrafficEnv:
         else:
             rows = jnp.arange(cfg.max_lanes, dtype=jnp.int32)
             row_valid = lane_valid(params.num_lanes, cfg.max_lanes)
-        path_mask, speed_mask = self.action_masks(ego, params)
+        path_mask, speed_mask = self.action_masks(ego, params, self.follow_accel(state, params))
         targets = jnp.clip(self.path_lanes(ego, params)[0], 0, params.num_lanes - 1)
         # The lateral quartic of the uniform-motion candidate (eq. 4 with eq. 8's span v T).
         span = ego.v * sin_cos(ego.yaw)[1] * cfg.spec.horizon_steps * cfg.spec.dt
@@ -638,10 +675,11 @@ class TrafficEnv:
             )
         i = jnp.clip(a[0], 0, spec.num_path - 1).astype(jnp.int32)
         j = jnp.clip(a[1], 0, spec.num_speed_total - 1).astype(jnp.int32)
-        path_mask, speed_mask = self.action_masks(ego, params)
+        a_follow = self.follow_accel(state, params)
+        path_mask, speed_mask = self.action_masks(ego, params, a_follow)
         invalid = (a[0] != i) | (a[1] != j) | ~path_mask[i] | ~speed_mask[j]
         l_end = self.path_ends(ego, params)[i]
-        plans = jax.tree.map(lambda x: x[j], self.speed_plans(ego, params))
+        plans = jax.tree.map(lambda x: x[j], self.speed_plans(ego, params, a_follow))
         # Stored once (fastmath.materialise): the collision checks, the traffic's view of the
         # ego and the reward all read the executed trajectory, and XLA's CPU fusion would
         # otherwise evaluate its quartics again inside each of them, per other vehicle.

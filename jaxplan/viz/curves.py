@@ -88,7 +88,9 @@ def learning_curves(rows: list[dict], entropy_floor: float | None = 0.05):
             continue
         fracs = np.stack([np.nan_to_num(_get(rs, f"{head}_hist_{i}")) for i in range(n)])
         names = ACTION_NAMES[head] if n <= len(ACTION_NAMES[head]) else [str(i) for i in range(n)]
-        if head == "lk" and n != 4:
+        if head == "lk" and n == 5:  # the default grid with the follow candidate
+            names = [*ACTION_NAMES["lk"][:4], "follow"]
+        elif head == "lk" and n != 4:
             names = [str(i) for i in range(n)]
         ax_h.stackplot(x, fracs, labels=[f"{i}: {names[i]}" for i in range(n)], alpha=0.85)
         ax_h.set_ylim(0, 1)
