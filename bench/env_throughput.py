@@ -12,7 +12,8 @@ Reported per batch:
   simulated vehicles including the ego, ``env_steps_per_s x T_d x (num_active + 1)`` (13 with the
   default 12 others; pedestrians are inactive by default and not counted).
 
-The step is ``TrafficEnv.step_batch`` (the reset drawn only for the scenes that ended;
+The step is ``TrafficEnv.step_batch`` (the reset drawn only for the scenes that ended, ``K`` at
+a time: ``--refill``, a fraction of the batch or an int, default 1/16;
 ``--step=vmap``: ``jax.vmap(TrafficEnv.step)``, a full reset every step, as before issue 10).
 
 Devices: by default ``jaxplan.runtime.use_host_devices()`` asks for 2 host devices on a
@@ -30,18 +31,20 @@ says it was skipped.
 
 The last line printed is one JSON object for B = 4096 (or the largest batch run if 4096 was not
 requested) with keys ``batch``, ``env_steps_per_s``, ``vehicle_seconds_per_s``, ``devices``,
-``step``, ``lane_change_check``; ``--json`` prints only that line.
+``step``, ``lane_change_check``, ``follow``, ``refill``; ``--json`` prints only that line.
 
 ``--lane_change_check`` turns on the observation's lane-change gap check (``configs/default.py``
-has it on; the library's ``EnvConfig()`` stepped here has it off).
+has it on; the library's ``EnvConfig()`` stepped here has it off). ``--follow`` adds the follow
+speed candidate (``candidates.follow``; off by default), whose IDM needs the front object's gap.
 
 Usage: ``python bench/env_throughput.py [--batches=1,256,4096,16384] [--devices=N]
-[--step=batch|vmap] [--lane_change_check] [--json]``
+[--step=batch|vmap] [--refill=K] [--lane_change_check] [--follow] [--json]``
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import statistics
@@ -74,10 +77,27 @@ def parse_args(argv=None):
         help="the observation's lane-change gap check on (EnvConfig.lane_change_check, as in "
         "configs/default.py; off in the library's EnvConfig() that this benchmark steps)",
     )
+    ap.add_argument(
+        "--refill",
+        default="0.0625",
+        help="step_batch's K: scenes reset per round, a fraction of B (< 1) or an int (>= 1)",
+    )
+    ap.add_argument(
+        "--follow",
+        action="store_true",
+        help="the follow speed candidate on (CandidateSpec.follow, config candidates.follow)",
+    )
     ap.add_argument("--highway_steps", type=int, default=200, help="highway-fast-v0 steps")
     ap.add_argument("--json", action="store_true", help="print only the final JSON line")
     args = ap.parse_args(argv)
     args.batches = [int(b) for b in args.batches.split(",") if b.strip()]
+    try:
+        r = float(args.refill)
+    except ValueError:
+        r = -1.0
+    if not (0 < r < 1 or (r >= 1 and r == int(r))):
+        ap.error(f"--refill={args.refill!r} is invalid: a fraction in (0, 1) or an int >= 1")
+    args.refill = r if r < 1 else int(r)
     if not args.batches or min(args.batches) < 1:
         ap.error(f"--batches={args.batches!r} is invalid: positive integers, comma-separated")
     return args
@@ -97,16 +117,24 @@ def set_host_devices(n: int) -> None:
 
 
 def bench_jaxplan(
-    batch: int, steps: int, repeats: int, mode: str = "batch", lane_change_check: bool = False
+    batch: int,
+    steps: int,
+    repeats: int,
+    mode: str = "batch",
+    lane_change_check: bool = False,
+    follow: bool = False,
+    refill: int | float = 1 / 16,
 ) -> dict:
     import jax
     import jax.numpy as jnp
     import numpy as np
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+    from jaxplan.planning.candidates import CandidateSpec
     from jaxplan.sim.env import EnvConfig, TrafficEnv
 
-    env = TrafficEnv(EnvConfig(lane_change_check=lane_change_check))
+    spec = CandidateSpec(follow=follow)
+    env = TrafficEnv(EnvConfig(spec=spec, lane_change_check=lane_change_check))
     num_path, num_speed = env.num_actions
     params = jax.tree.map(jnp.asarray, env.default_params())
     devices = jax.devices()
@@ -121,7 +149,7 @@ def bench_jaxplan(
     else:  # each device resets its own ended scenes (shard_map over the batch)
         spec = PartitionSpec("batch")
         step = jax.shard_map(
-            env.step_batch,
+            functools.partial(env.step_batch, refill=refill),
             mesh=mesh,
             in_specs=(spec, spec, spec, PartitionSpec()),
             out_specs=spec,
@@ -171,6 +199,8 @@ def bench_jaxplan(
         "devices": len(devices),
         "step": mode,
         "lane_change_check": lane_change_check,
+        "follow": follow,
+        "refill": refill,
         "wall_s": wall,
         "compile_s": compile_s,
     }
@@ -224,7 +254,9 @@ def main(argv=None) -> dict:
     )
     rows = []
     for batch in args.batches:
-        r = bench_jaxplan(batch, args.steps, args.repeats, args.step, args.lane_change_check)
+        r = bench_jaxplan(
+            batch, args.steps, args.repeats, args.step, args.lane_change_check, args.follow
+        )
         rows.append(r)
         say(
             f"{r['batch']:>7} {r['devices']:>7} {r['env_steps_per_s']:>16.4g} "
@@ -257,6 +289,8 @@ def main(argv=None) -> dict:
         "devices",
         "step",
         "lane_change_check",
+        "follow",
+        "refill",
     )
     summary = {k: pick[k] for k in keys}
     print(json.dumps(summary))

@@ -222,17 +222,25 @@ class TrafficEnv:
         ]
         return jnp.argmin(jnp.abs(self.path_ends(ego, params) - centre)).astype(jnp.int32)
 
-    def follow_accel(self, state: EnvState, params: EnvParams) -> jax.Array | None:
+    def follow_accel(
+        self,
+        state: EnvState,
+        params: EnvParams,
+        sur: features.Surroundings | None = None,
+    ) -> jax.Array | None:
         """The follow candidate's acceleration in this scene [m/s^2]; None without one.
 
         The ego's IDM (:func:`~jaxplan.sim.traffic.ego_follow_accel`) behind the nearest object
         ahead in the lanes the ego occupies and its target lane (the object eq. 23's safety
         reward measures), towards ``v_ref`` capped for the bend ahead at ``max_lat_accel``.
+        ``sur``: the scene's :func:`~jaxplan.sim.features.surroundings` if the caller has
+        them already (:meth:`observe` searches once for both), else computed here.
         """
         if not self.cfg.spec.follow:
             return None
         ego = state.ego
-        sur = features.surroundings(ego, state.others, state.peds, params, self.cfg.max_lanes)
+        if sur is None:
+            sur = features.surroundings(ego, state.others, state.peds, params, self.cfg.max_lanes)
         _, own = features.ego_lanes(ego, params, self.cfg.max_lanes)
         fr = features.front_rear(sur, own, params.ego_length)
         v_des = bend_speed(ego.s, params.v_ref, params, params.max_lat_accel)
@@ -314,7 +322,10 @@ class TrafficEnv:
         else:
             rows = jnp.arange(cfg.max_lanes, dtype=jnp.int32)
             row_valid = lane_valid(params.num_lanes, cfg.max_lanes)
-        path_mask, speed_mask = self.action_masks(ego, params, self.follow_accel(state, params))
+        # One neighbour search for the observation and the follow candidate's IDM.
+        sur = features.surroundings(ego, state.others, state.peds, params, cfg.max_lanes)
+        a_follow = self.follow_accel(state, params, sur)
+        path_mask, speed_mask = self.action_masks(ego, params, a_follow)
         targets = jnp.clip(self.path_lanes(ego, params)[0], 0, params.num_lanes - 1)
         # The lateral quartic of the uniform-motion candidate (eq. 4 with eq. 8's span v T).
         span = ego.v * sin_cos(ego.yaw)[1] * cfg.spec.horizon_steps * cfg.spec.dt
@@ -333,6 +344,7 @@ class TrafficEnv:
             keep_idx=self.keep_lane_action(state, params),
             path_length=jnp.maximum(span, params.min_path_length),
             gap_check=cfg.lane_change_check,
+            sur=sur,
         )
 
     def comfort(

@@ -386,6 +386,7 @@ def observe(
     keep_idx: jax.Array,
     path_length: jax.Array,
     gap_check: bool = False,
+    sur: Surroundings | None = None,
 ) -> Observation:
     """Both network inputs from one scene.
 
@@ -400,8 +401,10 @@ def observe(
         path_length: station span of the paths' lateral quartic (eq. 4) [m].
         gap_check: also mask the paths into a lane that fails :func:`lane_change_gaps`
             (static; ``env.lane_change_check``). The lane-keeping path never fails it.
+        sur: :func:`surroundings` of this scene if the caller has them, else computed here.
     """
-    sur = surroundings(ego, others, peds, params, max_lanes)
+    if sur is None:
+        sur = surroundings(ego, others, peds, params, max_lanes)
     occ, own = ego_lanes(ego, params, max_lanes)
     valid = lane_valid(params.num_lanes, max_lanes)
     grid = time_headway_grid(sur, ego.v)  # (lanes, 9)
