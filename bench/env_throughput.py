@@ -255,7 +255,13 @@ def main(argv=None) -> dict:
     rows = []
     for batch in args.batches:
         r = bench_jaxplan(
-            batch, args.steps, args.repeats, args.step, args.lane_change_check, args.follow
+            batch,
+            args.steps,
+            args.repeats,
+            args.step,
+            args.lane_change_check,
+            args.follow,
+            args.refill,
         )
         rows.append(r)
         say(
