@@ -1,7 +1,7 @@
 """Probe pass rates of trained workdirs (and optionally the baselines), side by side.
 
     PYTHONPATH=. python bench/probes.py runs/default [more workdirs ...] [--baselines] [--small]
-        [--verbose] [--keep_lane] [--config.KEY=VALUE ...]
+        [--verbose] [--keep_lane] [--crossing] [--config.KEY=VALUE ...]
 
 For each workdir: its learned planner over :mod:`jaxplan.evaluation.probes` (the full grid by
 default), one line of pass rates and the failed variants. ``--baselines`` adds the rule-based
@@ -9,7 +9,8 @@ and IDM+MOBIL planners on the first workdir's environment. ``--config.KEY=VALUE`
 workdir's networks under a changed config (e.g. ``--config.env.lane_change_check=true``).
 ``--keep_lane`` drives the learned lane-keep network on the keep-lane path (no lane-change
 network; for a workdir trained with ``train.phases=('lane_keep',)``) and runs only the two
-lane-keep probes, ``slower_leader`` and ``free_road``.
+lane-keep probes, ``slower_leader`` and ``free_road``. ``--crossing`` adds the probes of
+``probes.EXTRA_PROBES`` (the crossing walker).
 """
 
 from __future__ import annotations
@@ -34,6 +35,8 @@ def main(argv: list[str]) -> dict:
         if "--keep_lane" in argv:
             runs = {wd: pl.keep_lane_planner(env, nets, params)}
             which = ("slower_leader", "free_road")
+        if "--crossing" in argv:
+            which = which + probes.EXTRA_PROBES
         if i == 0 and "--baselines" in argv:
             runs["rule-based"] = pl.rule_based_planner(env)
             runs["IDM+MOBIL"] = pl.idm_mobil_planner(env)

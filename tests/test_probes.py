@@ -103,6 +103,7 @@ def test_full_grid_covers_lanes_speeds_and_styles():
         "occupied_lane": 30,
         "slower_leader": 30,
         "free_road": 45,
+        "crossing_walker": 120,
     }.items():
         vs = probes.variants(probe)
         assert len(vs) == n
@@ -133,11 +134,13 @@ def test_probes_can_fail_and_pass(env_base):
 @pytest.mark.parametrize("name", ["idm_mobil", "rule_based"])
 def test_baselines_pass_the_lane_probes(env_base, name):
     """IDM+MOBIL and the rule-based planner change lane round a stopped car when a lane is free,
-    and keep the lane while a car is beside them, without a collision (small grid). The
-    rule-based planner also follows a slower leader steadily at a safe gap."""
+    keep the lane while a car is beside them and get past the crossing walker, without a
+    collision (small grid). The rule-based planner also follows a slower leader steadily at a
+    safe gap."""
     env, base = env_base
     plan = {"idm_mobil": pl.idm_mobil_planner, "rule_based": pl.rule_based_planner}[name](env)
-    which = ["stopped_car", "occupied_lane"] + (["slower_leader"] if name == "rule_based" else [])
+    which = ["stopped_car", "occupied_lane", "crossing_walker"]
+    which += ["slower_leader"] if name == "rule_based" else []
     rates, detail = probes.run_probes(plan, env, base, which, grid="small")
     assert rates == {p: 1.0 for p in which}, probes.describe(detail)
 
@@ -160,3 +163,44 @@ def test_keep_lane_planner_keeps_the_lane_and_asks_the_lane_keep_network(env_bas
     assert int(a[1]) == int(greedy(nets.lk_logits(params, obs, keep)))
     _, detail = probes.run_probes(plan, env, base, ["stopped_car"], grid="small")
     assert not detail["stopped_car"]["changed"].any()
+
+
+def _fold(x, lo, hi):
+    """A walker bouncing between lo and hi: x unfolded onto [lo, hi]."""
+    w = hi - lo
+    u = np.mod(x - lo, 2.0 * w)
+    return lo + np.where(u < w, u, 2.0 * w - u)
+
+
+def test_crossing_walker_against_a_constant_speed_ego_by_hand(env_base):
+    """crossing_walker (full grid) for an ego that keeps its lane and speed, worked out in numpy.
+
+    The ego's body (a rectangle) moves at v0 along its lane centre; the walker's disc stays at
+    the line 40 m ahead and bounces across the road 1 m beyond each edge at ped_speed. Where
+    their clearance over the 0.1 s planning periods of the 30 s run stays above 0.15 m the ego
+    drives past and passes; where they overlap by more than 0.15 m it collides and fails. Both
+    kinds occur in the grid, so the probe can fail and pass.
+    """
+    env, base = env_base
+    rates, detail = probes.run_probes(keep_lane_hold(env), env, base, ["crossing_walker"])
+    d = detail["crossing_walker"]
+    t = np.arange(0, 301) * 0.1
+    half_len, half_wid = 0.5 * float(base.ego_length), float(base.ego_half_width)
+    hits = clears = 0
+    for k, v in enumerate(d["variant"]):
+        edge = 0.5 * v.lanes * float(base.lane_width)
+        half = edge + probes.CROSS_TURN
+        l_ego = (0.5 * (v.lanes - 1) - v.ego_lane) * float(base.lane_width)
+        l_w = _fold(v.walker_l * half + v.walker_way * float(base.ped_speed) * t, -half, half)
+        ds = probes.EGO_S + probes.CROSS_AHEAD - (probes.EGO_S + v.v0 * t)
+        dx = np.maximum(np.abs(ds) - half_len, 0.0)
+        dy = np.maximum(np.abs(l_w - l_ego) - half_wid, 0.0)
+        clearance = np.min(np.hypot(dx, dy) - 0.3)
+        if clearance > 0.15:
+            clears += 1
+            assert d["no_collision"][k] and d["passed"][k], (v, clearance)
+        elif clearance < -0.15:
+            hits += 1
+            assert not d["no_collision"][k] and not d["passed"][k], (v, clearance)
+    assert hits >= 10 and clears >= 10, (hits, clears)
+    assert 0.0 < rates["crossing_walker"] < 1.0

@@ -23,6 +23,15 @@ and jitted once per probe:
   decision (``a_e T (tau + tau^2 / 2 - 2 tau^3 / 3)`` at ``tau = T_d / T = 1/4``), so a planner
   can only be sure to come that close to ``v_ref`` from an arbitrary start.
 
+One more probe is not in :data:`PROBES` (the set the tests and ``bench/probes.py`` run by
+default) but in :data:`EXTRA_PROBES`:
+
+* ``crossing_walker``: the curved scene's crossing walker on a straight road. A free walker
+  ``CROSS_AHEAD`` = 40 m ahead (centre distance) walks across the road at ``ped_speed`` and
+  back, turning 1 m beyond each road edge, without waiting. The variants vary where it starts
+  and which way it walks. Pass: no collision in the 30 s run and the ego is past the walker's
+  line by its end (its rear bumper beyond the walker's disc).
+
 Usage (the API a test on a trained workdir needs)::
 
     from jaxplan.evaluation import probes
@@ -54,6 +63,10 @@ from jaxplan.sim.traffic import safe_distance
 from jaxplan.sim.types import Ego, EnvParams, Pedestrians, Vehicles, lane_centres, nearest_lane
 
 PROBES = ("stopped_car", "occupied_lane", "slower_leader", "free_road")
+EXTRA_PROBES = ("crossing_walker",)  # run only when asked for (run_probes(probes=...))
+ALL_PROBES = PROBES + EXTRA_PROBES
+CROSS_AHEAD = 40.0  # crossing_walker: centre distance of the walker's line [m]
+CROSS_TURN = 1.0  # crossing_walker: the walker turns this far beyond each road edge [m]
 STOP_AHEAD = 40.0  # centre distance of the stopped car [m]
 LEADER_AHEAD = 50.0  # centre distance of the slower leader at the start [m]
 CHANGE_WITHIN = 6.0  # stopped_car: the ego must be in another lane by then [s]
@@ -61,7 +74,13 @@ WINDOW = 10.0  # slower_leader, free_road: judged over the last WINDOW seconds [
 GAP_TOL = 0.5  # slower_leader: gap >= eq. 22 safe distance - GAP_TOL [m]
 SPEED_BAND = 0.3  # slower_leader: max - min speed over the window [m/s]
 VREF_TOL = 1.1  # free_road: |v - v_ref| over the window [m/s]
-DURATION = {"stopped_car": 15.0, "occupied_lane": 15.0, "slower_leader": 30.0, "free_road": 25.0}
+DURATION = {
+    "stopped_car": 15.0,
+    "occupied_lane": 15.0,
+    "slower_leader": 30.0,
+    "free_road": 25.0,
+    "crossing_walker": 30.0,
+}
 EGO_S = 50.0  # ego's start station (nothing wraps on the NO_WRAP road) [m]
 SLOTS = (4, 1)  # vehicle and pedestrian slots of the probe scenes [-]
 
@@ -82,6 +101,8 @@ class Variant:
     v_ref: float  # reference speed [m/s]
     style: str  # Table 2 style
     v_other: float = 0.0  # the leader's / the beside car's speed [m/s]
+    walker_l: float = 0.0  # crossing_walker: start offset, a fraction of its half range [-]
+    walker_way: float = 0.0  # crossing_walker: +1 walks towards +l first, -1 towards -l [-]
 
 
 def variants(probe: str) -> list[Variant]:
@@ -106,7 +127,15 @@ def variants(probe: str) -> list[Variant]:
             Variant(n, k, v0, vr, st)
             for (n, k), (v0, vr), st in itertools.product(lanes, speeds, styles)
         ]
-    raise ValueError(f"probe={probe!r} is invalid: must be one of {PROBES}")
+    if probe == "crossing_walker":
+        speeds = [(7.0, 7.0), (10.0, 13.0)]
+        # At either turning point walking inwards, or mid-road walking either way.
+        phases = [(-1.0, 1.0), (1.0, -1.0), (0.0, 1.0), (0.0, -1.0)]
+        return [
+            Variant(n, k, v0, vr, st, walker_l=wl, walker_way=ww)
+            for (n, k), (v0, vr), st, (wl, ww) in itertools.product(lanes, speeds, styles, phases)
+        ]
+    raise ValueError(f"probe={probe!r} is invalid: must be one of {ALL_PROBES}")
 
 
 def _vehicles(rows, n: int, params: EnvParams, max_lanes: int) -> Vehicles:
@@ -167,13 +196,27 @@ def build_scene(env: TrafficEnv, base: EnvParams, probe: str, var: Variant):
         lead = EGO_S + LEADER_AHEAD
         rows = [(lead, var.ego_lane, var.v_other, False)]
         rows += [(lead, k, var.v_other, False) for k in others_lanes]
-    elif probe == "free_road":
+    elif probe in ("free_road", "crossing_walker"):
         rows = []
     else:
-        raise ValueError(f"probe={probe!r} is invalid: must be one of {PROBES}")
+        raise ValueError(f"probe={probe!r} is invalid: must be one of {ALL_PROBES}")
     others = _vehicles(rows, SLOTS[0], params, env.cfg.max_lanes)
     z = jnp.zeros((SLOTS[1],), jnp.float32)
-    peds = Pedestrians.free(z, z + 100.0, z, z, z, z, z + 0.3, jnp.zeros((SLOTS[1],), bool))
+    if probe == "crossing_walker":
+        # The road spans +-edge about l = 0; the walker turns CROSS_TURN beyond each edge.
+        half = 0.5 * var.lanes * float(base.lane_width) + CROSS_TURN
+        peds = Pedestrians.free(
+            z + EGO_S + CROSS_AHEAD,
+            z + var.walker_l * half,
+            z,
+            z + var.walker_way * float(base.ped_speed),
+            z - half,
+            z + half,
+            z + 0.3,
+            jnp.ones((SLOTS[1],), bool),
+        )
+    else:
+        peds = Pedestrians.free(z, z + 100.0, z, z, z, z, z + 0.3, jnp.zeros((SLOTS[1],), bool))
     centre = lane_centres(params.num_lanes, params.lane_width, env.cfg.max_lanes)[var.ego_lane]
     zero = jnp.zeros((), jnp.float32)
     ego = Ego(
@@ -230,6 +273,10 @@ def judge(probe: str, trace, params: EnvParams, start: EnvState, dt_dec: float) 
         late = t >= t[-1] + dt_dec - WINDOW
         err = jnp.max(jnp.where(late, jnp.abs(trace.v - params.v_ref), 0.0))
         out.update(max_speed_error=err, passed=safe & (err <= VREF_TOL))
+    elif probe == "crossing_walker":
+        line = start.peds.s[0] + start.peds.radius[0]
+        crossed = trace.s[-1] - 0.5 * params.ego_length > line
+        out.update(crossed=crossed, final_s=trace.s[-1], passed=safe & crossed)
     return out
 
 
@@ -242,13 +289,16 @@ SMALL = {  # (lanes, ego_lane, v0, v_ref, style, v_other) of the quick grid
                       (2, 0, 10.0, 13.0, "agile", 6.0)],
     "free_road": [(3, 1, 5.0, 10.0, "agile", 0.0), (2, 1, 15.0, 10.0, "agile", 0.0),
                   (2, 0, 8.0, 13.0, "moderate", 0.0)],
+    "crossing_walker": [(2, 1, 7.0, 7.0, "agile", 0.0, -1.0, 1.0),
+                        (2, 0, 10.0, 13.0, "moderate", 0.0, 0.0, -1.0),
+                        (3, 1, 7.0, 7.0, "cautious", 0.0, 1.0, -1.0)],
 }  # fmt: skip
 
 
 def small_variants(probe: str) -> list[Variant]:
     """Three variants of ``probe`` for quick checks (CI): both road widths, every style once."""
     if probe not in SMALL:
-        raise ValueError(f"probe={probe!r} is invalid: must be one of {PROBES}")
+        raise ValueError(f"probe={probe!r} is invalid: must be one of {ALL_PROBES}")
     return [Variant(*row) for row in SMALL[probe]]
 
 
@@ -270,7 +320,7 @@ def run_probes(
             ``env`` (e.g. ``planners.rule_based_planner(env)``, or the learned one).
         env: the environment the planner drives (its candidate grid and slot counts).
         base: params to start from (reward and traffic constants; the probe sets the rest).
-        probes: which probes to run (names of :data:`PROBES`).
+        probes: which probes to run (names of :data:`ALL_PROBES`; default :data:`PROBES`).
         key: PRNG key for the planner and the steps (the scenes themselves are deterministic).
         grid: ``"full"`` (:func:`variants`) or ``"small"`` (:func:`small_variants`).
 
