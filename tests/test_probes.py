@@ -192,7 +192,7 @@ def test_crossing_walker_against_a_constant_speed_ego_by_hand(env_base):
         half = edge + probes.CROSS_TURN
         l_ego = (0.5 * (v.lanes - 1) - v.ego_lane) * float(base.lane_width)
         l_w = _fold(v.walker_l * half + v.walker_way * float(base.ped_speed) * t, -half, half)
-        ds = probes.EGO_S + probes.CROSS_AHEAD - (probes.EGO_S + v.v0 * t)
+        ds = probes.CROSS_AHEAD - v.v0 * t  # walker line minus ego centre [m]
         dx = np.maximum(np.abs(ds) - half_len, 0.0)
         dy = np.maximum(np.abs(l_w - l_ego) - half_wid, 0.0)
         clearance = np.min(np.hypot(dx, dy) - 0.3)

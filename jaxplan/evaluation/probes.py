@@ -280,7 +280,7 @@ def judge(probe: str, trace, params: EnvParams, start: EnvState, dt_dec: float) 
     return out
 
 
-SMALL = {  # (lanes, ego_lane, v0, v_ref, style, v_other) of the quick grid
+SMALL = {  # Variant fields (lanes, ego_lane, v0, v_ref, style, v_other[, walker_l, walker_way])
     "stopped_car": [(3, 1, 13.0, 13.0, "moderate", 0.0), (2, 1, 8.0, 10.0, "cautious", 0.0),
                     (2, 0, 8.0, 10.0, "agile", 0.0)],
     "occupied_lane": [(3, 1, 13.0, 13.0, "moderate", 13.0), (2, 1, 8.0, 10.0, "cautious", 8.0),
