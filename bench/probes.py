@@ -1,7 +1,7 @@
 """Probe pass rates of trained workdirs (and optionally the baselines), side by side.
 
     PYTHONPATH=. python bench/probes.py runs/default [more workdirs ...] [--baselines] [--small]
-        [--verbose] [--keep_lane] [--crossing] [--config.KEY=VALUE ...]
+        [--verbose] [--keep_lane] [--crossing] [--only=NAME,...] [--config.KEY=VALUE ...]
 
 For each workdir: its learned planner over :mod:`jaxplan.evaluation.probes` (the full grid by
 default), one line of pass rates and the failed variants. ``--baselines`` adds the rule-based
@@ -10,7 +10,8 @@ workdir's networks under a changed config (e.g. ``--config.env.lane_change_check
 ``--keep_lane`` drives the learned lane-keep network on the keep-lane path (no lane-change
 network; for a workdir trained with ``train.phases=('lane_keep',)``) and runs only the two
 lane-keep probes, ``slower_leader`` and ``free_road``. ``--crossing`` adds the probes of
-``probes.EXTRA_PROBES`` (the crossing walker).
+``probes.EXTRA_PROBES`` (the crossing walker). ``--only=NAME,...`` runs just the named probes
+(any of ``probes.ALL_PROBES``).
 """
 
 from __future__ import annotations
@@ -37,6 +38,12 @@ def main(argv: list[str]) -> dict:
             which = ("slower_leader", "free_road")
         if "--crossing" in argv:
             which = which + probes.EXTRA_PROBES
+        only = [a.split("=", 1)[1] for a in argv if a.startswith("--only=")]
+        if only:
+            which = tuple(only[-1].split(","))
+            bad = [n for n in which if n not in probes.ALL_PROBES]
+            if bad:
+                raise SystemExit(f"--only names unknown probes {bad}: allowed {probes.ALL_PROBES}")
         if i == 0 and "--baselines" in argv:
             runs["rule-based"] = pl.rule_based_planner(env)
             runs["IDM+MOBIL"] = pl.idm_mobil_planner(env)

@@ -342,6 +342,79 @@ def test_free_walker_prediction_turns_back_where_it_walks_back():
     np.testing.assert_allclose(traffic.walker_lateral_at(kerb, 20.0)[0], 5.75)
 
 
+def test_claim_horizon_of_a_committed_ego_by_hand():
+    """A free walker (disc 0.3 m) at s = 100; the ego 4.5 m long, t_r = 1 s, d_m = 5 m/s^2.
+
+    Its bumper gap to the disc is ``100 - 0.3 - 2.25 - s_ego``. At 9 m/s and 8 m the ego needs
+    9 + 81 / 10 = 17.1 m to stop: committed; it clears the disc (8 + 4.5 + 0.6 + 1 = 14.1 m)
+    in 1.567 s, so the claim reaches 2.067 s ahead. At 4 m/s it needs 5.6 m < 8: it can stop,
+    3 s. At 10 m/s and 15 m (needs 20): 21.1 / 10 = 2.11 s + 0.5 = 2.61 s. At 10 m/s and 30 m:
+    3 s. Past the walker (12.55 m beyond it) or standing beside it: 3 s."""
+    p = params(ring_length=10_000.0)
+    w = peds([dict(s=100.0, l=-1.0, vl=1.2, l_lo=-4.5, l_hi=4.5)], m=1)
+    cases = [(8.0, 9.0, 14.1 / 9.0 + 0.5), (8.0, 4.0, 3.0), (15.0, 10.0, 2.61), (30.0, 10.0, 3.0)]
+    cases += [(-12.55, 10.0, 3.0), (-1.0, 0.0, 3.0)]
+    for gap, v, want in cases:
+        e = ego(s=100.0 - 0.3 - 2.25 - gap, v=v)
+        got = float(traffic.claim_horizon(w, e, p)[0])
+        assert got == pytest.approx(want, abs=1e-4), (gap, v, got, want)
+
+
+def test_a_committed_ego_sees_only_the_claims_it_cannot_clear():
+    """The ego's view drops a free walker's claim only where driving on clears the walker.
+
+    Two lanes (lane 0 is l in [0, 3.5]), the ego on lane 0's centre at 6-12 m/s, a walker
+    sweeping -4.5 .. 4.5 at 1.2 m/s on a line 2-25 m beyond the bumper, in 13 positions x 2
+    directions. Wherever the 3 s claim covers lane 0 but the ego's view (features.surroundings,
+    traffic.claim_horizon) has no object ahead in its lane, the ego at constant speed passes
+    the walker with its body (a rectangle) at least 0.3 m from the disc, worked out in numpy
+    with the walker reflected at its bounds. Both kinds (dropped and kept) occur.
+    """
+    from jaxplan.sim import features
+
+    p = params(num_lanes=2.0, ring_length=10_000.0)
+    others = vehicles([], n=1, num_lanes=2)
+    rows = []
+    for v in (6.0, 8.0, 10.0, 12.0):
+        for gap in np.linspace(2.0, 25.0, 24):
+            for l_w in np.linspace(-4.5, 4.5, 13):
+                for way in (1.0, -1.0):
+                    rows.append((v, gap, l_w, way))
+    v, gap, l_w, way = (np.array(c, np.float32) for c in zip(*rows, strict=True))
+    half_len, half_wid, r = 2.25, 0.95, 0.3
+    s_ego = 100.0 - r - half_len - gap
+
+    def view(s_e, v_e, l0, vl):
+        e = ego(s=s_e, l=1.75, v=v_e, lane=0)
+        w = Pedestrians(
+            **{
+                **peds([dict(s=100.0, l=0.0, vl=1.2, l_lo=-4.5, l_hi=4.5)], m=1).__dict__,
+                "l": jnp.reshape(l0, (1,)),
+                "vl": jnp.reshape(vl, (1,)),
+            }
+        )
+        sur = features.surroundings(e, others, w, p, 2)
+        _, own = features.ego_lanes(e, p, 2)
+        lo, hi = traffic.ped_lane_range(w, p)  # the full 3 s claim
+        return features.front_rear(sur, own, p.ego_length).has_f, (lo[0] <= 0) & (hi[0] >= 0)
+
+    seen, claimed = jax.jit(jax.vmap(view))(s_ego, v, l_w, way * 1.2)
+    seen, claimed = np.asarray(seen), np.asarray(claimed)
+    dropped = claimed & ~seen
+    assert dropped.sum() >= 20 and (claimed & seen).sum() >= 20, (dropped.sum(), seen.sum())
+    t = np.arange(0, 601) * 0.01
+    for k in np.flatnonzero(dropped):
+        lat = l_w[k] + way[k] * 1.2 * t  # unfolded, then reflected at +-4.5 (period 18 m)
+        m = np.mod(lat + 4.5, 18.0)
+        lat = -4.5 + np.where(m > 9.0, 18.0 - m, m)
+        ds = 100.0 - (s_ego[k] + v[k] * t)  # walker line minus ego centre [m]
+        dx = np.maximum(np.abs(ds) - half_len, 0.0)
+        dy = np.maximum(np.abs(lat - 1.75) - half_wid, 0.0)
+        passed = ds < -half_len - r
+        clearance = np.min(np.where(passed, np.inf, np.hypot(dx, dy) - r))
+        assert clearance >= 0.3, (v[k], gap[k], l_w[k], way[k], clearance)
+
+
 @pytest.mark.parametrize("prob", [0.0, 0.5, 1.0])
 def test_walkers_in_the_outer_lane_with_walker_lane_prob(prob):
     """Walking (not crossing) pedestrians of a random reset on a 3-lane road (edge at 5.25 m):

@@ -192,9 +192,17 @@ def candidate_scores(env: TrafficEnv, state: EnvState, params: EnvParams) -> dic
         sur_t = materialise(features.surroundings(ego, others, peds, params, cfg.max_lanes))
         body_s = materialise(jnp.concatenate([others.s, peds.s]))
 
+        n_veh = others.s.shape[0]
+
         def one(s, l, v, yaw, own, trig):
             me = ego.replace(s=s, l=l, v=v, yaw=yaw)
-            sur = sur_t.replace(ds=materialise(wrap_ds(body_s - s, params.ring_length)))
+            # A free walker's claim as the candidate's ego at this sample sees it (it ends for
+            # an ego committed to clearing the walker: traffic.claim_horizon).
+            ped_occ = features.claimed_lanes(peds, params, cfg.max_lanes, me)
+            sur = sur_t.replace(
+                ds=materialise(wrap_ds(body_s - s, params.ring_length)),
+                occ=jnp.concatenate([sur_t.occ[:n_veh], ped_occ]),
+            )
             fr = features.front_rear(sur, own, params.ego_length)
             f_front = reward.safety_score(fr.gap_f, safe_distance(v, fr.v_f, params), RAW_FLOOR)
             f_rear = reward.safety_score(fr.gap_r, safe_distance(fr.v_r, v, params), RAW_FLOOR)

@@ -29,7 +29,7 @@ from flax import struct
 
 from jaxplan.planning import quartic
 from jaxplan.sim.fastmath import sin_cos, wrap_ds
-from jaxplan.sim.traffic import occupied_lanes, ped_lane_range, safe_distance
+from jaxplan.sim.traffic import claim_horizon, occupied_lanes, ped_lane_range, safe_distance
 from jaxplan.sim.types import (
     Ego,
     EnvParams,
@@ -193,7 +193,7 @@ def surroundings(
         occ=jnp.concatenate(
             [
                 occupied_lanes(others.l, others.half_width, params, max_lanes),
-                _claimed(peds, params, max_lanes),
+                claimed_lanes(peds, params, max_lanes, ego),
             ]
         ),
         l=jnp.concatenate([others.l, peds.l]),
@@ -204,9 +204,13 @@ def surroundings(
     )
 
 
-def _claimed(peds: Pedestrians, params: EnvParams, max_lanes: int) -> jax.Array:
-    """(M, max_lanes) bool: the lanes each pedestrian occupies or claims (ped_lane_range)."""
-    lo, hi = ped_lane_range(peds, params)
+def claimed_lanes(peds: Pedestrians, params: EnvParams, max_lanes: int, ego: Ego) -> jax.Array:
+    """(M, max_lanes) bool: the lanes each pedestrian occupies or claims (ped_lane_range).
+
+    As the ego sees them: a free walker's claim ends once the ego has cleared it, for an ego
+    that can no longer stop before it (``traffic.claim_horizon``).
+    """
+    lo, hi = ped_lane_range(peds, params, claim_horizon(peds, ego, params))
     k = jnp.arange(max_lanes)
     return (k >= lo[:, None]) & (k <= hi[:, None])
 

@@ -229,18 +229,50 @@ def walker_swept(peds: Pedestrians, t) -> tuple[jax.Array, jax.Array]:
     return lo, hi
 
 
-def ped_lane_range(peds: Pedestrians, params: EnvParams) -> tuple[jax.Array, jax.Array]:
+CLEAR_MARGIN_S = 1.0  # a committed ego has cleared a walker this far beyond its disc [m]
+CLEAR_MARGIN_T = 0.5  # ... and this long before the walker's claim reaches the ego's lanes [s]
+
+
+def claim_horizon(peds: Pedestrians, ego: Ego, params: EnvParams) -> jax.Array:
+    """How far ahead [s] each free walker's claim reaches as ``ego`` sees it, ``(M,)``.
+
+    ``PED_CLAIM_AHEAD``, except for an ego that is *committed*: one that can no longer stop
+    before the walker's disc (its bumper gap to the disc is below the stopping distance
+    ``v t_r + v^2 / (2 d_m)`` of eq. 22, without the standstill gap) but that, at its present
+    speed, has passed the disc by ``CLEAR_MARGIN_S`` within ``t_clear``. For it the claim
+    reaches only ``t_clear + CLEAR_MARGIN_T`` ahead: the lanes the walker reaches after the ego
+    has gone by are not in its way. Braking for them is what stops a committed ego inside the
+    crossing, where the walker (who does not yield) walks into its side (RESULTS.md, "the
+    crossing"). An ego that can still stop sees the whole claim and yields; one that cannot
+    clear in time sees it too and brakes (the least bad choice left).
+    """
+    half = 0.5 * params.ego_length
+    gap = wrap_ds(peds.s - ego.s, params.ring_length) - half - peds.radius  # bumper to disc
+    v = jnp.maximum(ego.v, 0.0)
+    stop = v * params.reaction_time + v**2 / (2.0 * params.max_decel)
+    t_clear = (gap + params.ego_length + 2.0 * peds.radius + CLEAR_MARGIN_S) / jnp.maximum(v, 0.1)
+    committed = (gap < stop) & (t_clear > 0.0)
+    return jnp.where(
+        committed, jnp.minimum(PED_CLAIM_AHEAD, t_clear + CLEAR_MARGIN_T), PED_CLAIM_AHEAD
+    )
+
+
+def ped_lane_range(
+    peds: Pedestrians, params: EnvParams, horizon: jax.Array | float = PED_CLAIM_AHEAD
+) -> tuple[jax.Array, jax.Array]:
     """Lanes each pedestrian claims, ``(lo, hi)`` int32 (``lo > hi``: none).
 
     The lanes its disc occupies by eq. 20; a crossing pedestrian on its way also claims every
     lane between it and the far kerb (outside hard mode), so traffic yields before it arrives.
     A free walker moving across the road (no kerb waits: the curved scenario's scripted one)
-    claims the lanes its disc sweeps over the next ``PED_CLAIM_AHEAD`` = 3 s (3.6 m at
-    1.2 m/s, turned back at ``l_lo`` / ``l_hi`` as it walks: :func:`walker_swept`), so the ego
-    sees it coming rather than when it is already in the lane, and sees it coming back.
+    claims the lanes its disc sweeps over the next ``horizon`` seconds (``PED_CLAIM_AHEAD`` =
+    3 s, 3.6 m at 1.2 m/s, turned back at ``l_lo`` / ``l_hi`` as it walks:
+    :func:`walker_swept`), so the ego sees it coming rather than when it is already in the
+    lane, and sees it coming back. ``horizon`` broadcasts against the pedestrians; the ego's
+    view passes :func:`claim_horizon`.
     """
     vl = lateral_velocity(peds)
-    sw_lo, sw_hi = walker_swept(peds, PED_CLAIM_AHEAD)
+    sw_lo, sw_hi = walker_swept(peds, horizon)
     sweeping = ~peds.crossing & (vl != 0.0)
     mid = jnp.where(sweeping, 0.5 * (sw_lo + sw_hi), peds.l)
     half = jnp.where(sweeping, 0.5 * (sw_hi - sw_lo), 0.0) + peds.radius
