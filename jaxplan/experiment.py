@@ -578,9 +578,12 @@ def _finish(plan: _Plan, params: Any) -> dict[str, Any]:
     summary = _summary(rows, plan.cfg.train.phases, int(plan.offsets[-1]))
     wdio.atomic_write(plan.wd / "summary.json", json.dumps(summary, indent=2) + "\n")
     try:
+        from jaxplan.planning.candidates import action_names
         from jaxplan.viz.curves import learning_curves
 
-        fig = learning_curves(rows, plan.cfg.train.entropy_floor)
+        spec, c = plan.builders[0].env.cfg, plan.cfg.candidates
+        names = action_names(spec.spec, spec.lane_actions, c.accel, c.decel, spec.max_lanes)
+        fig = learning_curves(rows, plan.cfg.train.entropy_floor, names)
         fig.savefig(plan.wd / "fig6_learning_curves.png", dpi=110)
     except Exception as e:  # noqa: BLE001 - a figure must not lose a finished run
         print(f"warning: learning-curve figure failed: {e}")

@@ -33,6 +33,7 @@ from jaxplan.evaluation import scenarios as sc
 from jaxplan.evaluation.rollout import Trace, rollout, rollout_batch
 from jaxplan.io.workdir import WorkdirLock, atomic_write, check_dir, check_kind, check_unlocked
 from jaxplan.params import later_defaults
+from jaxplan.planning.candidates import action_names
 from jaxplan.sim.env import TrafficEnv
 from jaxplan.sim.scenarios import env_from_config, with_styles
 from jaxplan.sim.types import EnvParams
@@ -533,6 +534,8 @@ def evaluate(
     if not out or pathlib.PurePath(out).name != out or out in (".", ".."):
         raise ValueError(f"out={out!r} is invalid: must be a plain folder name, like 'eval'")
     cfg, env, base, nets, params = load_workdir(wd, overrides)
+    c = cfg.candidates
+    names = action_names(env.cfg.spec, env.cfg.lane_actions, c.accel, c.decel, env.cfg.max_lanes)
     out_dir = wd / out
     _check_out_dir(out_dir)
     sizes = {
@@ -558,7 +561,7 @@ def evaluate(
         results["config_overrides"] = dict(overrides or {})
         what = "figures, tables" + (" and GIFs" if gif else "")
         with prog.stage("files", what):
-            _write_outputs(out_dir, wd, figs, results, gif, "figures" in only, gif_frames)
+            _write_outputs(out_dir, wd, figs, results, gif, "figures" in only, gif_frames, names)
     prog.done()
     return results
 
@@ -667,7 +670,7 @@ def _run_experiments(out_dir, env, base, programs, only, sizes, seed, prog):
     return results, figs
 
 
-def _write_outputs(out_dir, wd, figs, results, gif, all_figures, gif_frames=None):
+def _write_outputs(out_dir, wd, figs, results, gif, all_figures, gif_frames=None, names=None):
     """Figures and the Markdown table (host only; imports matplotlib lazily)."""
     from jaxplan.io.metrics import read
     from jaxplan.viz import figures as vf
@@ -692,7 +695,7 @@ def _write_outputs(out_dir, wd, figs, results, gif, all_figures, gif_frames=None
     if all_figures:
         save(traversal_figure(), "fig3_traversal.png")
         rows = read(wd / "metrics.jsonl")
-        save(learning_curves(rows), "fig6_learning_curves.png")
+        save(learning_curves(rows, names=names), "fig6_learning_curves.png")
     if "interaction" in figs:
         scen, traces, times = figs["interaction"]
         save(vf.fig9_interaction(traces, times, scen), "fig9_interaction.png")

@@ -476,3 +476,37 @@ def candidate_grid(
 def select(traj: Trajectories, i: jax.Array, j: jax.Array) -> Trajectories:
     """Trajectory ``(i, j)`` of a single (unbatched) grid."""
     return jax.tree.map(lambda a: a[i, j], traj)
+
+
+def action_names(
+    spec: CandidateSpec,
+    lane_actions: str = "relative",
+    accel: float = 2.0,
+    decel: float = -3.0,
+    max_lanes: int | None = None,
+) -> dict:
+    """``{"lc": [...], "lk": [...]}``: a name per action index of a candidate grid.
+
+    Paths: relative lane offsets (``right`` / ``keep`` / ``left``, ``2 right`` ...; index 0 is
+    the rightmost, ``TrafficEnv.path_lanes``); absolute ones are ``lane k`` when ``C_p`` equals
+    ``max_lanes``, else ``path k`` (the lane nearest to eq. 3's k-th end offset). Speeds:
+    ``emergency`` (when present), each grid candidate's intended acceleration (``a=+1.0``
+    [m/s^2], ``hold`` for 0; ``accel`` / ``decel`` are the config's a_e / d_e), and ``follow``
+    (when present).
+    """
+    cp = spec.num_path
+    if lane_actions == "relative":
+        lc = []
+        for i in range(cp):
+            k = i - (cp - 1) // 2
+            side = "right" if k < 0 else "left"
+            lc.append("keep" if k == 0 else (side if abs(k) == 1 else f"{abs(k)} {side}"))
+    else:
+        word = "lane" if cp == max_lanes else "path"
+        lc = [f"{word} {i}" for i in range(cp)]
+    plain = dataclasses.replace(spec, emergency=False, follow=False)
+    grid = [float(a) for a in speed_accels(accel, decel, 5.0, plain)]
+    lk = ["emergency"] if spec.emergency else []
+    lk += ["hold" if abs(a) < 1e-6 else f"a={a:+.1f}" for a in grid]
+    lk += ["follow"] if spec.follow else []
+    return {"lc": lc, "lk": lk}

@@ -20,9 +20,9 @@ import numpy as np  # noqa: E402
 
 TITLES = {"lc": "lane-change network", "lk": "lane-keep network"}
 OWN_PHASE = {"lc": "lane_change", "lk": "lane_keep"}
-ACTION_NAMES = {
-    "lc": ["right", "keep", "left", "3", "4", "5", "6"],
-    "lk": ["emergency", "d_e", "hold", "a_e", "4", "5", "6", "7", "8"],
+ACTION_NAMES = {  # the default grid's names (C_p = 3 relative paths; emergency + C_s = 3)
+    "lc": ["right", "keep", "left"],
+    "lk": ["emergency", "d_e", "hold", "a_e"],
 }
 
 
@@ -40,8 +40,14 @@ def _get(rows, key):
     return np.array([np.nan if r.get(key) is None else r[key] for r in rows], float)
 
 
-def learning_curves(rows: list[dict], entropy_floor: float | None = 0.05):
-    """The diagnostics figure (see the module docstring); returns the matplotlib figure."""
+def learning_curves(
+    rows: list[dict], entropy_floor: float | None = 0.05, names: dict | None = None
+):
+    """The diagnostics figure (see the module docstring); returns the matplotlib figure.
+
+    ``names``: ``planning.candidates.action_names`` of the run's grid for the histogram
+    legends (when None: the default grid's names where they fit, else the indices).
+    """
     fig, axes = plt.subplots(2, 3, figsize=(15, 7.0))
     for row_axes, head in zip(axes, ("lc", "lk"), strict=True):
         rs, x, joint_at = _rows_of(rows, head)
@@ -87,12 +93,9 @@ def learning_curves(rows: list[dict], entropy_floor: float | None = 0.05):
                       transform=ax_h.transAxes)  # fmt: skip
             continue
         fracs = np.stack([np.nan_to_num(_get(rs, f"{head}_hist_{i}")) for i in range(n)])
-        names = ACTION_NAMES[head] if n <= len(ACTION_NAMES[head]) else [str(i) for i in range(n)]
-        if head == "lk" and n == 5:  # the default grid with the follow candidate
-            names = [*ACTION_NAMES["lk"][:4], "follow"]
-        elif head == "lk" and n != 4:
-            names = [str(i) for i in range(n)]
-        ax_h.stackplot(x, fracs, labels=[f"{i}: {names[i]}" for i in range(n)], alpha=0.85)
+        given = (names or {}).get(head) or ACTION_NAMES[head]
+        head_names = given if len(given) == n else [str(i) for i in range(n)]
+        ax_h.stackplot(x, fracs, labels=[f"{i}: {head_names[i]}" for i in range(n)], alpha=0.85)
         ax_h.set_ylim(0, 1)
         ax_h.set_ylabel("fraction of decisions [-]")
         ax_h.legend(loc="lower right", fontsize=7, ncol=2)
