@@ -581,8 +581,8 @@ def _finish(plan: _Plan, params: Any) -> dict[str, Any]:
         from jaxplan.planning.candidates import action_names
         from jaxplan.viz.curves import learning_curves
 
-        spec, c = plan.builders[0].env.cfg, plan.cfg.candidates
-        names = action_names(spec.spec, spec.lane_actions, c.accel, c.decel, spec.max_lanes)
+        ecfg, c = plan.builders[0].env.cfg, plan.cfg.candidates
+        names = action_names(ecfg.spec, ecfg.lane_actions, c.accel, c.decel, ecfg.max_lanes)
         fig = learning_curves(rows, plan.cfg.train.entropy_floor, names)
         fig.savefig(plan.wd / "fig6_learning_curves.png", dpi=110)
     except Exception as e:  # noqa: BLE001 - a figure must not lose a finished run

@@ -349,11 +349,13 @@ def test_claim_horizon_of_a_committed_ego_by_hand():
     9 + 81 / 10 = 17.1 m to stop: committed; it clears the disc (8 + 4.5 + 0.6 + 1 = 14.1 m)
     in 1.567 s, so the claim reaches 2.067 s ahead. At 4 m/s it needs 5.6 m < 8: it can stop,
     3 s. At 10 m/s and 15 m (needs 20): 21.1 / 10 = 2.11 s + 0.5 = 2.61 s. At 10 m/s and 30 m:
-    3 s. Past the walker (12.55 m beyond it) or standing beside it: 3 s."""
+    3 s. Bumper 3 m past the disc's near edge at 10 m/s: the rear clears it in
+    (-3 + 6.1) / 10 = 0.31 s, 0.81 s. The rear past the disc (bumper 12.55 m beyond the near
+    edge, t_clear < 0) or standing with the bumper 1 m beyond it (t_clear 51 s): 3 s."""
     p = params(ring_length=10_000.0)
     w = peds([dict(s=100.0, l=-1.0, vl=1.2, l_lo=-4.5, l_hi=4.5)], m=1)
     cases = [(8.0, 9.0, 14.1 / 9.0 + 0.5), (8.0, 4.0, 3.0), (15.0, 10.0, 2.61), (30.0, 10.0, 3.0)]
-    cases += [(-12.55, 10.0, 3.0), (-1.0, 0.0, 3.0)]
+    cases += [(-3.0, 10.0, 0.81), (-12.55, 10.0, 3.0), (-1.0, 0.0, 3.0)]
     for gap, v, want in cases:
         e = ego(s=100.0 - 0.3 - 2.25 - gap, v=v)
         got = float(traffic.claim_horizon(w, e, p)[0])

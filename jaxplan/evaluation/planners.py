@@ -185,10 +185,11 @@ def candidate_scores(env: TrafficEnv, state: EnvState, params: EnvParams) -> dic
         t = k * spec.dt
         others, peds = materialise(at(t))
         rear_counts = t <= params.reaction_time + 1e-6
-        # What the surroundings hold apart from the station differences (the lanes each body
-        # occupies or claims, its speed and size) does not depend on the candidate: computed
+        # What the surroundings hold apart from the station differences (the lanes each
+        # vehicle occupies, the speeds and sizes) does not depend on the candidate: computed
         # once per sample time, not in every candidate's search (BENCHMARKS.md, "the lanes of
-        # the bodies").
+        # the bodies"). The pedestrians' lanes do (a free walker's claim is the ego's:
+        # traffic.claim_horizon), so one() replaces them with each candidate's own.
         sur_t = materialise(features.surroundings(ego, others, peds, params, cfg.max_lanes))
         body_s = materialise(jnp.concatenate([others.s, peds.s]))
 

@@ -245,6 +245,12 @@ def claim_horizon(peds: Pedestrians, ego: Ego, params: EnvParams) -> jax.Array:
     crossing, where the walker (who does not yield) walks into its side (RESULTS.md, "the
     crossing"). An ego that can still stop sees the whole claim and yields; one that cannot
     clear in time sees it too and brakes (the least bad choice left).
+
+    Approximations, each inside the margins: ``t_clear`` uses the ego's speed, not its
+    along-road part ``v cos(yaw)`` (-4.5% at the largest yaw, 0.3 rad), and a free walker has
+    no along-road speed. ``t_clear`` divides by at least 0.1 m/s, so an ego standing still
+    counts as committed only where the walker is already more than 6.1 m behind its bumper,
+    behind its centre, where no front search looks.
     """
     half = 0.5 * params.ego_length
     gap = wrap_ds(peds.s - ego.s, params.ring_length) - half - peds.radius  # bumper to disc
