@@ -578,11 +578,10 @@ def _finish(plan: _Plan, params: Any) -> dict[str, Any]:
     summary = _summary(rows, plan.cfg.train.phases, int(plan.offsets[-1]))
     wdio.atomic_write(plan.wd / "summary.json", json.dumps(summary, indent=2) + "\n")
     try:
-        from jaxplan.planning.candidates import action_names
         from jaxplan.viz.curves import learning_curves
 
-        ecfg, c = plan.builders[0].env.cfg, plan.cfg.candidates
-        names = action_names(ecfg.spec, ecfg.lane_actions, c.accel, c.decel, ecfg.max_lanes)
+        c = plan.cfg.candidates
+        names = plan.builders[0].env.action_names(c.accel, c.decel)
         fig = learning_curves(rows, plan.cfg.train.entropy_floor, names)
         fig.savefig(plan.wd / "fig6_learning_curves.png", dpi=110)
     except Exception as e:  # noqa: BLE001 - a figure must not lose a finished run

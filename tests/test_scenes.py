@@ -388,13 +388,8 @@ def test_a_committed_ego_sees_only_the_claims_it_cannot_clear():
 
     def view(s_e, v_e, l0, vl):
         e = ego(s=s_e, l=1.75, v=v_e, lane=0)
-        w = Pedestrians(
-            **{
-                **peds([dict(s=100.0, l=0.0, vl=1.2, l_lo=-4.5, l_hi=4.5)], m=1).__dict__,
-                "l": jnp.reshape(l0, (1,)),
-                "vl": jnp.reshape(vl, (1,)),
-            }
-        )
+        w = peds([dict(s=100.0, vl=1.2, l_lo=-4.5, l_hi=4.5)], m=1)
+        w = w.replace(l=jnp.reshape(l0, (1,)), vl=jnp.reshape(vl, (1,)))
         sur = features.surroundings(e, others, w, p, 2)
         _, own = features.ego_lanes(e, p, 2)
         lo, hi = traffic.ped_lane_range(w, p)  # the full 3 s claim

@@ -33,7 +33,6 @@ from jaxplan.evaluation import scenarios as sc
 from jaxplan.evaluation.rollout import Trace, rollout, rollout_batch
 from jaxplan.io.workdir import WorkdirLock, atomic_write, check_dir, check_kind, check_unlocked
 from jaxplan.params import later_defaults
-from jaxplan.planning.candidates import action_names
 from jaxplan.sim.env import TrafficEnv
 from jaxplan.sim.scenarios import env_from_config, with_styles
 from jaxplan.sim.types import EnvParams
@@ -534,8 +533,7 @@ def evaluate(
     if not out or pathlib.PurePath(out).name != out or out in (".", ".."):
         raise ValueError(f"out={out!r} is invalid: must be a plain folder name, like 'eval'")
     cfg, env, base, nets, params = load_workdir(wd, overrides)
-    c = cfg.candidates
-    names = action_names(env.cfg.spec, env.cfg.lane_actions, c.accel, c.decel, env.cfg.max_lanes)
+    names = env.action_names(cfg.candidates.accel, cfg.candidates.decel)
     out_dir = wd / out
     _check_out_dir(out_dir)
     sizes = {

@@ -27,6 +27,7 @@ from jaxplan.planning.candidates import (
     CandidateSpec,
     SpeedPlans,
     Trajectories,
+    action_names,
     couple,
     min_span,
     path_end_offsets,
@@ -147,6 +148,14 @@ class TrafficEnv:
     @property
     def relative(self) -> bool:
         return self.cfg.lane_actions == "relative"
+
+    def action_names(self, accel: float, decel: float) -> dict:
+        """A name per action index of this env's grid (``candidates.action_names``).
+
+        ``accel`` / ``decel``: the config's a_e / d_e (``cfg.candidates``).
+        """
+        c = self.cfg
+        return action_names(c.spec, c.lane_actions, accel, decel, c.max_lanes)
 
     @property
     def lc_rows(self) -> int:
