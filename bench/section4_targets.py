@@ -11,8 +11,9 @@ of every seed and whether it is met:
   parked car (station 185 m + a car length); every style collision-free at the end of the road
   (``final_s`` >= the road length ``eval.py`` records); agile fastest, cautious smoothest,
   moderate between, all strictly (styles that drive alike are not in order);
-* interaction scenario (Table 3): no collision; the learned action increment >= 30% below the
-  rule-based planner's;
+* interaction scenario (Table 3): no collision; the three phases of section 4.2 (follow from
+  the start, one lane change, keep the new lane: ``metrics.phases``); the learned action
+  increment >= 30% below the rule-based planner's;
 * random scenes: learned collisions <= 0.1% and <= IDM+MOBIL's; mean eq. 21 reward above both
   baselines;
 * style sweep: mean speed monotone in lambda_e, and >= 15% apart between lambda_e = 0.1 and 0.9
@@ -72,6 +73,13 @@ def check(metrics: dict) -> dict[str, tuple[str, bool]]:
             f"learned collision {it['learned']['collision']:.0f}",
             it["learned"]["collision"] == 0,
         )
+        ph = metrics.get("interaction_phases", {}).get("learned")
+        if ph is not None:  # metrics.json written before eval.py recorded them: not checked
+            out["interaction: follow, change, keep"] = (
+                f"follow {ph['follow_s']:.1f} s, change from {ph['change_start_s']:.1f} s, keep "
+                f"from {ph['keep_from_s']:.1f} s, {ph['lane_changes']:.0f} change(s)",
+                ph["three_phases"] == 1.0,
+            )
         out["interaction: increment >= 30% below rule-based"] = (
             f"learned {it['learned']['action_increment']:.3f} / rule-based "
             f"{it['rule-based']['action_increment']:.3f} = {ratio:.2f}",

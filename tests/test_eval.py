@@ -270,6 +270,58 @@ def _trace(a_tau, l, alive, crashed, gap, ttc, v, a_tau_end=None, a_n=None, a_n_
     )
 
 
+def _lateral_trace(l, gap, alive=None):
+    """A trace of ``len(l)`` decisions with these lateral offsets and front gaps (phases only)."""
+    t = len(l)
+    alive = [True] * t if alive is None else alive
+    tr = _trace(np.zeros((t, 5)), l, alive, [False] * t, gap, [np.inf] * t, [12.0] * t)
+    return tr.replace(action=np.ones((t, 2), np.int32))
+
+
+def test_interaction_phases_by_hand():
+    """Lane width 3.5 m, 3 lanes (centres 3.5, 0, -3.5), T_d = 0.5 s.
+
+    Seed 0 of the default (RESULTS.md): l = -3.5 for decisions 0-3 behind the slower car (gaps
+    21.5 ... 18.5 m), moving from decision 3 on (-2.58 at 4), within 0.1 m of 0 from decision 8
+    (-0.01): follow 1.5 s, change from 1.5 s, keep from 4 s, one change: the three phases.
+    A change at the first decision has no follow phase; an ego that never changes follows for
+    the whole run; one that changes back has two changes; a leader that is gone before the
+    change (gap 100 m = GAP_CAP) is not followed up to it; a run that never settles has no keep.
+    """
+    seed0 = [-3.5, -3.5, -3.5, -3.5, -2.58, -1.28, -0.49, -0.13, -0.01, 0.02, 0.01, 0.0]
+    gaps = [21.5, 20.5, 19.5, 18.5, 17.5, 47.5, 48.0, 48.5, 49.0, 49.5, 50.0, 50.5]
+    ph = mt.phases(_lateral_trace(seed0, gaps), 0.5, 3, 3.5)
+    assert ph == {
+        "follow_s": 1.5,
+        "change_start_s": 1.5,
+        "keep_from_s": 4.0,
+        "lane_changes": 1.0,
+        "three_phases": 1.0,
+    }
+    at_once = [-3.5, -2.58, -1.28, -0.49, -0.13, -0.01, 0.02, 0.0]
+    ph = mt.phases(_lateral_trace(at_once, gaps[:8]), 0.5, 3, 3.5)
+    assert (ph["follow_s"], ph["change_start_s"], ph["keep_from_s"]) == (0.0, 0.0, 2.5)
+    assert ph["three_phases"] == 0.0 and ph["lane_changes"] == 1.0
+    never = [-3.5] * 6
+    ph = mt.phases(_lateral_trace(never, [20.0] * 6), 0.5, 3, 3.5)
+    assert (ph["follow_s"], ph["change_start_s"], ph["keep_from_s"]) == (3.0, -1.0, -1.0)
+    assert ph["three_phases"] == 0.0 and ph["lane_changes"] == 0.0
+    back = [-3.5, -3.5, -2.0, 0.0, 0.0, -2.0, -3.5, -3.5]
+    ph = mt.phases(_lateral_trace(back, [20.0] * 8), 0.5, 3, 3.5)
+    assert ph["lane_changes"] == 2.0 and ph["three_phases"] == 0.0
+    assert (ph["change_start_s"], ph["keep_from_s"]) == (0.5, 3.0)  # settled in lane 2 from 6
+    gone = [100.0, 100.0] + gaps[2:]  # nobody ahead at first: not following from the start
+    ph = mt.phases(_lateral_trace(seed0, gone), 0.5, 3, 3.5)
+    assert ph["follow_s"] == 0.0 and ph["three_phases"] == 0.0
+    drifting = seed0[:8]  # the scene ends before the ego settles within 0.1 m of the centre
+    ph = mt.phases(_lateral_trace(drifting, gaps[:8]), 0.5, 3, 3.5)
+    assert ph["keep_from_s"] == -1.0 and ph["three_phases"] == 0.0
+    # Only the running decisions count: a collision at decision 5 ends the scene there.
+    alive = [True] * 6 + [False] * 6
+    ph = mt.phases(_lateral_trace(seed0, gaps, alive), 0.5, 3, 3.5)
+    assert ph["change_start_s"] == 1.5 and ph["keep_from_s"] == -1.0
+
+
 def test_metrics_on_a_hand_built_trace():
     """Four decisions with executed a_tau 0, 1, 1, -1 m/s^2 (5 samples each, T_p = 0.1 s).
 
@@ -443,6 +495,13 @@ def test_eval_py_end_to_end(tmp_path, subprocess_env):
     assert res_json["curved"]["duration_s"] == pytest.approx(10.0)  # --curved_decisions=20
     assert res_json["random_scenes"]["decisions"] == 6
     assert res_json["timing"]["rule_over_learned"] > 0
+    phases = res_json["interaction_phases"]
+    assert set(phases) == {"learned", "rule-based", "IDM+MOBIL"}
+    for ph in phases.values():
+        keys = {"follow_s", "change_start_s", "keep_from_s", "lane_changes", "three_phases"}
+        assert set(ph) == keys
+        assert ph["three_phases"] in (0.0, 1.0) and ph["follow_s"] >= 0.0
+    assert "| interaction phases | learned |" in (out / "metrics.md").read_text()
 
 
 def test_random_eval_scenes_do_not_follow_the_training_scene_knobs():

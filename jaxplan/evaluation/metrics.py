@@ -27,12 +27,16 @@ All are computed over the decisions where the scene was running (``trace.alive``
   holding each period's command would feel);
 * ``collision_<kind>``: 1 if the scene's collision was of that kind (front, rear, side,
   pedestrian, parked, offroad), so that their means are the rates per kind.
+
+:func:`phases` reads section 4.2's follow / change / keep phases off one trace of the
+interaction scene (host numpy; ``eval.py`` records them in ``metrics.json``).
 """
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxplan.evaluation.rollout import Trace
 from jaxplan.sim.env import COLLISION_KINDS
@@ -40,6 +44,8 @@ from jaxplan.sim.types import nearest_lane
 
 TTC_CAP = 60.0  # [s]
 GAP_CAP = 100.0  # [m]
+PHASE_MOVE = 0.05  # a decision that moves the ego sideways by more than this starts a change [m]
+PHASE_SETTLED = 0.1  # within this of a lane's centre the ego keeps that lane [m]
 
 
 def _mean(x, w):
@@ -91,4 +97,44 @@ def scene_metrics(trace: Trace, dt: float, num_lanes, lane_width) -> dict[str, j
         "endpoint_increment": _mean(idx_inc, pair),
         "jerk": jnp.sqrt(_mean(jerk_sq, jerk_ok)),
         **per_kind,
+    }
+
+
+def phases(trace: Trace, decision_period: float, num_lanes: int, lane_width: float) -> dict:
+    """Section 4.2's three phases (follow, change, keep) in one trace, on the host (numpy).
+
+    Over the decisions the scene ran (``trace.alive``):
+
+    * ``change_start_s`` [s]: the start of the first decision over which the ego's lateral
+      offset moves by more than ``PHASE_MOVE`` (-1: it never moves sideways);
+    * ``follow_s`` [s]: how long, from the start, an object was ahead in the ego's lanes
+      (``gap_front < GAP_CAP``) before the change started (the whole run when it never changes);
+    * ``keep_from_s`` [s]: the first decision after the change's start from which the ego stays
+      within ``PHASE_SETTLED`` of its last lane's centre to the end (-1: it does not settle);
+    * ``lane_changes``: times the lane nearest the ego changed;
+    * ``three_phases``: 1 when it followed from the start until the change (for at least one
+      decision), changed lane once and kept the new lane to the end, else 0.
+    """
+    n = int(np.sum(np.asarray(trace.alive, bool)))  # running decisions come first
+    lat = np.asarray(trace.l, np.float64)[:n]
+    lead = np.asarray(trace.gap_front, np.float64)[:n] < GAP_CAP
+    lane = np.clip(np.round(0.5 * (num_lanes - 1) - lat / lane_width), 0, num_lanes - 1)
+    centre = (0.5 * (num_lanes - 1) - lane) * lane_width
+    moves = np.abs(np.diff(lat)) > PHASE_MOVE  # decision k moved the ego sideways
+    start = int(np.argmax(moves)) if moves.any() else -1
+    before = lead[: n if start < 0 else start]
+    follow = int(np.argmin(before)) if not before.all() else before.size
+    kept = (np.abs(lat - centre) < PHASE_SETTLED) & (lane == lane[-1]) if n else lead
+    left = np.nonzero(~kept)[0]
+    keep_from = int(left[-1]) + 1 if left.size else 0
+    if start < 0 or keep_from <= start or keep_from >= n:
+        keep_from = -1
+    changes = int(np.sum(np.diff(lane) != 0))
+    three = start > 0 and follow == start and changes == 1 and keep_from > 0
+    return {
+        "follow_s": follow * decision_period,
+        "change_start_s": start * decision_period if start >= 0 else -1.0,
+        "keep_from_s": keep_from * decision_period if keep_from >= 0 else -1.0,
+        "lane_changes": float(changes),
+        "three_phases": float(three),
     }

@@ -607,6 +607,11 @@ def _run_experiments(out_dir, env, base, programs, only, sizes, seed, prog):
             results["metrics"]["interaction"] = {
                 n: _metrics(tr, scen.params, dt) for n, tr in traces.items()
             }
+            lanes, width = int(scen.params.num_lanes), float(scen.params.lane_width)
+            results["interaction_phases"] = {
+                n: mt.phases(tr, scen.env.cfg.decision_period, lanes, width)
+                for n, tr in traces.items()
+            }
             ratio = np.median(times["rule-based"]) / np.median(times["learned"])
             batched = batched_decision_times(env, base, programs, timed, key)
             results["timing"] = {
@@ -687,7 +692,10 @@ def _write_outputs(out_dir, wd, figs, results, gif, all_figures, gif_frames=None
     table = {}
     for scen_name, per in results["metrics"].items():
         table[scen_name] = per
-    atomic_write(out_dir / "metrics.md", vf.metrics_table(table) + "\n")
+    text = vf.metrics_table(table)
+    if "interaction_phases" in results:  # section 4.2's phases, one row per planner
+        text += "\n" + vf.metrics_table({"interaction phases": results["interaction_phases"]})
+    atomic_write(out_dir / "metrics.md", text + "\n")
     if "metrics.md" not in results["files"]:
         results["files"].append("metrics.md")
     if all_figures:
