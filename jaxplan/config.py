@@ -85,7 +85,6 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "candidates.emergency": (lambda x: isinstance(x, bool), "true or false"),
     "candidates.follow": (lambda x: isinstance(x, bool), "true or false"),
     "env.lane_change_check": (lambda x: isinstance(x, bool), "true or false"),
-    "reward.stand_gap": (_nonneg, "a number >= 0 (metres; 0: eq. 22's standstill gap G)"),
     "candidates.lane_actions": (
         lambda x: x in ("relative", "absolute"),
         "one of 'relative', 'absolute'",

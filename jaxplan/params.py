@@ -369,7 +369,6 @@ def hash_view(obj: Mapping[str, Any]) -> dict[str, Any]:
 LATER_KEYS: dict[str, Any] = {
     "env.density_lo": 1.0,
     "env.lane_change_check": False,
-    "reward.stand_gap": 0.0,
     "train.lc_explore": 0.0,
     "train.lc_estimator": "sampled",
     "train.lc_temperature": 0.1,

@@ -378,41 +378,6 @@ def test_safety_worse_of_front_and_rear():
     np.testing.assert_allclose(reward.safety(none, 10.0, P()), 1.0)
 
 
-@pytest.mark.parametrize(
-    "v_ego, v_front, gap, expected",
-    [
-        # Standing front object, ego creeping at 0.2 m/s: eq. 22 gives 0.2 + 0.04 / 10 + 0.5 =
-        # 0.704 m, so 3 m is safe (F = 1); with stand_gap 7 the gap needed is 0.704 + 6.5 =
-        # 7.204 m: F = 2 - (7.204 / 3)^2 = -3.77, floored at -3.
-        (0.2, 0.0, 3.0, (1.0, -3.0)),
-        # Standing ego 7.2 m behind: 0.5 m needed, or 7.0 m: F = 1 either way.
-        (0.0, 0.0, 7.2, (1.0, 1.0)),
-        # 6 m behind: 2 - (7 / 6)^2 = 0.6389 with stand_gap 7.
-        (0.0, 0.0, 6.0, (1.0, 2.0 - (7.0 / 6.0) ** 2)),
-        # A front object at 1 m/s is half standing: + 0.5 x 6.5 = 3.25 m. Ego at 1 m/s: eq. 22
-        # is 1 + 0 + 0.5 = 1.5 m, so 4.75 m with stand_gap; at a 4 m gap 2 - (4.75 / 4)^2.
-        (1.0, 1.0, 4.0, (1.0, 2.0 - (4.75 / 4.0) ** 2)),
-        # At 2 m/s and above the front object moves: stand_gap adds nothing (ego 2 m/s: 2.5 m).
-        (2.0, 2.0, 2.4, (2.0 - (2.5 / 2.4) ** 2,) * 2),
-        (10.0, 8.0, 12.0, (2.0 - (10.0 + 3.6 + 0.5) ** 2 / 144.0,) * 2),
-    ],
-)
-def test_stand_gap_leaves_room_to_pull_out_behind_a_standing_object(v_ego, v_front, gap, expected):
-    """``reward.stand_gap`` (by hand, t_r = 1 s, d_m = 5 m/s^2, G = 0.5 m): behind a standing
-    front object F asks for the room to pull out round it; behind a moving one, eq. 22."""
-    fr = features.FrontRear(
-        gap_f=jnp.float32(gap),
-        v_f=jnp.float32(v_front),
-        has_f=jnp.bool_(True),
-        gap_r=jnp.float32(1e4),
-        v_r=jnp.float32(0.0),
-        has_r=jnp.bool_(False),
-    )
-    for stand_gap, want in zip((0.0, 7.0), expected, strict=True):
-        f = reward.safety(fr, jnp.float32(v_ego), P(), stand_gap)
-        np.testing.assert_allclose(f, want, atol=1e-4, err_msg=f"stand_gap {stand_gap}")
-
-
 @pytest.mark.parametrize("v, expected", [(13.0, 1.0), (0.0, 0.0), (19.5, 0.5), (6.5, 0.5)])
 def test_efficiency_eq24(v, expected):
     np.testing.assert_allclose(

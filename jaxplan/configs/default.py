@@ -54,7 +54,6 @@ def get_config() -> ml_collections.ConfigDict:
     c.reward.sample_styles = True  # train style-conditioned networks over sampled weights [-]
     c.reward.split = "modular"  # per-network rewards: paper, full, lc_full, modular [-]
     c.reward.jump_weight = 0.25  # lane keeping pays this per (a_e - d_e) of boundary jump [-]
-    c.reward.stand_gap = 0.0  # F's standstill gap behind a standing object (0: eq. 22's G) [m]
 
     # Learner: A2C (Algorithm 1, Table 1) or PPO.
     c.train = ml_collections.ConfigDict()

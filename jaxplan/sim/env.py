@@ -85,7 +85,6 @@ class EnvConfig:
     reward_split: str = "paper"  # per-network rewards, see jaxplan.sim.reward [-]
     lane_actions: str = "relative"  # path i = lane offset i - (C_p - 1) / 2, or "absolute" [-]
     lane_change_check: bool = False  # the observation's path mask hides unsafe changes [-]
-    stand_gap: float = 0.0  # F's standstill gap behind a standing object (0: eq. 22's G) [m]
 
     def __post_init__(self):
         checks = [
@@ -107,7 +106,6 @@ class EnvConfig:
             ),
             ("reward_split", self.reward_split in reward.SPLITS, f"one of {reward.SPLITS}"),
             ("lane_actions", self.lane_actions in LANE_ACTIONS, f"one of {LANE_ACTIONS}"),
-            ("stand_gap", self.stand_gap >= 0.0, "a number >= 0 (metres; 0: eq. 22's G)"),
             (
                 "spec",
                 self.lane_actions != "relative" or self.spec.num_path % 2 == 1,
@@ -732,7 +730,7 @@ class TrafficEnv:
         sur = features.surroundings(new_ego, others, peds, params, cfg.max_lanes)
         _, own = features.ego_lanes(new_ego, params, cfg.max_lanes)
         fr = features.front_rear(sur, own, params.ego_length)
-        f = reward.safety(fr, new_ego.v, params, cfg.stand_gap)
+        f = reward.safety(fr, new_ego.v, params)
         e = reward.efficiency(new_ego.v, params.v_ref)
         c, c_lat, c_lon = self.comfort_parts(
             ego, traj.end_s, traj.end_l, params, self.bend_accel(traj)

@@ -51,31 +51,9 @@ def safety_score(gap: jax.Array, d_safe: jax.Array, floor: jax.Array) -> jax.Arr
     return jnp.where(gap >= d_safe, 1.0, jnp.maximum(2.0 - ratio**2, floor))
 
 
-STAND_SPEED = 2.0  # below this front speed the standstill gap blends towards stand_gap [m/s]
-
-
-def stand_extra(v_front: jax.Array, stop_gap: jax.Array, stand_gap: float) -> jax.Array:
-    """What ``stand_gap`` adds to eq. 22's safe distance behind an object at ``v_front`` [m].
-
-    ``stand_gap - G`` behind a standing object, blending linearly to 0 at ``STAND_SPEED``
-    (the follow candidate's jam distance blends the same way, ``traffic.follow_jam_distance``);
-    never negative.
-    """
-    w = jnp.clip(1.0 - jnp.asarray(v_front, jnp.float32) / STAND_SPEED, 0.0, 1.0)
-    return w * jnp.maximum(stand_gap - stop_gap, 0.0)
-
-
-def safety(fr: FrontRear, v_ego: jax.Array, params, stand_gap: float = 0.0) -> jax.Array:
-    """F of the ego against its front object and rear vehicle (the worse of the two).
-
-    ``stand_gap`` > 0 (``reward.stand_gap``, static): behind a standing front object the
-    standstill gap of eq. 22 is ``stand_gap`` instead of ``G`` (:func:`stand_extra`), the room
-    to pull out round it; 0 is eq. 22 as printed.
-    """
-    d_front = safe_distance(v_ego, fr.v_f, params)
-    if stand_gap > 0.0:
-        d_front = d_front + stand_extra(fr.v_f, params.stop_gap, stand_gap)
-    f_front = safety_score(fr.gap_f, d_front, params.safety_floor)
+def safety(fr: FrontRear, v_ego: jax.Array, params) -> jax.Array:
+    """F of the ego against its front object and rear vehicle (the worse of the two)."""
+    f_front = safety_score(fr.gap_f, safe_distance(v_ego, fr.v_f, params), params.safety_floor)
     f_rear = safety_score(fr.gap_r, safe_distance(fr.v_r, v_ego, params), params.safety_floor)
     f_front = jnp.where(fr.has_f, f_front, 1.0)
     f_rear = jnp.where(fr.has_r, f_rear, 1.0)

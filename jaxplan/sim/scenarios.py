@@ -47,7 +47,6 @@ def env_from_config(cfg: ml_collections.ConfigDict) -> tuple[TrafficEnv, EnvPara
         reward_split=r.split,
         lane_actions=c.lane_actions,
         lane_change_check=bool(e.get("lane_change_check", False)),
-        stand_gap=float(r.get("stand_gap", 0.0)),
     )
     # Every settable EnvParams field by its config key (jaxplan/params.py); the curvature table
     # of the (straight) ring is the one internal field that depends on the config.
