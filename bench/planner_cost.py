@@ -1,17 +1,20 @@
 """What one chunk of eval.py's random scenes costs, per planner, and on how many devices.
 
     PYTHONPATH=. python bench/planner_cost.py [--planners=rule-based,learned,IDM+MOBIL]
-        [--batch=1000] [--decisions=100] [--repeats=2] [--devices=N] [--json]
+        [--batch=1000] [--decisions=100] [--repeats=2] [--devices=N] [--cache] [--json]
 
 For each planner: the jitted program of ``eval.py``'s random scenes
 (``Programs.scene_metrics``: ``--batch`` scenes from ``reset_env``, ``--decisions`` decisions,
 the scene metrics), timed as the median of ``--repeats`` chunks after the first (which
-compiles), and the batched decision alone (``Programs.decide_batch``: observation and planner,
-no step) on ``--batch`` reset scenes. Untrained networks of the default config stand in for the
+compiles; split into ``trace_s``, ``lower_s``, ``compile_s`` and its run), and the batched
+decision alone (``Programs.decide_batch``: observation and planner, no step) on ``--batch``
+reset scenes. Untrained networks of the default config stand in for the
 learned planner (its cost does not depend on the weights). With ``--devices=N`` (N >= 2) the
 process runs on N host devices and the batch is sharded over them as ``eval.py`` shards it
 (``Programs.shard``); the default is one. Run the same command with ``PYTHONPATH`` on another
-checkout to compare two versions side by side (BENCHMARKS.md).
+checkout to compare two versions side by side (BENCHMARKS.md). ``--cache`` turns on the
+persistent compilation cache as ``eval.py`` does (``jaxplan.runtime``), so that ``compile_s`` is
+what a warm ``eval.py`` pays: tracing and lowering are paid on every run.
 """
 
 from __future__ import annotations
@@ -40,6 +43,10 @@ def main(argv: list[str]) -> dict:
     import jax
     import jax.numpy as jnp
 
+    if "--cache" in argv:
+        from jaxplan import runtime
+
+        runtime.use_compilation_cache()
     from jaxplan import config as cfglib
     from jaxplan.agents.a2c import Networks
     from jaxplan.evaluation import run
@@ -73,13 +80,24 @@ def main(argv: list[str]) -> dict:
             shard(jax.random.split(jax.random.fold_in(jax.random.PRNGKey(0), c), batch), batch)
             for c in range(repeats + 1)
         ]
-        first = timed(f, keys[0], params)
+        t0 = time.perf_counter()
+        traced = f.trace(keys[0], params)
+        t1 = time.perf_counter()
+        lowered = traced.lower()
+        t2 = time.perf_counter()
+        compiled = lowered.compile()
+        t3 = time.perf_counter()
+        bound = (f.first,) if hasattr(f, "first") else ()  # the learned one's network weights
+        first = (t3 - t0) + timed(compiled, *bound, keys[0], params)
         chunk = statistics.median(timed(f, k, params) for k in keys[1:])
         dec = prog.decide_batch(env, name)
         timed(dec, states, params)
         decide = statistics.median(timed(dec, states, params) for _ in range(5))
         out["planners"][name] = {
             "first_chunk_s": round(first, 2),
+            "trace_s": round(t1 - t0, 2),
+            "lower_s": round(t2 - t1, 2),
+            "compile_s": round(t3 - t2, 2),
             "chunk_s": round(chunk, 3),
             "us_per_scene_decision": round(1e6 * chunk / (batch * decisions), 2),
             "decide_batch_ms": round(1e3 * decide, 2),

@@ -92,13 +92,32 @@ def make_planners(env: TrafficEnv, nets: Networks, params: dict) -> dict:
     }
 
 
+class BoundProgram:
+    """A jitted program whose first argument is bound: ``f(*args) = jitted(first, *args)``.
+
+    ``trace(*args)`` traces it with the same first argument (``jax.jit(...).trace``), and
+    ``first`` and ``jitted`` are there for callers that lower or time it themselves.
+    """
+
+    def __init__(self, jitted, first):
+        self.jitted, self.first = jitted, first
+
+    def __call__(self, *args):
+        return self.jitted(self.first, *args)
+
+    def trace(self, *args):
+        return self.jitted.trace(self.first, *args)
+
+
 class Programs:
     """The jitted programs of one evaluation, each traced and compiled once.
 
     A program is keyed by the environment's static settings (``env.cfg``) and what it runs;
-    states, params and keys are its arguments, never constants closed over, so every call on the
-    same environment reuses it: the three curved-road styles share one rollout per planner, the
-    random scenes' chunks one program per planner, the style sweep's chunks of pairs one.
+    states, params, keys and the networks' parameters are its arguments, never constants closed
+    over, so every call on the same environment reuses it (and the persistent compilation cache
+    serves every workdir of one config): the three curved-road styles share one rollout per
+    planner, the random scenes' chunks one program per planner, the style sweep's chunks of
+    pairs one.
 
     The batched programs (random scenes, style sweep) run sharded over ``devices`` (default
     ``jax.devices()``: the host devices ``eval.py`` asks for, ``jaxplan.runtime``): each
@@ -153,45 +172,59 @@ class Programs:
         return self._cache[key]
 
     def planners(self, env: TrafficEnv) -> dict:
-        """The three planners of :data:`PLANNERS` on ``env``."""
+        """The three planners of :data:`PLANNERS` on ``env`` (the learned one closes over the
+        networks' parameters: for direct use, not for the programs below)."""
         return self._get(
             ("planners", env.cfg), lambda: make_planners(env, self.nets, self.net_params)
         )
 
+    def _program(self, env: TrafficEnv, name: str, body):
+        """``jit(body(plan, *args))`` for planner ``name``, called as ``f(*args)``.
+
+        The learned planner's networks' parameters are an argument of the program, not
+        constants in it: the compiled program is then the same for every workdir of one config,
+        so the persistent compilation cache serves a freshly trained workdir as well (with the
+        weights as constants each workdir compiled its own: BENCHMARKS.md, "2026-12-20 late").
+        """
+        if name != "learned":
+            plan = self.planners(env)[name]
+            return jax.jit(lambda *args: body(plan, *args))
+        nets = self.nets
+        jitted = jax.jit(lambda np_, *args: body(pl.learned_planner(nets, np_), *args))
+        return BoundProgram(jitted, self.net_params)
+
     def rollout(self, env: TrafficEnv, name: str, num_decisions: int):
         """``f(state, params, key) -> Trace``: planner ``name``, ``num_decisions`` (one scene)."""
 
-        def build():
-            plan = self.planners(env)[name]
-            return jax.jit(lambda st, p, k: rollout(env, plan, st, p, k, num_decisions))
+        def body(plan, st, p, k):
+            return rollout(env, plan, st, p, k, num_decisions)
 
-        return self._get(("rollout", env.cfg, name, num_decisions), build)
+        key = ("rollout", env.cfg, name, num_decisions)
+        return self._get(key, lambda: self._program(env, name, body))
 
     def decide(self, env: TrafficEnv, name: str):
         """``f(state, params, key) -> (2,) action``: one decision, observation included."""
 
-        def build():
-            plan = self.planners(env)[name]
-            return jax.jit(lambda st, p, k: plan(k, env.observe(st, p), st, p))
+        def body(plan, st, p, k):
+            return plan(k, env.observe(st, p), st, p)
 
-        return self._get(("decide", env.cfg, name), build)
+        return self._get(("decide", env.cfg, name), lambda: self._program(env, name, body))
 
     def decide_batch(self, env: TrafficEnv, name: str):
         """``f(states, params) -> (B, 2) actions``: one decision of each of a batch of scenes."""
 
-        def build():
-            plan = self.planners(env)[name]
-            one = lambda st, p: plan(None, env.observe(st, p), st, p)  # noqa: E731
-            return jax.jit(jax.vmap(one))
+        def body(plan, states, p):
+            return jax.vmap(lambda st, q: plan(None, env.observe(st, q), st, q))(states, p)
 
-        return self._get(("decide_batch", env.cfg, name), build)
+        key = ("decide_batch", env.cfg, name)
+        return self._get(key, lambda: self._program(env, name, body))
 
-    def _scenes(self, env: TrafficEnv, name: str, num_decisions: int):
+    def _scenes(self, env: TrafficEnv, plan, num_decisions: int):
         """``f(keys (B,), params (B, ...)) -> metrics (B,)`` of random scenes (not jitted).
 
         One ``lax.scan`` over decisions of the whole batch (:func:`rollout_batch`); scene ``b``
         is ``rollout`` from ``reset_env`` with the halves of ``split(keys[b])``."""
-        plan, dt = self.planners(env)[name], env.cfg.spec.dt
+        dt = env.cfg.spec.dt
 
         def scenes(keys, p):
             k = jax.vmap(jax.random.split)(keys)
@@ -206,8 +239,12 @@ class Programs:
     def scene_metrics(self, env: TrafficEnv, name: str, num_decisions: int):
         """Jitted ``f(keys (B,), params (B, ...)) -> metrics (B,)``: random scenes from
         ``reset_env``, planner ``name`` for ``num_decisions`` each."""
+
+        def body(plan, keys, p):
+            return self._scenes(env, plan, num_decisions)(keys, p)
+
         key = ("scene_metrics", env.cfg, name, num_decisions)
-        return self._get(key, lambda: jax.jit(self._scenes(env, name, num_decisions)))
+        return self._get(key, lambda: self._program(env, name, body))
 
     def sweep_pairs(
         self, env: TrafficEnv, num_scenes: int, num_decisions: int, planner: str = "learned"
@@ -217,21 +254,17 @@ class Programs:
 
         The ``P x num_scenes`` runs are one flat batch (pair-major) of :meth:`_scenes`."""
 
-        def build():
-            scenes = self._scenes(env, planner, num_decisions)
+        def pairs(plan, le, lc, base, key):
+            n_pairs = le.shape[0]
+            rep = lambda x: jnp.repeat(x, num_scenes)  # noqa: E731
+            keys = jnp.tile(jax.random.split(key, num_scenes), (n_pairs, 1))
+            p = with_styles(base, rep(le), rep(lc))
+            keys, p = self.constrain((keys, p), n_pairs * num_scenes)
+            m = self._scenes(env, plan, num_decisions)(keys, p)
+            return jax.tree.map(lambda x: x.reshape(n_pairs, num_scenes).mean(1), m)
 
-            def pairs(le, lc, base, key):
-                n_pairs = le.shape[0]
-                rep = lambda x: jnp.repeat(x, num_scenes)  # noqa: E731
-                keys = jnp.tile(jax.random.split(key, num_scenes), (n_pairs, 1))
-                p = with_styles(base, rep(le), rep(lc))
-                keys, p = self.constrain((keys, p), n_pairs * num_scenes)
-                m = scenes(keys, p)
-                return jax.tree.map(lambda x: x.reshape(n_pairs, num_scenes).mean(1), m)
-
-            return jax.jit(pairs)
-
-        return self._get(("sweep", env.cfg, num_scenes, num_decisions, planner), build)
+        key = ("sweep", env.cfg, num_scenes, num_decisions, planner)
+        return self._get(key, lambda: self._program(env, planner, pairs))
 
 
 class Progress:
