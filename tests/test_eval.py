@@ -603,7 +603,7 @@ def test_learned_programs_take_the_weights_as_an_argument(env_base):
     """The learned planner's programs are one program for any weights, so that the persistent
     compilation cache serves a freshly trained workdir: two ``Programs`` with different weights
     lower to the same text (with the weights closed over, as before, the texts differ), and each
-    decides as the planner that closes over its own weights."""
+    decides as the planner that closes over its own weights (a batch of two decisions)."""
     from jaxplan.agents.a2c import Networks
     from jaxplan.evaluation import run
 
@@ -612,19 +612,20 @@ def test_learned_programs_take_the_weights_as_an_argument(env_base):
     nets = Networks(scen.env, (16, 16))
     weights = [nets.init(jax.random.PRNGKey(i)) for i in (1, 2)]
     progs = [run.Programs(nets, w, devices=jax.devices()[:1]) for w in weights]
-    args = (scen.state, scen.params, jax.random.PRNGKey(0))
-    texts = [p.decide(scen.env, "learned").trace(*args).lower().as_text() for p in progs]
+    args = jax.tree.map(lambda x: jnp.stack([x, x]), (scen.state, scen.params))
+    texts = [p.decide_batch(scen.env, "learned").trace(*args).lower().as_text() for p in progs]
     assert texts[0] == texts[1]
 
     def closed(w):
         plan = run.make_planners(scen.env, nets, w)["learned"]
-        return jax.jit(lambda st, p, k: plan(k, scen.env.observe(st, p), st, p))
+        one = lambda st, p: plan(None, scen.env.observe(st, p), st, p)  # noqa: E731
+        return jax.jit(jax.vmap(one))
 
     assert closed(weights[0]).trace(*args).lower().as_text() != (
         closed(weights[1]).trace(*args).lower().as_text()
     )
     for prog, w in zip(progs, weights, strict=True):
-        got = prog.decide(scen.env, "learned")(*args)
+        got = prog.decide_batch(scen.env, "learned")(*args)
         np.testing.assert_array_equal(np.asarray(got), np.asarray(closed(w)(*args)))
 
 

@@ -114,10 +114,10 @@ class Programs:
 
     A program is keyed by the environment's static settings (``env.cfg``) and what it runs;
     states, params, keys and the networks' parameters are its arguments, never constants closed
-    over, so every call on the same environment reuses it (and the persistent compilation cache
-    serves every workdir of one config): the three curved-road styles share one rollout per
-    planner, the random scenes' chunks one program per planner, the style sweep's chunks of
-    pairs one.
+    over (but for :meth:`decide`), so every call on the same environment reuses it (and the
+    persistent compilation cache serves every workdir of one config): the three curved-road
+    styles share one rollout per planner, the random scenes' chunks one program per planner,
+    the style sweep's chunks of pairs one.
 
     The batched programs (random scenes, style sweep) run sharded over ``devices`` (default
     ``jax.devices()``: the host devices ``eval.py`` asks for, ``jaxplan.runtime``): each
@@ -203,12 +203,18 @@ class Programs:
         return self._get(key, lambda: self._program(env, name, body))
 
     def decide(self, env: TrafficEnv, name: str):
-        """``f(state, params, key) -> (2,) action``: one decision, observation included."""
+        """``f(state, params, key) -> (2,) action``: one decision, observation included.
 
-        def body(plan, st, p, k):
-            return plan(k, env.observe(st, p), st, p)
+        The one program that closes over the learned planner's weights: it times one decision
+        at a time (Fig. 9(e)), and passing the weights as an argument would add their transfer
+        to every timed call (0.43-0.51 ms against 0.22-0.39 ms per decision, BENCHMARKS.md).
+        """
 
-        return self._get(("decide", env.cfg, name), lambda: self._program(env, name, body))
+        def build():
+            plan = self.planners(env)[name]
+            return jax.jit(lambda st, p, k: plan(k, env.observe(st, p), st, p))
+
+        return self._get(("decide", env.cfg, name), build)
 
     def decide_batch(self, env: TrafficEnv, name: str):
         """``f(states, params) -> (B, 2) actions``: one decision of each of a batch of scenes."""
