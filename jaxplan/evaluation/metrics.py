@@ -40,7 +40,7 @@ import numpy as np
 
 from jaxplan.evaluation.rollout import Trace
 from jaxplan.sim.env import COLLISION_KINDS
-from jaxplan.sim.types import nearest_lane
+from jaxplan.sim.types import lane_centres, nearest_lane
 
 TTC_CAP = 60.0  # [s]
 GAP_CAP = 100.0  # [m]
@@ -118,13 +118,15 @@ def phases(trace: Trace, decision_period: float, num_lanes: int, lane_width: flo
     n = int(np.sum(np.asarray(trace.alive, bool)))  # running decisions come first
     lat = np.asarray(trace.l, np.float64)[:n]
     lead = np.asarray(trace.gap_front, np.float64)[:n] < GAP_CAP
-    lane = np.clip(np.round(0.5 * (num_lanes - 1) - lat / lane_width), 0, num_lanes - 1)
-    centre = (0.5 * (num_lanes - 1) - lane) * lane_width
+    lane = np.asarray(nearest_lane(lat, num_lanes, lane_width))
+    centre = np.asarray(lane_centres(num_lanes, lane_width, num_lanes))[lane]
     moves = np.abs(np.diff(lat)) > PHASE_MOVE  # decision k moved the ego sideways
     start = int(np.argmax(moves)) if moves.any() else -1
     before = lead[: n if start < 0 else start]
     follow = int(np.argmin(before)) if not before.all() else before.size
-    kept = (np.abs(lat - centre) < PHASE_SETTLED) & (lane == lane[-1]) if n else lead
+    kept = np.abs(lat - centre) < PHASE_SETTLED
+    if n:
+        kept &= lane == lane[-1]
     left = np.nonzero(~kept)[0]
     keep_from = int(left[-1]) + 1 if left.size else 0
     if start < 0 or keep_from <= start or keep_from >= n:
