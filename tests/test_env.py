@@ -610,6 +610,59 @@ def test_step_traces_once():
     STEP(jax.random.key(4), state, act(1, 1), jax.tree.map(lambda x: x[2], params))
 
 
+def test_env_functions_traced_once_per_config(monkeypatch):
+    # step_env, observe and reset_env are jitted with the env static (env._traced_once): the
+    # trace of each is taken once per config (envs compare by config) and per-scene input
+    # shapes, and every later program reuses it, whatever its batch size or outer function.
+    # Counted by the Python calls of what their bodies call: one per trace of the body.
+    import jaxplan.sim.env as env_mod
+
+    calls = {"traffic_step": 0, "observe": 0, "lane_centres": 0}
+
+    def counting(name, fn):
+        def wrapped(*a, **k):
+            calls[name] += 1
+            return fn(*a, **k)
+
+        return wrapped
+
+    monkeypatch.setattr(env_mod, "traffic_step", counting("traffic_step", env_mod.traffic_step))
+    monkeypatch.setattr(features, "observe", counting("observe", features.observe))
+    monkeypatch.setattr(env_mod, "lane_centres", counting("lane_centres", env_mod.lane_centres))
+    cfg = EnvConfig(horizon=37)  # a config no other test traces
+    env, same, other = (
+        TrafficEnv(cfg),
+        TrafficEnv(EnvConfig(horizon=37)),
+        TrafficEnv(EnvConfig(horizon=38)),
+    )
+    assert env == same and hash(env) == hash(same) and env is not same
+    assert env != other and env != cfg
+    p = env.default_params()
+    key = jax.random.PRNGKey(0)
+    state = jax.eval_shape(env.reset_env, key, p)
+
+    def batched(x, b):
+        return jax.tree.map(lambda a: jax.ShapeDtypeStruct((b,) + a.shape, a.dtype), x)
+
+    def program(e, b):  # a new outer function each time, as every program of a process has
+        def run(keys, st, action):
+            nxt, *_ = jax.vmap(e.step_env, in_axes=(0, 0, 0, None))(keys, st, action, p)
+            fresh = jax.vmap(e.reset_env, in_axes=(0, None))(keys, p)
+            return jax.vmap(e.observe, in_axes=(0, None))(nxt, p), fresh
+
+        action = jax.ShapeDtypeStruct((b, 2), jnp.int32)
+        jax.jit(run).trace(batched(key, b), batched(state, b), action)
+
+    program(env, 2)
+    first = dict(calls)
+    assert first["traffic_step"] >= 1 and first["observe"] == 1 and first["lane_centres"] >= 1
+    program(env, 3)
+    program(same, 5)
+    assert calls == first  # reused: no body traced again
+    program(other, 2)  # another config traces its own
+    assert calls["observe"] == 2 and calls["traffic_step"] == 2 * first["traffic_step"]
+
+
 # ------------------------------------------------------------------------ jit / vmap / keys
 def _batch(b, key):
     keys = jax.random.split(key, b)
@@ -629,7 +682,8 @@ def test_jit_matches_eager():
     )
     args = (jax.random.key(5), state, act(1, 2), P())
     out_jit = STEP(*args)
-    out_eager = ENV.step(*args)
+    with jax.disable_jit():  # op by op, the env's own jitted functions too (env._traced_once)
+        out_eager = ENV.step(*args)
     chex.assert_trees_all_close(out_jit, out_eager, rtol=1e-5, atol=1e-5)
 
 

@@ -657,7 +657,9 @@ def test_default_env_jit_eager_vmap_loop_one_trace():
         single = STEP(*args)
         chex.assert_trees_all_close(jax.tree.map(take, batched), single, rtol=1e-5, atol=1e-5)
         if k == 0:
-            chex.assert_trees_all_close(DEFAULT.step(*args), single, rtol=1e-5, atol=1e-5)
+            with jax.disable_jit():  # op by op, the env's jitted functions too
+                eager = DEFAULT.step(*args)
+            chex.assert_trees_all_close(eager, single, rtol=1e-5, atol=1e-5)
 
 
 # ------------------------------------------------------------------------ IDM+MOBIL on the scenes

@@ -15,6 +15,7 @@ scenario (``jax.vmap`` it over scenarios):
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 
 import jax
@@ -126,8 +127,13 @@ def _rear_contact(me: Ego, others, params: EnvParams) -> jax.Array:
     return (pen_s <= pen_l) & (ds < 0.0)
 
 
+@functools.partial(jax.jit, static_argnums=0)  # traced once per env config and process
 def candidate_scores(env: TrafficEnv, state: EnvState, params: EnvParams) -> dict:
     """Eq. 21 of every candidate over its horizon, with safety checked along the whole candidate.
+
+    Jitted with the env static, as :meth:`TrafficEnv.step_env` is (``env._traced_once``): its
+    trace, the largest of the rule-based planner, is kept and reused by every program of the
+    process that scores candidates.
 
     The candidate is followed over its horizon ``T`` against :func:`predict_others`, and scored
     by the reward the environment would pay over the ``n_d = T / T_d`` decisions it spans if it

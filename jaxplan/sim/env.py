@@ -15,6 +15,7 @@ period. Then the reward (eqs. 21-25) and the next observation (section 3.2).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import jax
@@ -133,11 +134,36 @@ class EnvState:
     t: jax.Array  # int32 decisions taken in this episode
 
 
+def _traced_once(method):
+    """``jax.jit`` with the env static: one trace per config and input shapes in a process.
+
+    :meth:`TrafficEnv.step_env`, :meth:`TrafficEnv.observe` and :meth:`TrafficEnv.reset_env`
+    are called by many programs of one process (training's rollout and the branch estimator,
+    every planner and stage of ``eval.py``, the tests). Tracing one of them costs seconds, and
+    the persistent compilation cache skips XLA's compile, never Python's trace. As a nested
+    ``jit`` (``self`` static: envs compare by type and config) its trace, taken per scene
+    under ``vmap``, is kept by JAX and reused by every later program, whatever its batch size
+    (BENCHMARKS.md, "2026-12-21: each env function traced once per process"). XLA inlines the
+    nested call when it compiles, so the compiled programs do the same work.
+    """
+    return functools.wraps(method)(jax.jit(method, static_argnums=0))
+
+
 class TrafficEnv:
-    """The multi-lane traffic environment of sections 2-3.2 (see module docstring)."""
+    """The multi-lane traffic environment of sections 2-3.2 (see module docstring).
+
+    Envs are equal when their types and configs are (the key of the traces
+    :func:`_traced_once` keeps).
+    """
 
     def __init__(self, cfg: EnvConfig = EnvConfig()):
         self.cfg = cfg
+
+    def __eq__(self, other) -> bool:
+        return type(other) is type(self) and other.cfg == self.cfg
+
+    def __hash__(self) -> int:
+        return hash((type(self), self.cfg))
 
     # ----------------------------------------------------------------------------- helpers
     @property
@@ -323,6 +349,7 @@ class TrafficEnv:
         speed_mask = (a_n <= params.max_lat_accel) | (jnp.arange(a_n.shape[0]) == 0)
         return path_mask, speed_mask
 
+    @_traced_once
     def observe(self, state: EnvState, params: EnvParams) -> features.Observation:
         cfg = self.cfg
         ego = state.ego
@@ -440,6 +467,7 @@ class TrafficEnv:
         state = self.reset_env(key, params)
         return self.observe(state, params), state
 
+    @_traced_once
     def reset_env(self, key: jax.Array, params: EnvParams) -> EnvState:
         """Random dense traffic on the ring: the ego at station 0, the others in random slots.
 
@@ -676,6 +704,7 @@ class TrafficEnv:
         info = dict(info, final_obs=final_obs, final_state=nxt)
         return obs_out, state_out, rew, terminated, truncated, info
 
+    @_traced_once
     def step_env(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
         """One decision without reset: ``(state, reward, terminated, info)``.
 
