@@ -44,7 +44,7 @@ def main(argv=None):
         out = {}
         for label, search in variants:
             traffic._nearest_bodies = search
-            jax.clear_caches()  # the env's functions keep their traces (env._traced_once)
+            jax.clear_caches()  # the env's functions keep their traces (env.traced_once)
             try:
                 rows = {n: (f, a) for n, f, a, _ in pe.parts(env, args.batch, jax.random.key(0))}
                 f, a = rows["traffic_step"]

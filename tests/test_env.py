@@ -611,7 +611,7 @@ def test_step_traces_once():
 
 
 def test_env_functions_traced_once_per_config(monkeypatch):
-    # step_env, observe and reset_env are jitted with the env static (env._traced_once): the
+    # step_env, observe and reset_env are jitted with the env static (env.traced_once): the
     # trace of each is taken once per config (envs compare by config) and per-scene input
     # shapes, and every later program reuses it, whatever its batch size or outer function.
     # Counted by the Python calls of what their bodies call: one per trace of the body.
@@ -682,7 +682,7 @@ def test_jit_matches_eager():
     )
     args = (jax.random.key(5), state, act(1, 2), P())
     out_jit = STEP(*args)
-    with jax.disable_jit():  # op by op, the env's own jitted functions too (env._traced_once)
+    with jax.disable_jit():  # op by op, the env's own jitted functions too (env.traced_once)
         out_eager = ENV.step(*args)
     chex.assert_trees_all_close(out_jit, out_eager, rtol=1e-5, atol=1e-5)
 

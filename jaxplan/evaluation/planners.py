@@ -15,7 +15,6 @@ scenario (``jax.vmap`` it over scenarios):
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable
 
 import jax
@@ -26,7 +25,7 @@ from jaxplan.agents.a2c import Networks
 from jaxplan.planning.candidates import station_profile
 from jaxplan.sim import features, reward
 from jaxplan.sim.collision import ego_collision, off_road, wrap_ds
-from jaxplan.sim.env import EnvState, TrafficEnv
+from jaxplan.sim.env import EnvState, TrafficEnv, traced_once
 from jaxplan.sim.fastmath import materialise, sin_cos
 from jaxplan.sim.features import Observation
 from jaxplan.sim.traffic import (
@@ -127,13 +126,13 @@ def _rear_contact(me: Ego, others, params: EnvParams) -> jax.Array:
     return (pen_s <= pen_l) & (ds < 0.0)
 
 
-@functools.partial(jax.jit, static_argnums=0)  # traced once per env config and process
+@traced_once
 def candidate_scores(env: TrafficEnv, state: EnvState, params: EnvParams) -> dict:
     """Eq. 21 of every candidate over its horizon, with safety checked along the whole candidate.
 
-    Jitted with the env static, as :meth:`TrafficEnv.step_env` is (``env._traced_once``): its
-    trace, the largest of the rule-based planner, is kept and reused by every program of the
-    process that scores candidates.
+    Jitted with the env static (:func:`jaxplan.sim.env.traced_once`): its trace, the largest of
+    the rule-based planner, is kept and reused by every program of the process that scores
+    candidates.
 
     The candidate is followed over its horizon ``T`` against :func:`predict_others`, and scored
     by the reward the environment would pay over the ``n_d = T / T_d`` decisions it spans if it

@@ -15,7 +15,6 @@ period. Then the reward (eqs. 21-25) and the next observation (section 3.2).
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 
 import jax
@@ -134,26 +133,28 @@ class EnvState:
     t: jax.Array  # int32 decisions taken in this episode
 
 
-def _traced_once(method):
-    """``jax.jit`` with the env static: one trace per config and input shapes in a process.
+def traced_once(fn):
+    """``jax.jit`` with the env (the first argument) static: one trace per config and input
+    shapes in a process.
 
-    :meth:`TrafficEnv.step_env`, :meth:`TrafficEnv.observe` and :meth:`TrafficEnv.reset_env`
-    are called by many programs of one process (training's rollout and the branch estimator,
-    every planner and stage of ``eval.py``, the tests). Tracing one of them costs seconds, and
-    the persistent compilation cache skips XLA's compile, never Python's trace. As a nested
-    ``jit`` (``self`` static: envs compare by type and config) its trace, taken per scene
-    under ``vmap``, is kept by JAX and reused by every later program, whatever its batch size
-    (BENCHMARKS.md, "2026-12-21: each env function traced once per process"). XLA inlines the
-    nested call when it compiles, so the compiled programs do the same work.
+    :meth:`TrafficEnv.step_env`, :meth:`TrafficEnv.observe`, :meth:`TrafficEnv.reset_env` and
+    the rule-based planner's ``candidate_scores`` are called by many programs of one process
+    (training's rollout and the branch estimator, every planner and stage of ``eval.py``, the
+    tests). Tracing one of them costs seconds, and the persistent compilation cache skips XLA's
+    compile, never Python's trace. As a nested ``jit`` (the env static: envs compare by type
+    and config) its trace, taken per scene under ``vmap``, is kept by JAX and reused by every
+    later program, whatever its batch size (BENCHMARKS.md, "2026-12-21: each env function
+    traced once per process"). XLA inlines the nested call when it compiles, so the compiled
+    programs do the same work. ``jax.jit`` keeps ``fn``'s name and docstring.
     """
-    return functools.wraps(method)(jax.jit(method, static_argnums=0))
+    return jax.jit(fn, static_argnums=0)
 
 
 class TrafficEnv:
     """The multi-lane traffic environment of sections 2-3.2 (see module docstring).
 
     Envs are equal when their types and configs are (the key of the traces
-    :func:`_traced_once` keeps).
+    the :func:`traced_once` functions keep).
     """
 
     def __init__(self, cfg: EnvConfig = EnvConfig()):
@@ -349,7 +350,7 @@ class TrafficEnv:
         speed_mask = (a_n <= params.max_lat_accel) | (jnp.arange(a_n.shape[0]) == 0)
         return path_mask, speed_mask
 
-    @_traced_once
+    @traced_once
     def observe(self, state: EnvState, params: EnvParams) -> features.Observation:
         cfg = self.cfg
         ego = state.ego
@@ -467,7 +468,7 @@ class TrafficEnv:
         state = self.reset_env(key, params)
         return self.observe(state, params), state
 
-    @_traced_once
+    @traced_once
     def reset_env(self, key: jax.Array, params: EnvParams) -> EnvState:
         """Random dense traffic on the ring: the ego at station 0, the others in random slots.
 
@@ -704,7 +705,7 @@ class TrafficEnv:
         info = dict(info, final_obs=final_obs, final_state=nxt)
         return obs_out, state_out, rew, terminated, truncated, info
 
-    @_traced_once
+    @traced_once
     def step_env(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
         """One decision without reset: ``(state, reward, terminated, info)``.
 
