@@ -9,7 +9,7 @@ Runs the workdir's greedy planner through each variant of a probe scene
 (:mod:`jaxplan.evaluation.probes`) and, at the listed decisions, prints the lane-change
 policy ``pi(p | s)`` beside ``Q(s, p)``: each path candidate taken at that decision and the
 policy after it (``--later``) for ``--steps`` decisions, the lane-change reward's return
-bootstrapped from the critic (:func:`jaxplan.agents.a2c.branch_values`, the branch
+bootstrapped from the critic (:func:`jaxplan.agents.branch_lib.branch_values`, the branch
 estimator's targets). ``--scenario=curved`` does the same along the curved overtaking scene
 (Table 2) and ``--scenario=interaction`` along the interaction scene (Table 3), each for its
 three styles instead of the probe's variants. A network that keeps the lane
@@ -25,7 +25,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxplan.agents import a2c
+from jaxplan.agents import branch as branch_lib
+from jaxplan.agents import rollout as rollout_lib
+from jaxplan.agents import state as state_lib
 from jaxplan.evaluation import probes
 from jaxplan.evaluation import scenarios as sc
 from jaxplan.evaluation.run import load_workdir
@@ -68,14 +70,14 @@ def main(argv: list[str]) -> dict:
     n = len(scenes)
     obs = jax.vmap(run_env.observe)(st, ep)
     z = jnp.zeros(n)
-    carry = a2c.RolloutCarry(st, obs, jax.random.PRNGKey(0), z, z, z)
-    act = a2c.behaviour(run_env, nets, params, "both", "greedy")
-    reward_of = a2c.phase_reward("lane_change")
-    gamma = a2c.head_gamma(cfg.train, "lc")
+    carry = rollout_lib.RolloutCarry(st, obs, jax.random.PRNGKey(0), z, z, z)
+    act = rollout_lib.behaviour(run_env, nets, params, "both", "greedy")
+    reward_of = rollout_lib.phase_reward("lane_change")
+    gamma = state_lib.head_gamma(cfg.train, "lc")
 
     @jax.jit
     def at_state(carry):
-        q, _, _, traj, _ = a2c.branch_values(
+        q, _, _, traj, _ = branch_lib.branch_values(
             run_env,
             nets,
             params,
@@ -92,7 +94,7 @@ def main(argv: list[str]) -> dict:
 
     @jax.jit
     def advance(carry):
-        return a2c.collect(run_env, act, carry, ep, 1, reward_of)[0]
+        return rollout_lib.collect(run_env, act, carry, ep, 1, reward_of)[0]
 
     out = {}
     t = 0

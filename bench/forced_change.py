@@ -23,8 +23,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxplan.agents import a2c
 from jaxplan.agents import networks as nn
+from jaxplan.agents import rollout as rollout_lib
 from jaxplan.evaluation.run import load_workdir
 from jaxplan.sim.features import LK_LAYOUT, V_SCALE
 from jaxplan.sim.scenarios import sample_training_params
@@ -42,13 +42,13 @@ def main(argv: list[str]) -> dict:
     ep = sample_training_params(jax.random.PRNGKey(seed), cfg, SCENES, base)
     obs, st = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(seed + 1), SCENES), ep)
     z = jnp.zeros(SCENES)
-    carry = a2c.RolloutCarry(st, obs, jax.random.PRNGKey(seed + 2), z, z, z)
-    act = a2c.behaviour(env, nets, params, "lane_change", "greedy")
+    carry = rollout_lib.RolloutCarry(st, obs, jax.random.PRNGKey(seed + 2), z, z, z)
+    act = rollout_lib.behaviour(env, nets, params, "lane_change", "greedy")
 
     @jax.jit
     def states_along(carry):
         def one(c, _):
-            c2, tr = a2c.collect(env, act, c, ep, 1, lambda t: t.total)
+            c2, tr = rollout_lib.collect(env, act, c, ep, 1, lambda t: t.total)
             return c2, (c.env_state, jax.tree.map(lambda x: x[0], tr.obs))
 
         return jax.lax.scan(one, carry, None, length=STEPS)[1]

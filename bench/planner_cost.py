@@ -48,7 +48,7 @@ def main(argv: list[str]) -> dict:
 
         runtime.use_compilation_cache()
     from jaxplan import config as cfglib
-    from jaxplan.agents.a2c import Networks
+    from jaxplan.agents.networks import Networks
     from jaxplan.evaluation import run
     from jaxplan.sim.scenarios import env_from_config
 

@@ -4,7 +4,7 @@ Builds the trainer of one phase (default: the default config's ``lane_keep`` pha
 ``train.num_envs`` scenarios x N_d = ``train.num_steps`` decisions per update), then jits and
 times, each as the median of ``--repeats`` calls after a warm-up, in one process:
 
-* ``rollout``: ``a2c.collect`` of N_d decisions with the sampling policy (the env steps and the
+* ``rollout``: ``rollout.collect`` of N_d decisions with the sampling policy (the env steps and the
   actor forward passes that choose the actions);
 * ``targets + loss + grad``: the critics on the rollout (N-step returns) and the gradient of
   the actor and critic losses;
@@ -130,21 +130,25 @@ def main(argv: list[str]) -> int:
     import optax
 
     from jaxplan import config as cfglib
-    from jaxplan.agents import a2c
+    from jaxplan import runtime
+    from jaxplan.agents import networks as agent_nets
+    from jaxplan.agents import rollout as rollout_lib
+    from jaxplan.agents import state as state_lib
+    from jaxplan.agents import trainer as trainer_lib
 
     say = (lambda *a, **k: None) if only_json else print
     cfg, _, _ = cfglib.parse_args(argv)
-    mesh = a2c.make_mesh() if len(jax.devices()) > 1 else None
-    tr = a2c.make_train(cfg, phase, mesh)
+    mesh = runtime.make_mesh() if len(jax.devices()) > 1 else None
+    tr = trainer_lib.make_train(cfg, phase, mesh)
     tc = cfg.train
-    runner = a2c.shard_runner(jax.jit(tr.init)(jax.random.PRNGKey(0)), mesh)
+    runner = state_lib.shard_runner(jax.jit(tr.init)(jax.random.PRNGKey(0)), mesh)
     env, nets = tr.env, tr.networks
-    reward_of = a2c.phase_reward(phase)
+    reward_of = rollout_lib.phase_reward(phase)
     n_steps = tc.num_steps
 
     def rollout(r):
-        act = a2c.behaviour(env, nets, r.params, phase, "sample")
-        return a2c.collect(env, act, r.carry, r.env_params, n_steps, reward_of, mesh)
+        act = rollout_lib.behaviour(env, nets, r.params, phase, "sample")
+        return rollout_lib.collect(env, act, r.carry, r.env_params, n_steps, reward_of, mesh)
 
     rollout_j = jax.jit(rollout)
     carry, traj = rollout_j(runner)
@@ -160,12 +164,17 @@ def main(argv: list[str]) -> int:
             full = dict(params, **train_params)
             total = 0.0
             for h in heads:
-                i = a2c.HEADS.index(h)
+                i = agent_nets.HEADS.index(h)
                 v = nets.value(full, traj.obs, h)
                 boot = jax.lax.stop_gradient(nets.value(full, traj.final_obs, h))
                 last = jax.lax.stop_gradient(nets.value(full, last_obs, h))
                 ret = n_step_returns(
-                    traj.reward[..., i], boot, traj.term, traj.trunc, last, a2c.head_gamma(tc, h)
+                    traj.reward[..., i],
+                    boot,
+                    traj.term,
+                    traj.trunc,
+                    last,
+                    state_lib.head_gamma(tc, h),
                 )
                 adv = jax.lax.stop_gradient(ret - v)
                 logits = nets.logits(full, traj.obs, h, path=traj.action[..., 0])
@@ -197,7 +206,7 @@ def main(argv: list[str]) -> int:
 
     # One update alone: the chunk of a trainer with updates_per_chunk = 1 (the same update).
     cfg1 = cfglib.parse_args(argv + ["--config.train.updates_per_chunk=1"])[0]
-    tr1 = a2c.make_train(cfg1, phase, mesh)
+    tr1 = trainer_lib.make_train(cfg1, phase, mesh)
     update_j = jax.jit(tr1.update_chunk)
 
     per_chunk = tr.chunk_env_steps // (tc.num_envs * n_steps)  # updates in one chunk

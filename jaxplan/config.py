@@ -134,7 +134,6 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "train.entropy_coef_end": (_nonneg, "a number >= 0"),
     "train.entropy_floor": (lambda x: 0 <= x < 1, "a number in [0, 1)"),
     "train.updates_per_chunk": (_ge(1), "an integer >= 1"),
-    "train.lc_explore": (lambda x: 0 <= x < 1, "a number in [0, 1)"),
     "train.lc_estimator": (
         lambda x: x in ("sampled", "branch"),
         "one of 'sampled' (Algorithm 1), 'branch' (every path simulated)",
@@ -143,14 +142,7 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "train.lc_branch_policy": (lambda x: x in ("sample", "greedy"), "one of 'sample', 'greedy'"),
     "train.num_seeds": (_ge(1), "an integer >= 1"),
     "train.keep_checkpoints": (_ge(1), "an integer >= 1"),
-    "train.lc_keep_init": (lambda x: 0 <= x < 1, "a probability in [0, 1) (0: uniform)"),
     "train.init_params": (lambda x: isinstance(x, str), "a path to a params.msgpack, or ''"),
-    "train.lk_comfort_ramp": (
-        lambda x: (
-            len(x) == 2 and all(isinstance(f, (int, float)) for f in x) and 0 <= x[0] <= x[1] <= 1
-        ),
-        "a pair (start, full) of fractions with 0 <= start <= full <= 1",
-    ),
 }
 
 # Relations between fields: (check, message).
@@ -183,6 +175,15 @@ CROSS_RULES: list[tuple[Callable[[ml_collections.ConfigDict], bool], str]] = [
             or (c.train.num_envs * c.train.num_steps) % c.train.num_minibatches == 0
         ),
         "train.num_minibatches must divide train.num_envs * train.num_steps (algo='ppo')",
+    ),
+    (
+        lambda c: (
+            c.train.lc_estimator != "branch"
+            or "lane_change" not in c.train.phases
+            or c.train.num_envs % c.train.num_minibatches == 0
+        ),
+        "train.num_minibatches must divide train.num_envs (train.lc_estimator='branch' splits "
+        "the batch's states into minibatches)",
     ),
     (
         lambda c: c.train.phases[0] != "lane_change" or c.train.init_params != "",

@@ -45,7 +45,9 @@ import numpy as np
 from flax import serialization, traverse_util
 
 from jaxplan import config as cfglib
-from jaxplan.agents import a2c
+from jaxplan import runtime
+from jaxplan.agents import state as state_lib
+from jaxplan.agents import trainer as trainer_lib
 from jaxplan.io import checkpoint as ckpt
 from jaxplan.io import workdir as wdio
 from jaxplan.io.metrics import MetricsLog, read, rewrite, to_jsonable
@@ -66,7 +68,7 @@ __all__ = [
 
 TIMING_KEYS = ("wall_s", "env_steps_per_s", "chunk_s")  # differ between otherwise equal runs
 # Per-episode means of a chunk: NaN (not a divergence) when no episode ended in it
-# (``a2c.make_train``'s update_chunk).
+# (``trainer_lib.make_train``'s update_chunk).
 EPISODE_MEANS = (
     "mean_episode_return",
     "mean_episode_total",
@@ -249,7 +251,7 @@ class _Plan:
     wd: pathlib.Path
     chash: str
     mesh: Any
-    builders: list  # the a2c.Trainer of each phase
+    builders: list  # the trainer_lib.Trainer of each phase
     offsets: np.ndarray  # (num_phases + 1,) first global chunk of each phase, then the total
     last: int | None  # latest checkpointed global chunk
     restored: Any  # runner state of checkpoint `last`, or None
@@ -333,8 +335,8 @@ def _plan(cfg: ml_collections.ConfigDict, workdir, num_devices: int | None) -> _
             f"(jax.devices()) it is sharded over"
         )
     # Several seeds are vmapped on one device; one seed shards its scenarios over all devices.
-    mesh = a2c.make_mesh(devices) if (n_dev > 1 and tc.num_seeds == 1) else None
-    builders = [a2c.make_train(cfg, p, mesh) for p in tc.phases]
+    mesh = runtime.make_mesh(devices) if (n_dev > 1 and tc.num_seeds == 1) else None
+    builders = [trainer_lib.make_train(cfg, p, mesh) for p in tc.phases]
     offsets = np.concatenate([[0], np.cumsum([b.num_chunks for b in builders])]).astype(int)
     chash = ckpt.config_hash(cfglib.to_json(cfg))
     plan = _Plan(cfg, wd, chash, mesh, builders, offsets, last, None)
@@ -541,7 +543,7 @@ def _run_phases(plan: _Plan, progress: bool, on_chunk: tuple):
             else:
                 keys = _seed_keys(plan.cfg, p_idx)
                 runner = jax.jit(_vinit(trainer.init, plan.cfg.train.num_seeds))(keys, params)
-            runner = a2c.shard_runner(runner, plan.mesh)
+            runner = state_lib.shard_runner(runner, plan.mesh)
             if loop.bar is not None:
                 loop.bar.set_description(phase)
             runner = run_phase(plan, p_idx, runner, loop)

@@ -117,6 +117,15 @@ class Param:
     key: str | None
     doc: str
     since: int = 1  # config schema version that added the key (2: not hashed at its default)
+    # The default config's value where its training distribution differs from a hand-built
+    # scene's (None: ``default``). ``default`` stays the EnvParams default and, for ``since``
+    # 2 keys, what runs made before the key existed ran with.
+    train: Any = None
+
+    @property
+    def config_default(self) -> Any:
+        """The value of this key in ``jaxplan/configs/default.py``."""
+        return self.default if self.train is None else self.train
 
     @property
     def kind(self) -> type:
@@ -145,8 +154,8 @@ class Param:
         return f"{self.doc} [{self.unit}]"
 
 
-def _p(name, default, unit, rule, key, doc, since=1) -> Param:
-    return Param(name, default, unit, rule, key, doc, since)
+def _p(name, default, unit, rule, key, doc, since=1, train=None) -> Param:
+    return Param(name, default, unit, rule, key, doc, since, train)
 
 
 _MOD = STYLES["moderate"]
@@ -194,7 +203,8 @@ TABLE: tuple[Param, ...] = (
     _p("comfort_lat_accel", 2.0, "m/s^2", NONNEG, "reward.comfort_lat_accel",
        "C also drops per |a_n| above this; 0 disables"),
     _p("jump_weight", 0.0, "-", NONNEG, "reward.jump_weight",
-       "lane-keep reward minus this x |a_tau_new(0) - a_tau_old(T_d)| / (a_e - d_e)", 2),
+       "lane-keep reward minus this x |a_tau_new(0) - a_tau_old(T_d)| / (a_e - d_e)", 2,
+       0.25),
     _p("lk_comfort_weight", 0.0, "-", NONNEG, "reward.lk_comfort_weight",
        "lane-keep reward plus this x lambda_c x eq. 25's station part (every split)", 2),
     _p("lk_comfort_brake", 1.0, "-", PROB, "reward.lk_comfort_brake",
@@ -251,11 +261,12 @@ TABLE: tuple[Param, ...] = (
     _p("min_spawn_gap", 12.0, "m", NONNEG, "env.min_spawn_gap",
        "minimum centre distance between vehicles at reset", 2),
     _p("parked_prob", 0.0, "-", PROB, "env.parked_prob",
-       "chance that a vehicle of a random scene is parked"),
+       "chance that a vehicle of a random scene is parked", 1, 0.15),
     _p("obstacle_prob", 0.0, "-", PROB, "env.obstacle_prob",
-       "chance that a random scene has a parked car 2-5 slots ahead in the ego's lane", 2),
+       "chance that a random scene has a parked car 2-5 slots ahead in the ego's lane", 2,
+       0.5),
     _p("ped_prob", 0.0, "-", PROB, "env.ped_prob",
-       "chance that each pedestrian slot of a random scene walks"),
+       "chance that each pedestrian slot of a random scene walks", 1, 0.25),
     _p("ped_speed", 1.2, "m/s", NONNEG, "env.ped_speed",
        "walking speed of the pedestrians (section 4.1)", 2),
     _p("ped_cross_prob", 0.5, "-", PROB, "env.ped_cross_prob",
@@ -263,7 +274,8 @@ TABLE: tuple[Param, ...] = (
     _p("ped_dwell", 6.0, "s", NONNEG, "env.ped_dwell",
        "a crossing pedestrian waits up to this long on a kerb", 2),
     _p("walker_lane_prob", 0.0, "-", PROB, "env.walker_lane_prob",
-       "chance that a walking pedestrian walks in the outer lane, 0.6 m inside the edge", 2),
+       "chance that a walking pedestrian walks in the outer lane, 0.6 m inside the edge", 2,
+       0.5),
     # Vehicle size: the ego's, and the others' at a random reset (Table 2's b).
     _p("ego_length", 4.5, "m", POS, "env.vehicle_length",
        "body length of the ego and the other cars", 2),
@@ -292,7 +304,7 @@ def section(name: str) -> dict[str, Any]:
     out = {}
     for p in TABLE:
         if p.key is not None and p.key.split(".")[0] == name:
-            out[p.key.split(".", 1)[1]] = p.default
+            out[p.key.split(".", 1)[1]] = p.config_default
     return out
 
 
@@ -356,7 +368,7 @@ def hash_view(obj: Mapping[str, Any]) -> dict[str, Any]:
     earlier config unchanged (the same run, the same hash).
     """
     out = {k: dict(v) if isinstance(v, Mapping) else v for k, v in obj.items()}
-    for key, default in later_defaults().items():
+    for key, default in {**later_defaults(), **REMOVED_KEYS}.items():
         sec, leaf = key.split(".", 1)
         node = out.get(sec)
         if isinstance(node, dict) and leaf in node and _same(node[leaf], default):
@@ -369,13 +381,46 @@ def hash_view(obj: Mapping[str, Any]) -> dict[str, Any]:
 LATER_KEYS: dict[str, Any] = {
     "env.density_lo": 1.0,
     "env.lane_change_check": False,
-    "train.lc_explore": 0.0,
     "train.lc_estimator": "sampled",
     "train.lc_temperature": 0.1,
     "train.lc_branch_policy": "sample",
     "train.lc_env_steps": 0,
+}
+
+
+# Config keys of measured experiments that were not adopted and left the code (the last commit
+# that has them: d9ea749; docs/experiments/ says what each measured), with the value that
+# switched each off. A config.json that holds one at that value loads and hashes as if it were
+# absent (the same run); at any other value it is refused (:func:`drop_removed`).
+REMOVED_COMMIT = "d9ea749"
+REMOVED_KEYS: dict[str, Any] = {
+    "candidates.follow": False,
+    "reward.lk_comfort_weight": 0.0,
+    "reward.lk_comfort_brake": 1.0,
+    "train.lc_explore": 0.0,
+    "train.lc_keep_init": 0.0,
     "train.lk_comfort_ramp": (0.0, 0.0),
 }
+
+
+def drop_removed(flat: Mapping[str, Any], source: str) -> dict[str, Any]:
+    """``flat`` (``{"section.key": value}``) without the :data:`REMOVED_KEYS` at their off value.
+
+    Raises:
+        ValueError: a removed key at another value, naming ``source``, the key and the commit
+            that still runs it.
+    """
+    out = dict(flat)
+    for key, off in REMOVED_KEYS.items():
+        if key not in out:
+            continue
+        if not _same(out[key], off):
+            raise ValueError(
+                f"{source}: {key}={out[key]!r} is an experiment removed from the code; "
+                f"`git checkout {REMOVED_COMMIT}` runs it (here only {off!r} is accepted)"
+            )
+        del out[key]
+    return out
 
 
 def _same(value: Any, default: Any) -> bool:
@@ -394,10 +439,11 @@ def _same(value: Any, default: Any) -> bool:
 
 def describe() -> str:
     """The table as Markdown (``| key | field | default | unit | allowed | meaning |``)."""
-    rows = ["| config key | EnvParams field | default | unit | allowed | meaning |"]
-    rows.append("|---|---|---|---|---|---|")
+    head = ("config key", "EnvParams field", "default", "default config", "unit", "allowed")
+    rows = ["| " + " | ".join(head) + " | meaning |", "|---" * (len(head) + 1) + "|"]
     for p in TABLE:
         key = p.key or "(internal)"
         allowed = p.config_text() if p.key else p.rule.text()
-        rows.append(f"| {key} | {p.name} | {p.default!r} | {p.unit} | {allowed} | {p.doc} |")
+        cells = [key, p.name, repr(p.default), repr(p.config_default), p.unit, allowed, p.doc]
+        rows.append("| " + " | ".join(cells) + " |")
     return "\n".join(rows)

@@ -224,3 +224,57 @@ def use_compilation_cache(
     jax.config.update("jax_persistent_cache_min_compile_time_secs", float(min_compile_s))
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     return path
+
+
+# ---------------------------------------------------------------------------------------------
+# Sharding the scenario batch over devices (and processes): a configuration change
+# ---------------------------------------------------------------------------------------------
+def make_mesh(devices=None):
+    """A 1-D ``jax.sharding.Mesh`` named ``batch`` over ``devices`` (default ``jax.devices()``)."""
+    import jax
+    import numpy as np
+    from jax.sharding import Mesh
+
+    devices = jax.devices() if devices is None else devices
+    return Mesh(np.asarray(devices), ("batch",))
+
+
+def batch_sharding(mesh):
+    """Sharding of arrays whose leading axis is the scenario batch (None: no constraint)."""
+    from jax.sharding import NamedSharding, PartitionSpec
+
+    return None if mesh is None else NamedSharding(mesh, PartitionSpec("batch"))
+
+
+def replicated(mesh):
+    """The sharding that holds a full copy on every device of ``mesh``."""
+    from jax.sharding import NamedSharding, PartitionSpec
+
+    return NamedSharding(mesh, PartitionSpec())
+
+
+def place(x, sharding):
+    """``jax.device_put(x, sharding)``; with several processes (``jax.distributed``) the global
+    array is assembled from this process's copy of ``x`` (every process holds the same value)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    x = jnp.asarray(x)
+    if jax.process_count() == 1:
+        return jax.device_put(x, sharding)
+    if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
+        data = place(jax.random.key_data(x), sharding)
+        return jax.random.wrap_key_data(data, impl=jax.random.key_impl(x))
+    host = np.asarray(jax.device_get(x))
+    return jax.make_array_from_callback(host.shape, sharding, lambda idx: host[idx])
+
+
+def constrain(tree, mesh):
+    """Inside a traced function: every leaf of ``tree`` sharded on its leading (batch) axis."""
+    import jax
+
+    if mesh is None:
+        return tree
+    s = batch_sharding(mesh)
+    return jax.tree.map(lambda x: jax.lax.with_sharding_constraint(x, s), tree)

@@ -159,16 +159,16 @@ def test_lc_gamma_is_the_lane_change_heads_discount_only():
     """train.lc_gamma = -1 (the paper config) falls back to train.gamma; set (0.97 in the
     default), it changes the lane-change head's discount and leaves the lane-keep head's at
     train.gamma."""
-    from jaxplan.agents import a2c
+    from jaxplan.agents import state as state_lib
 
     cfg = parse("--config=paper")
     assert cfg.train.lc_gamma == -1.0
-    assert a2c.head_gamma(cfg.train, "lc") == a2c.head_gamma(cfg.train, "lk") == 0.9
+    assert state_lib.head_gamma(cfg.train, "lc") == state_lib.head_gamma(cfg.train, "lk") == 0.9
     cfg = parse()
-    assert a2c.head_gamma(cfg.train, "lc") == pytest.approx(0.97)
-    assert a2c.head_gamma(cfg.train, "lk") == pytest.approx(0.9)
+    assert state_lib.head_gamma(cfg.train, "lc") == pytest.approx(0.97)
+    assert state_lib.head_gamma(cfg.train, "lk") == pytest.approx(0.9)
     cfg = parse("--config.train.lc_gamma=0.97", "--config.train.gamma=0.8")
-    assert a2c.head_gamma(cfg.train, "lc") == pytest.approx(0.97)
-    assert a2c.head_gamma(cfg.train, "lk") == pytest.approx(0.8)
+    assert state_lib.head_gamma(cfg.train, "lc") == pytest.approx(0.97)
+    assert state_lib.head_gamma(cfg.train, "lk") == pytest.approx(0.8)
     cfg = parse("--config.train.lc_gamma=0")
-    assert a2c.head_gamma(cfg.train, "lc") == 0.0
+    assert state_lib.head_gamma(cfg.train, "lc") == 0.0

@@ -22,7 +22,7 @@ import pytest
 
 from jaxplan import config as cfglib
 from jaxplan import experiment, runtime
-from jaxplan.agents import a2c
+from jaxplan.agents import trainer as trainer_lib
 from jaxplan.io.metrics import read
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -142,7 +142,7 @@ def test_train_py_two_processes_match_one(collectives, tmp_path):
                 assert np.isclose(a[k], v, rtol=1e-4, atol=1e-5, equal_nan=True), (k, a[k], v)
             else:
                 assert a[k] == v, k
-    target = a2c.make_train(cfglib.parse_args(list(TINY))[0], "lane_keep").networks.init(
+    target = trainer_lib.make_train(cfglib.parse_args(list(TINY))[0], "lane_keep").networks.init(
         jax.random.PRNGKey(0)
     )
     two_p = experiment.load_params(wd / "params.msgpack", target)

@@ -572,7 +572,7 @@ def test_sweep_of_a_baseline_is_its_scenes_at_each_style(env_base):
     pair's scenes of ``scene_metrics`` with the pair's style weights (worked out here with
     numpy). IDM+MOBIL ignores the style, so it drives every pair the same (same speed, lane
     changes, collisions), while eq. 21's reward, weighted by the style, differs between pairs."""
-    from jaxplan.agents.a2c import Networks
+    from jaxplan.agents.networks import Networks
     from jaxplan.evaluation import run
 
     env, base = env_base
@@ -604,7 +604,7 @@ def test_learned_programs_take_the_weights_as_an_argument(env_base):
     compilation cache serves a freshly trained workdir: two ``Programs`` with different weights
     lower to the same text (with the weights closed over, as before, the texts differ), and each
     decides as the planner that closes over its own weights (a batch of two decisions)."""
-    from jaxplan.agents.a2c import Networks
+    from jaxplan.agents.networks import Networks
     from jaxplan.evaluation import run
 
     env, base = env_base
@@ -639,7 +639,7 @@ import json
 import jax, jax.numpy as jnp
 import numpy as np
 from jaxplan import config as cfglib
-from jaxplan.agents.a2c import Networks
+from jaxplan.agents.networks import Networks
 from jaxplan.evaluation import run
 from jaxplan.sim.scenarios import env_from_config
 assert len(jax.devices()) == 2, jax.devices()

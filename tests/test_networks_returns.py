@@ -209,24 +209,3 @@ def test_sample_and_greedy():
     assert acts.shape == (200, 2) and acts.dtype == np.int32
     assert not np.any(acts[:, 0] == 0)  # masked action never sampled
     assert set(np.unique(acts[:, 1])) == {0, 1, 2}
-
-
-def test_explore_floor_mixture_by_hand():
-    """eps = 0.3 over 3 valid actions of logits (0, 0, 2): p = (1, 1, e^2) / (2 + e^2), the
-    mixture 0.7 p + 0.1; with the third action masked the floor is 0.15 on each of the two left."""
-    logits = jnp.asarray([0.0, 0.0, 2.0])
-    p = np.exp([0.0, 0.0, 2.0]) / (2.0 + np.exp(2.0))
-    mixed = nets.explore_floor(logits, jnp.ones(3, bool), 0.3)
-    np.testing.assert_allclose(jax.nn.softmax(mixed), 0.7 * p + 0.1, rtol=1e-6)
-    assert int(nets.greedy(mixed)) == 2
-    mask = jnp.asarray([True, True, False])
-    masked = nets.masked_logits(logits, mask)
-    mixed = nets.explore_floor(masked, mask, 0.3)
-    np.testing.assert_allclose(jax.nn.softmax(mixed), [0.5, 0.5, 0.0], atol=1e-7)
-    # A collapsed policy keeps the floor: logits (30, 0, 0) -> at least 0.05 on each other action.
-    probs = jax.nn.softmax(nets.explore_floor(jnp.asarray([30.0, 0.0, 0.0]), True, 0.15))
-    np.testing.assert_allclose(probs, [0.9, 0.05, 0.05], atol=1e-6)
-    grads = jax.grad(lambda x: nets.log_prob(nets.explore_floor(x, True, 0.15), 1))(
-        jnp.asarray([30.0, 0.0, 0.0])
-    )
-    assert np.isfinite(np.asarray(grads)).all()

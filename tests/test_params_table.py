@@ -320,14 +320,7 @@ def test_config_json_without_the_new_keys_loads_and_keeps_its_hash(tmp_path):
     del old["reward"]["jump_weight"]
     del old["env"]["obstacle_prob"]
     del old["env"]["density_lo"]  # config keys outside the table (params.LATER_KEYS)
-    for leaf in (
-        "lc_explore",
-        "lc_estimator",
-        "lc_temperature",
-        "lc_branch_policy",
-        "lc_env_steps",
-        "lk_comfort_ramp",  # a pair: (0, 0) read back from JSON as [0.0, 0.0]
-    ):
+    for leaf in ("lc_estimator", "lc_temperature", "lc_branch_policy", "lc_env_steps"):
         del old["train"][leaf]
     path = tmp_path / "config.json"
     path.write_text(json.dumps(old, sort_keys=True, indent=2, default=list))
@@ -339,14 +332,37 @@ def test_config_json_without_the_new_keys_loads_and_keeps_its_hash(tmp_path):
     # A new key away from its default does change the hash (a different run).
     changed = cfglib.parse_args(["--config.env.idm_a=1.25"])[0]
     assert ckpt.config_hash(cfglib.to_json(changed)) != ckpt.config_hash(cfglib.to_json(cfg))
+    # A removed experiment's key at its off value (an old config.json; a pair reads back as a
+    # list) keeps the hash of a file without it, so an old workdir resumes; on, it does not.
     default = cfglib.load("default")
-    ramped = cfglib.parse_args(["--config.train.lk_comfort_ramp=(0.25,0.5)"])[0]
-    assert ckpt.config_hash(cfglib.to_json(ramped)) != ckpt.config_hash(cfglib.to_json(default))
-    # The pair at its default, as JSON reads it back (a list), keeps the hash of a file without it.
     listed = json.loads(cfglib.to_json(default))
-    assert listed["train"]["lk_comfort_ramp"] == [0.0, 0.0]
-    del listed["train"]["lk_comfort_ramp"]
+    listed["train"]["lk_comfort_ramp"] = [0.0, 0.0]
+    listed["train"]["lc_explore"] = 0.0
     assert ckpt.config_hash(listed) == ckpt.config_hash(cfglib.to_json(default))
+    listed["train"]["lc_explore"] = 0.1
+    assert ckpt.config_hash(listed) != ckpt.config_hash(cfglib.to_json(default))
+
+
+def test_removed_experiment_keys_in_an_old_config_json(tmp_path):
+    """A workdir trained before an unadopted experiment left the code evaluates when the file
+    holds its key switched off, and is refused in one line naming the key and the commit that
+    still runs it when the experiment was on."""
+    from jaxplan.evaluation.run import workdir_config
+
+    old = cfglib.load("default").to_dict()
+    old["train"]["lc_explore"] = 0.0
+    old["train"]["lk_comfort_ramp"] = (0.0, 0.0)
+    old["candidates"]["follow"] = False
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps(old, sort_keys=True, indent=2, default=list))
+    assert cfglib.to_json(workdir_config(path)) == cfglib.to_json(cfglib.load("default"))
+    old["train"]["lc_explore"] = 0.1
+    path.write_text(json.dumps(old, sort_keys=True, indent=2, default=list))
+    with pytest.raises(cfglib.ConfigError) as e:
+        workdir_config(path)
+    msg = str(e.value)
+    assert "\n" not in msg and "train.lc_explore=0.1" in msg and "git checkout d9ea749" in msg
+    assert str(path) in msg
 
 
 def test_every_default_config_key_has_a_comment_with_a_unit():
@@ -430,7 +446,7 @@ def test_workdir_config_fills_missing_later_keys_with_what_old_runs_ran_with(tmp
 
     old = cfglib.load("default").to_dict()
     del old["env"]["obstacle_prob"], old["env"]["density_lo"], old["reward"]["jump_weight"]
-    for leaf in ("lc_explore", "lc_estimator", "lc_temperature", "lc_branch_policy"):
+    for leaf in ("lc_estimator", "lc_temperature", "lc_branch_policy"):
         del old["train"][leaf]
     del old["train"]["lc_env_steps"]
     path = tmp_path / "config.json"
@@ -438,7 +454,7 @@ def test_workdir_config_fills_missing_later_keys_with_what_old_runs_ran_with(tmp
     cfg = workdir_config(path, {"env.obstacle_prob": "0.25"})
     assert cfg.env.density_lo == 1.0 and cfg.reward.jump_weight == 0.0
     assert cfg.train.lc_estimator == "sampled" and cfg.train.lc_branch_policy == "sample"
-    assert cfg.train.lc_env_steps == 0 and cfg.train.lc_explore == 0.0
+    assert cfg.train.lc_env_steps == 0
     assert cfg.env.obstacle_prob == 0.25  # the override
     assert workdir_config(path).env.obstacle_prob == 0.0
     # Keys the file has keep the file's values.

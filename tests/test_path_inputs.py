@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from jaxplan import config as cfglib
-from jaxplan.agents import a2c
+from jaxplan.agents import networks as agent_nets
 from jaxplan.evaluation import scenarios as sc
 from jaxplan.sim import features
 from jaxplan.sim.env import EnvState
@@ -112,5 +112,5 @@ def test_the_lane_keep_network_reads_the_chosen_paths_row(env_base):
     state, params = scene(env, base, gap=12.0)
     obs = env.observe(state, params)
     batch = jax.tree.map(lambda x: jnp.stack([x, x, x]), obs)
-    got = a2c.lk_input(batch, jnp.array([0, 1, 2]))
+    got = agent_nets.lk_input(batch, jnp.array([0, 1, 2]))
     np.testing.assert_array_equal(np.asarray(got), np.asarray(obs.lk_paths))

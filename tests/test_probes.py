@@ -149,8 +149,7 @@ def test_keep_lane_planner_keeps_the_lane_and_asks_the_lane_keep_network(env_bas
     """planners.keep_lane_planner (bench/probes.py --keep_lane): whatever its networks, the path
     is the keep-lane candidate at every decision, so it never changes lane round the stopped
     car; its speed is the lane-keep network's argmax for that path (checked on a reset)."""
-    from jaxplan.agents.a2c import Networks
-    from jaxplan.agents.networks import greedy
+    from jaxplan.agents.networks import Networks, greedy
 
     env, base = env_base
     nets = Networks(env, (16,))

@@ -10,9 +10,11 @@ import pytest
 
 from jaxplan import config as cfglib
 from jaxplan import experiment
-from jaxplan.agents import a2c
+from jaxplan.agents import rollout as rollout_lib
+from jaxplan.agents import trainer as trainer_lib
 from jaxplan.io import checkpoint as ckpt
 from jaxplan.io.metrics import read
+from jaxplan.sim import scenarios
 from jaxplan.sim.scenarios import sample_styles
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -171,13 +173,13 @@ LEARN = (
 
 
 def _mean_reward(cfg, params, mode, phase, key):
-    trainer = a2c.make_train(cfg, "lane_keep")
+    trainer = trainer_lib.make_train(cfg, "lane_keep")
     env, nets = trainer.env, trainer.networks
-    base = a2c.env_from_config(cfg)[1]
+    base = scenarios.env_from_config(cfg)[1]
     env_params = sample_styles(jax.random.PRNGKey(7), base, 128, 0.1, 0.9)
-    out = jax.jit(lambda p, k: a2c.policy_rollout(env, nets, p, env_params, k, 60, mode, phase))(
-        params, key
-    )
+    out = jax.jit(
+        lambda p, k: rollout_lib.policy_rollout(env, nets, p, env_params, k, 60, mode, phase)
+    )(params, key)
     name = "lane_keep" if phase == "lane_keep" else "lane_change"
     return float(np.mean(out[name])), float(np.mean(out["crashed"]))
 
@@ -187,7 +189,7 @@ def learned(tmp_path_factory):
     cfg = smoke(*LEARN)
     wd = tmp_path_factory.mktemp("learn")
     experiment.train(cfg, wd, progress=False)
-    target = a2c.make_train(cfg, "lane_keep").networks.init(jax.random.PRNGKey(0))
+    target = trainer_lib.make_train(cfg, "lane_keep").networks.init(jax.random.PRNGKey(0))
     return cfg, experiment.load_params(wd / "params.msgpack", target)
 
 

@@ -15,7 +15,10 @@ import pytest
 
 from jaxplan import config as cfglib
 from jaxplan import experiment
-from jaxplan.agents import a2c
+from jaxplan.agents import branch as branch_lib
+from jaxplan.agents import networks as agent_nets
+from jaxplan.agents import rollout as rollout_lib
+from jaxplan.agents import trainer as trainer_lib
 
 TINY = (
     "--config=smoke",
@@ -58,7 +61,7 @@ def ppo_runs():
     out = {}
     params = None
     for phase in ("lane_keep", "lane_change", "joint"):
-        tr = a2c.make_train(cfg, phase)
+        tr = trainer_lib.make_train(cfg, phase)
         runner = jax.jit(tr.init)(jax.random.PRNGKey(1), params)
         before = runner.params
         runner, m = jax.jit(tr.update_chunk)(runner)
@@ -74,7 +77,7 @@ def test_each_phase_trains_exactly_its_networks(ppo_runs):
     want = {
         "lane_keep": {"lk_actor", "lk_critic"},
         "lane_change": {"lc_actor", "lc_critic"},
-        "joint": set(a2c.NET_NAMES),
+        "joint": set(agent_nets.NET_NAMES),
     }
     for phase, (tr, before, after, _) in out.items():
         changed = {k for k, c in _changed(before, after).items() if c}
@@ -115,7 +118,7 @@ def test_a2c_is_one_step_per_rollout(ppo_runs):
     """A2C takes exactly one Adam step per update on each trained network (Algorithm 1); PPO
     (the lane-keep chunk of ``ppo_runs``: 2 epochs x 4 minibatches) one per minibatch."""
     cfg = cfg_of("--config.train.algo=a2c")
-    tr = a2c.make_train(cfg, "lane_keep")
+    tr = trainer_lib.make_train(cfg, "lane_keep")
     runner = jax.jit(tr.init)(jax.random.PRNGKey(0))
     runner, _ = jax.jit(tr.update_chunk)(runner)
     assert int(runner.states["lk_actor"].step) == 3
@@ -123,45 +126,8 @@ def test_a2c_is_one_step_per_rollout(ppo_runs):
     assert ppo_steps == 3 * 2 * 4  # updates x epochs x minibatches (not 3 x (2 + 4))
 
 
-def _chunk_metrics(cfg, chunks):
-    tr = a2c.make_train(cfg, "lane_keep")
-    runner = jax.jit(tr.init)(jax.random.PRNGKey(3))
-    step = jax.jit(tr.update_chunk)
-    rows = []
-    for _ in range(chunks):
-        runner, m = step(runner)
-        rows.append(jax.device_get(m))
-    return rows
-
-
-def test_lane_keep_comfort_charge_ramps_in_over_the_phase():
-    """``train.lk_comfort_ramp = (0.5, 1)`` over TINY's 3 updates (one per chunk) charges
-    shares 0, 0, 1/3 of ``reward.lk_comfort_weight`` (update u is at fraction u / 3 of the
-    phase): the first two updates are those of a run without the charge, number for number, the
-    third pays less lane keeping reward than it; the charge in full (no ramp) already costs the
-    first update. Eq. 21 is never charged."""
-
-    def cfg(*o):
-        tiny = [a for a in TINY if not a.startswith("--config.train.updates_per_chunk")]
-        return cfglib.parse_args([*tiny, "--config.train.updates_per_chunk=1", *o])[0]
-
-    w1 = "--config.reward.lk_comfort_weight=1.0"
-    ramp = _chunk_metrics(cfg(w1, "--config.train.lk_comfort_ramp=(0.5,1.0)"), 3)
-    none = _chunk_metrics(cfg("--config.reward.lk_comfort_weight=0.0"), 3)
-    full = _chunk_metrics(cfg(w1), 1)
-    np.testing.assert_allclose([r["lk_comfort_share"] for r in ramp], [0, 0, 1 / 3], atol=1e-6)
-    assert "lk_comfort_share" not in none[0]  # no ramp: the metric (and the code) is absent
-    for u in range(2):
-        for k in ("lk_reward", "total_reward", "speed", "lk_actor_grad_norm"):
-            assert ramp[u][k] == none[u][k], (u, k)
-    assert ramp[2]["total_reward"] == none[2]["total_reward"]
-    assert ramp[2]["lk_reward"] < none[2]["lk_reward"] - 1e-4
-    assert full[0]["total_reward"] == none[0]["total_reward"]
-    assert full[0]["lk_reward"] < none[0]["lk_reward"] - 1e-4
-
-
 def test_trainer_is_frozen():
-    tr = a2c.make_train(cfg_of(), "lane_keep")
+    tr = trainer_lib.make_train(cfg_of(), "lane_keep")
     with pytest.raises(dataclasses.FrozenInstanceError):
         tr.num_chunks = 5  # type: ignore[misc]
     assert tr.num_updates == 3 and tr.num_chunks == 1 and tr.chunk_env_steps == 96
@@ -178,7 +144,6 @@ def test_trainer_is_frozen():
         ("--config.train.entropy_floor=-0.1", ("train.entropy_floor", "[0, 1)")),
         ("--config.train.lc_estimator=vine", ("train.lc_estimator", "'vine'", "'branch'")),
         ("--config.train.lc_temperature=0", ("train.lc_temperature", "> 0")),
-        ("--config.train.lk_comfort_ramp=(0.8,0.2)", ("train.lk_comfort_ramp", "start <= full")),
     ],
 )
 def test_bad_learner_config_is_one_line_error(override, words):
@@ -218,16 +183,16 @@ def test_entropy_warning_by_hand():
 
 
 def test_rollout_step_batch_matches_vmapped_step():
-    # The trainer's rollout (a2c.collect, TrafficEnv.step_batch: the reset drawn only for the
+    # The trainer's rollout (rollout.collect, TrafficEnv.step_batch: the reset drawn only for the
     # scenes that ended) gives the same transitions as jax.vmap(env.step) for a fixed key, over
     # steps where some scenes crash (<= K = 1 of 8 end) and all reach the 2 s horizon (> K).
     cfg = cfg_of("--config.env.horizon=2.0")
-    tr = a2c.make_train(cfg, "joint")
+    tr = trainer_lib.make_train(cfg, "joint")
     runner = jax.jit(tr.init)(jax.random.PRNGKey(3))
-    act = a2c.behaviour(tr.env, tr.networks, runner.params, "joint", "sample")
+    act = rollout_lib.behaviour(tr.env, tr.networks, runner.params, "joint", "sample")
 
     def roll(step):
-        return a2c.collect(
+        return rollout_lib.collect(
             tr.env, act, runner.carry, runner.env_params, 9, lambda t: t.total, step=step
         )
 
@@ -237,7 +202,7 @@ def test_rollout_step_batch_matches_vmapped_step():
     done = np.asarray(want[1].info.done)
     assert done.all(axis=1).any() and (done.sum(axis=1) == 0).any(), done.sum(axis=1)
     with pytest.raises(ValueError, match="'batch', 'vmap'"):
-        a2c.batched_step(tr.env, how="loop")
+        rollout_lib.batched_step(tr.env, how="loop")
 
 
 def test_branch_values_are_forced_copies_with_common_random_numbers():
@@ -245,13 +210,13 @@ def test_branch_values_are_forced_copies_with_common_random_numbers():
     # is exactly the rollout of the original scenes forced onto p (the same per-scene keys), and
     # Q(s0, p) is its N-step return, worked out here in numpy from its rewards and values.
     cfg = cfg_of("--config.env.horizon=1.5", "--config.env.min_lanes=3")
-    tr = a2c.make_train(cfg, "lane_change")
+    tr = trainer_lib.make_train(cfg, "lane_change")
     runner = jax.jit(tr.init)(jax.random.PRNGKey(5))
     env, nets, params = tr.env, tr.networks, runner.params
     b, cp, steps, gamma = 8, nets.num_actions[0], 4, 0.9
-    reward_of = a2c.phase_reward("lane_change")
+    reward_of = rollout_lib.phase_reward("lane_change")
     q, ret, v, traj, after = jax.jit(
-        lambda c, ep: a2c.branch_values(
+        lambda c, ep: branch_lib.branch_values(
             env, nets, params, c, ep, steps, gamma, reward_of, later="greedy"
         )
     )(runner.carry, runner.env_params)
@@ -259,7 +224,7 @@ def test_branch_values_are_forced_copies_with_common_random_numbers():
     chex.assert_tree_all_finite((q, ret, v))
     first = np.asarray(traj.action[0, :, 0]).reshape(cp, b)
     np.testing.assert_array_equal(first, np.repeat(np.arange(cp)[:, None], b, 1))
-    greedy = a2c.behaviour(env, nets, params, "both", "greedy")
+    greedy = rollout_lib.behaviour(env, nets, params, "both", "greedy")
     jnp = jax.numpy
 
     # One program for every forced path (p is an argument, not a constant): one trace of the
@@ -272,8 +237,8 @@ def test_branch_values_are_forced_copies_with_common_random_numbers():
             zero = jnp.zeros((b, 2))
             return jnp.stack([path, speed], -1), zero, zero
 
-        c1, t0 = a2c.collect(env, forced, c, ep, 1, reward_of)
-        _, t1 = a2c.collect(env, greedy, c1, ep, steps - 1, reward_of)
+        c1, t0 = rollout_lib.collect(env, forced, c, ep, 1, reward_of)
+        _, t1 = rollout_lib.collect(env, greedy, c1, ep, steps - 1, reward_of)
         return jax.tree.map(lambda x, y: jnp.concatenate([x, y]), t0, t1)
 
     for p in range(cp):
@@ -308,9 +273,9 @@ def test_branch_values_are_forced_copies_with_common_random_numbers():
 
 def test_branch_phase_trains_the_lane_change_networks_only():
     cfg = cfg_of("--config.train.lc_estimator=branch")
-    lk = a2c.make_train(cfg, "lane_keep")
+    lk = trainer_lib.make_train(cfg, "lane_keep")
     r0 = jax.jit(lk.init)(jax.random.PRNGKey(2))
-    tr = a2c.make_train(cfg, "lane_change")
+    tr = trainer_lib.make_train(cfg, "lane_change")
     # 96 driven decisions: 3 updates of 8 scenes x 4 decisions (each simulates C_p = 3 copies).
     assert tr.num_updates == 3 and tr.chunk_env_steps == 96
     runner = jax.jit(tr.init)(jax.random.PRNGKey(1), r0.params)

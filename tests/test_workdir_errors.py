@@ -18,7 +18,7 @@ from flax import serialization, traverse_util
 
 from jaxplan import config as cfglib
 from jaxplan import experiment
-from jaxplan.agents import a2c
+from jaxplan.agents import trainer as trainer_lib
 from jaxplan.io import checkpoint as ckpt
 from jaxplan.io import workdir as wdio
 from jaxplan.io.metrics import read
@@ -117,7 +117,7 @@ def no_training(monkeypatch):
     def fail(*a, **k):
         raise AssertionError("the error was not found before building the training functions")
 
-    monkeypatch.setattr(a2c, "make_train", fail)
+    monkeypatch.setattr(trainer_lib, "make_train", fail)
 
 
 # 1. A diverged run stops --------------------------------------------------------------------
@@ -140,7 +140,7 @@ def test_diverged_run_stops_and_writes_nothing_of_it(tmp_path, capsys):
 
 def test_diverged_params_keep_the_last_good_checkpoint(ref, tmp_path, monkeypatch):
     """Params (not metrics) go non-finite in the second chunk: chunk 0 stays, chunk 1 is lost."""
-    make_train = a2c.make_train
+    make_train = trainer_lib.make_train
 
     def poisoned(cfg, phase, mesh=None):
         trainer = make_train(cfg, phase, mesh)
@@ -153,7 +153,7 @@ def test_diverged_params_keep_the_last_good_checkpoint(ref, tmp_path, monkeypatc
 
         return dataclasses.replace(trainer, update_chunk=chunk2)
 
-    monkeypatch.setattr(a2c, "make_train", poisoned)
+    monkeypatch.setattr(trainer_lib, "make_train", poisoned)
     wd = tmp_path / "div"
     with pytest.raises(experiment.TrainingDiverged) as e:
         experiment.train(tiny(), wd, progress=False)
@@ -383,7 +383,7 @@ def test_seed_beyond_32_bits_is_refused_before_the_workdir_is_made(tmp_path, cap
 # 6. Params of another network size -----------------------------------------------------------
 def test_params_of_another_network_size(ref):
     path = ref / "params.msgpack"
-    trainer = a2c.make_train(tiny("--config.train.hidden=(16,)"), "lane_keep")
+    trainer = trainer_lib.make_train(tiny("--config.train.hidden=(16,)"), "lane_keep")
     target = trainer.networks.init(jax.random.PRNGKey(0))
     with pytest.raises(ckpt.CheckpointError) as e:
         experiment.load_params(path, target)

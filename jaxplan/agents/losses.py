@@ -1,7 +1,8 @@
 """The losses of one trained network: A2C (Algorithm 1) or PPO's clipped surrogate.
 
-Pure functions of arrays (brax ``losses.py`` shape): the trainer (:mod:`jaxplan.agents.a2c`)
-computes logits and values and hands them here, so each piece can be tested with numbers
+Pure functions of arrays (brax ``losses.py`` shape): the update rules
+(:mod:`jaxplan.agents.policy_gradient`, :mod:`jaxplan.agents.branch`) compute logits and values
+and hand them here, so each piece can be tested with numbers
 worked out by hand (``tests/test_losses.py``).
 
 * :func:`policy_loss`: ``"a2c"`` is ``-mean(log pi(a) A)``, the paper's actor update;

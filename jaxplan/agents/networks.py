@@ -1,4 +1,5 @@
-"""Actor and critic networks (flax.linen) and categorical-policy helpers.
+"""Actor and critic networks (flax.linen), the modular policy's four of them, and
+categorical-policy helpers.
 
 Both networks take a flat observation ``(..., obs_dim)``; any number of leading batch axes is
 allowed. Initialisation follows the usual PPO/A2C recipe: orthogonal weights with gain
@@ -19,16 +20,26 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from jaxplan.sim.env import TrafficEnv
+from jaxplan.sim.features import Observation
+
 __all__ = [
+    "HEADS",
     "MLP",
+    "NET_NAMES",
     "Actor",
     "Critic",
+    "Networks",
     "entropy",
     "greedy",
+    "lk_input",
     "log_prob",
     "masked_logits",
     "sample",
 ]
+
+NET_NAMES = ("lc_actor", "lc_critic", "lk_actor", "lk_critic")
+HEADS = ("lc", "lk")  # action order: path (lane-change network), speed (lane-keep network)
 
 _ACTIVATIONS = {"relu": nn.relu, "tanh": nn.tanh}
 
@@ -160,26 +171,6 @@ def masked_logits(logits: jax.Array, mask: jax.Array) -> jax.Array:
     return jnp.where(mask, logits, jnp.asarray(_mask_value(logits.dtype), logits.dtype))
 
 
-def explore_floor(logits: jax.Array, mask: jax.Array, eps: float) -> jax.Array:
-    """Logits of the mixture ``(1 - eps) softmax(logits) + eps uniform(valid actions)``.
-
-    An exploration floor that learning cannot remove: every valid action keeps a probability of
-    at least ``eps / n_valid``, and the policy gradient flows through the mixture's
-    log-probability. The mixture is increasing in each probability, so the greedy action is the
-    same as that of ``logits``. Invalid actions keep the masked logit.
-
-    Args:
-        logits: ``(..., A)`` logits, already masked with ``mask``.
-        mask: bool broadcastable to ``logits``, ``True`` = valid action.
-        eps: the floor's total mass, in ``[0, 1)``.
-    """
-    mask = jnp.broadcast_to(mask, logits.shape)
-    p = jax.nn.softmax(logits, axis=-1)
-    n = jnp.maximum(jnp.sum(mask, axis=-1, keepdims=True), 1).astype(p.dtype)
-    mix = (1.0 - eps) * p + eps * mask.astype(p.dtype) / n
-    return masked_logits(jnp.log(jnp.maximum(mix, jnp.finfo(p.dtype).tiny)), mask)
-
-
 def log_prob(logits: jax.Array, action: jax.Array) -> jax.Array:
     """Log-probability of ``action`` under the categorical distribution ``softmax(logits)``.
 
@@ -233,3 +224,66 @@ def greedy(logits: jax.Array) -> jax.Array:
         ``(...)`` int32 actions (lowest index on ties).
     """
     return jnp.argmax(logits, axis=-1).astype(jnp.int32)
+
+
+class Networks:
+    """The modular policy's four flax modules (Fig. 5) and their initialisation.
+
+    The lane-change network (``lc``) picks the path candidate ``i`` from the lane-change input,
+    the lane-keep network (``lk``) the speed candidate ``j`` from the lane-keep input of that
+    path; each has a critic of the same shape. Params are a dict by :data:`NET_NAMES`.
+    """
+
+    def __init__(self, env: TrafficEnv, hidden: Sequence[int]):
+        cp, cs = env.num_actions
+        self.keep_idx = (cp - 1) // 2  # the keep-lane path with relative lane actions
+        self.num_actions = (cp, cs)
+        self.lc_actor = Actor(num_actions=cp, hidden=tuple(hidden))
+        self.lk_actor = Actor(num_actions=cs, hidden=tuple(hidden))
+        self.critic = Critic(hidden=tuple(hidden))
+        self.lc_dim, self.lk_dim = env.obs_dims
+
+    def init(self, key: jax.Array) -> dict:
+        """Fresh params of the four networks, ``{name: variables}`` by :data:`NET_NAMES`."""
+        k1, k2, k3, k4 = jax.random.split(key, 4)
+        lc = jnp.zeros((1, self.lc_dim))
+        lk = jnp.zeros((1, self.lk_dim))
+        return {
+            "lc_actor": self.lc_actor.init(k1, lc),
+            "lc_critic": self.critic.init(k2, lc),
+            "lk_actor": self.lk_actor.init(k3, lk),
+            "lk_critic": self.critic.init(k4, lk),
+        }
+
+    def lc_logits(self, params: dict, obs: Observation) -> jax.Array:
+        """Lane-change logits ``(..., C_p)``, invalid paths masked."""
+        return masked_logits(self.lc_actor.apply(params["lc_actor"], obs.lc), obs.path_mask)
+
+    def lk_logits(self, params: dict, obs: Observation, path: jax.Array | None = None):
+        """Lane-keep logits ``(..., C_s)`` given the chosen path (None: the lane-keeping path)."""
+        x = obs.lk if path is None else lk_input(obs, path)
+        return masked_logits(self.lk_actor.apply(params["lk_actor"], x), obs.speed_mask)
+
+    def logits(self, params: dict, obs: Observation, head: str, path=None) -> jax.Array:
+        """The logits of ``head`` (``"lc"`` or ``"lk"``; the latter for ``path``)."""
+        return self.lc_logits(params, obs) if head == "lc" else self.lk_logits(params, obs, path)
+
+    def value(self, params: dict, obs: Observation, head: str) -> jax.Array:
+        """The head's critic: a state value (the lane-keep critic sees the lane-keeping input)."""
+        x = obs.lc if head == "lc" else obs.lk
+        return self.critic.apply(params[f"{head}_critic"], x)
+
+    def greedy_action(self, params: dict, obs: Observation) -> jax.Array:
+        """The decided behaviour (section 3.3.1): argmax of each network, (..., 2) int32.
+
+        The lane-change network decides the path first; the lane-keep network then decides the
+        speed from its input for that path (``Observation.lk_paths``).
+        """
+        path = greedy(self.lc_logits(params, obs))
+        return jnp.stack([path, greedy(self.lk_logits(params, obs, path))], axis=-1)
+
+
+def lk_input(obs: Observation, path: jax.Array) -> jax.Array:
+    """The lane-keep input for the chosen path candidate: ``obs.lk_paths[..., path, :]``."""
+    idx = jnp.asarray(path, jnp.int32)[..., None, None]
+    return jnp.take_along_axis(obs.lk_paths, idx, axis=-2)[..., 0, :]

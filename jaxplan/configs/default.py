@@ -39,10 +39,6 @@ def get_config() -> ml_collections.ConfigDict:
     c.env.v_ref_lo = 7.0  # training scenes draw v_ref uniformly from [v_ref_lo, v_ref_hi] [m/s]
     c.env.v_ref_hi = 16.0  # upper bound of that draw [m/s]
     c.env.density_lo = 0.25  # training scenes keep U[density_lo, 1] of env.num_vehicles [-]
-    c.env.parked_prob = 0.15  # training scenes: 15% of the cars parked (EnvParams: none) [-]
-    c.env.obstacle_prob = 0.5  # training scenes: a parked car ahead in the ego's lane [-]
-    c.env.ped_prob = 0.25  # training scenes: each of the 2 pedestrian slots walks w.p. this [-]
-    c.env.walker_lane_prob = 0.5  # training scenes: a walker walks in the outer lane w.p. this [-]
     c.env.curve_prob = 0.5  # chance that a training road has bends (else straight) [-]
     c.env.min_radius = 40.0  # sharpest bend of a training road (radius) [m]
     c.env.lane_change_check = True  # mask changes into a lane without eq. 22's gaps [-]
@@ -53,7 +49,6 @@ def get_config() -> ml_collections.ConfigDict:
     c.reward.style_hi = 0.9  # upper bound of that draw [-]
     c.reward.sample_styles = True  # train style-conditioned networks over sampled weights [-]
     c.reward.split = "modular"  # per-network rewards: paper, full, lc_full, modular [-]
-    c.reward.jump_weight = 0.25  # lane keeping pays this per (a_e - d_e) of boundary jump [-]
 
     # Learner: A2C (Algorithm 1, Table 1) or PPO.
     c.train = ml_collections.ConfigDict()
@@ -84,13 +79,8 @@ def get_config() -> ml_collections.ConfigDict:
     c.train.updates_per_chunk = 10  # updates per jitted chunk (progress, log, checkpoint) [-]
     c.train.num_seeds = 1  # independent seeds trained at once with jax.vmap [-]
     c.train.keep_checkpoints = 3  # checkpoints kept in the workdir [-]
-    c.train.lc_keep_init = 0.0  # initial P(keep lane) of the lane-change policy; 0: uniform [-]
-    c.train.lc_explore = 0.0  # uniform mass mixed into the lane-change policy in training [-]
     c.train.lc_estimator = "branch"  # lane-change gradient: sampled path, or branch (all) [-]
     c.train.lc_temperature = 0.1  # branch: the policy's target is softmax(Q / this) [return]
     c.train.lc_branch_policy = "greedy"  # branch: lane-change policy after the first decision [-]
-    # Lane-keep phases: reward.lk_comfort_weight rises linearly from 0 at the first fraction of
-    # the phase to its value at the second; (0, 0) charges it in full from the start.
-    c.train.lk_comfort_ramp = (0.0, 0.0)  # (start, full) fractions of the phase [-]
     c.train.init_params = ""  # params.msgpack to start the first phase from ("": fresh) [-]
     return c

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxplan.agents import networks as nets
-from jaxplan.agents.a2c import Networks
+from jaxplan.agents.networks import Networks
 from jaxplan.planning.candidates import station_profile
 from jaxplan.sim import features, reward
 from jaxplan.sim.collision import ego_collision, off_road, wrap_ds

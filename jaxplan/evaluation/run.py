@@ -26,13 +26,14 @@ from jax.sharding import NamedSharding, PartitionSpec
 
 from jaxplan import config as cfglib
 from jaxplan import experiment
-from jaxplan.agents.a2c import Networks, batch_sharding, make_mesh
+from jaxplan.agents.networks import Networks
 from jaxplan.evaluation import metrics as mt
 from jaxplan.evaluation import planners as pl
 from jaxplan.evaluation import scenarios as sc
 from jaxplan.evaluation.rollout import Trace, rollout, rollout_batch
 from jaxplan.io.workdir import WorkdirLock, atomic_write, check_dir, check_kind, check_unlocked
-from jaxplan.params import later_defaults
+from jaxplan.params import drop_removed, later_defaults
+from jaxplan.runtime import batch_sharding, make_mesh
 from jaxplan.sim.env import TrafficEnv
 from jaxplan.sim.scenarios import env_from_config, with_styles
 from jaxplan.sim.types import EnvParams
@@ -52,7 +53,11 @@ def workdir_config(
     default.
     """
     cfg_path = pathlib.Path(cfg_path)
-    saved = {**later_defaults(), **cfglib._flatten(cfglib.read_json(cfg_path))}
+    try:
+        flat = drop_removed(cfglib._flatten(cfglib.read_json(cfg_path)), str(cfg_path))
+    except ValueError as e:
+        raise cfglib.ConfigError(str(e)) from None
+    saved = {**later_defaults(), **flat}
     cfg = cfglib.load()
     try:
         cfglib.apply_overrides(
