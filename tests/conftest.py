@@ -106,19 +106,30 @@ def run_script(subprocess_env):
     return run
 
 
-@pytest.fixture(scope="session")
-def bench_module():
-    """``load(name)``: the module ``bench/NAME.py``, imported from its file (``bench/`` is a
-    folder of scripts, not a package)."""
+def _script_loader(folder: str):
+    """``load(name)``: the module ``FOLDER/NAME.py``, imported from its file (``bench/`` and
+    ``tools/`` are folders of scripts, not packages)."""
     import importlib.util
     import pathlib
 
-    bench = pathlib.Path(__file__).resolve().parent.parent / "bench"
+    root = pathlib.Path(__file__).resolve().parent.parent / folder
 
     def load(name: str):
-        spec = importlib.util.spec_from_file_location(name, bench / f"{name}.py")
+        spec = importlib.util.spec_from_file_location(name, root / f"{name}.py")
         module = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(module)
         return module
 
     return load
+
+
+@pytest.fixture(scope="session")
+def bench_module():
+    """``load(name)``: the timing script ``bench/NAME.py`` as a module."""
+    return _script_loader("bench")
+
+
+@pytest.fixture(scope="session")
+def tools_module():
+    """``load(name)``: the diagnostic script ``tools/NAME.py`` as a module."""
+    return _script_loader("tools")

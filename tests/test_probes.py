@@ -146,7 +146,7 @@ def test_baselines_pass_the_lane_probes(env_base, name):
 
 
 def test_keep_lane_planner_keeps_the_lane_and_asks_the_lane_keep_network(env_base):
-    """planners.keep_lane_planner (bench/probes.py --keep_lane): whatever its networks, the path
+    """planners.keep_lane_planner (tools/probes.py --keep_lane): whatever its networks, the path
     is the keep-lane candidate at every decision, so it never changes lane round the stopped
     car; its speed is the lane-keep network's argmax for that path (checked on a reset)."""
     from jaxplan.agents.a2c import Networks

@@ -73,7 +73,7 @@ def test_sweep_rise_by_hand():
         ((5.0, 6.0, 7.0), (3.0, 2.0, 1.0), False),  # agile the smoothest
     ],
 )
-def test_curved_style_order_is_strict(speeds, jerks, met, bench_module):
+def test_curved_style_order_is_strict(speeds, jerks, met, tools_module):
     """Table 2's order (agile fastest, cautious smoothest, moderate between) is met only
     strictly: styles that drive alike, as one trained network did (6.26 m/s, jerk 2.98 each),
     are not in order."""
@@ -81,5 +81,5 @@ def test_curved_style_order_is_strict(speeds, jerks, met, bench_module):
         f"curved_{s}": {"learned": {"mean_speed": v, "jerk": j, "collision": 0, "final_s": 500.0}}
         for s, v, j in zip(("cautious", "moderate", "agile"), speeds, jerks, strict=True)
     }
-    out = bench_module("section4_targets").check({"metrics": m})
+    out = tools_module("section4_targets").check({"metrics": m})
     assert out["curved: agile fastest, cautious smoothest"][1] is met

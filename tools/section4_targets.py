@@ -1,6 +1,6 @@
 """Issue 9's section-4 targets, checked on evaluated workdirs (one per seed), with the spread.
 
-    PYTHONPATH=. python bench/section4_targets.py runs/s4/default_s0 runs/s4/default_s1 ...
+    PYTHONPATH=. python tools/section4_targets.py runs/s4/default_s0 runs/s4/default_s1 ...
         [--eval=NAME]
 
 Reads each ``DIR/eval/metrics.json`` (written by ``eval.py``; ``DIR/NAME/`` with ``--eval``,

@@ -1,6 +1,6 @@
 """Probe pass rates of trained workdirs (and optionally the baselines), side by side.
 
-    PYTHONPATH=. python bench/probes.py runs/default [more workdirs ...] [--baselines] [--small]
+    PYTHONPATH=. python tools/probes.py runs/default [more workdirs ...] [--baselines] [--small]
         [--verbose] [--keep_lane] [--crossing] [--only=NAME,...] [--config.KEY=VALUE ...]
 
 For each workdir: its learned planner over :mod:`jaxplan.evaluation.probes` (the full grid by

@@ -7,7 +7,7 @@ footway pedestrians, sampled styles and reference speeds); the table counts the 
 in a collision by kind (``jaxplan.sim.env.COLLISION_KINDS``) and by who caused it, and prints
 them as one table, a row per planner.
 
-Usage: ``python bench/collisions.py [--scenes=10000] [--planners=idm_mobil,rule_based]
+Usage: ``python tools/collisions.py [--scenes=10000] [--planners=idm_mobil,rule_based]
 [--config.KEY=VALUE ...]`` (config overrides as for train.py, e.g. ``--config.env.hard=true``).
 The last line is a JSON object of the counts.
 """

@@ -1,8 +1,8 @@
 """What the lane-change network decides in the probe scenes, beside what simulation says it should.
 
-    PYTHONPATH=. python bench/branch_q.py runs/WORKDIR [--probe=stopped_car] [--steps=10]
+    PYTHONPATH=. python tools/branch_q.py runs/WORKDIR [--probe=stopped_car] [--steps=10]
         [--decisions=0,2,4,6,8] [--later=greedy|sample] [--small] [--trace] [--config.KEY=VALUE ...]
-    PYTHONPATH=. python bench/branch_q.py runs/WORKDIR --scenario=curved|interaction
+    PYTHONPATH=. python tools/branch_q.py runs/WORKDIR --scenario=curved|interaction
         [--decisions=...]
 
 Runs the workdir's greedy planner through each variant of a probe scene

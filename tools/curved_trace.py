@@ -1,6 +1,6 @@
 """Decision-by-decision trace of one planner in the curved (Table 2) or interaction scenario.
 
-    PYTHONPATH=. python bench/curved_trace.py WORKDIR [--planner=IDM+MOBIL|rule-based|learned]
+    PYTHONPATH=. python tools/curved_trace.py WORKDIR [--planner=IDM+MOBIL|rule-based|learned]
         [--style=moderate] [--from_s=150] [--to_s=200] [--scenario=curved|interaction]
         [--scenario=crossing_walker --variant=K]
 
@@ -8,7 +8,7 @@ Prints, for every decision whose ego station lies in ``[from_s, to_s]`` (and the
 collision ends the scene at), the ego's station, lateral offset and speed, the chosen
 ``(path, speed)`` action, the crossing pedestrian's lateral offset, the bumper gap to the front
 object in the ego's lanes (10000: none) and the collision kind (``sim.env.COLLISION_KINDS``).
-The learned planner's own view is ``bench/branch_q.py --scenario=curved``.
+The learned planner's own view is ``tools/branch_q.py --scenario=curved``.
 ``--scenario=interaction`` traces the interaction scene (Table 3) instead, every decision by
 default (there the walker column is empty), to read its follow / change / keep phases off.
 ``--scenario=crossing_walker --variant=K`` traces variant ``K`` of the crossing-walker probe

@@ -1,6 +1,6 @@
 """Speed, speed candidate and gap behind the slower-leader probe's leader, decision by decision.
 
-    PYTHONPATH=. python bench/leader_trace.py runs/default [--planner=learned|rule-based|both]
+    PYTHONPATH=. python tools/leader_trace.py runs/default [--planner=learned|rule-based|both]
         [--lanes=3] [--ego_lane=1] [--keep_lane] [--from_s=15]
 
 Runs the ``slower_leader`` variants of :mod:`jaxplan.evaluation.probes` on a road of ``--lanes``

@@ -1,6 +1,6 @@
 """The decisions before each collision of the learned planner in the random evaluation scenes.
 
-    PYTHONPATH=. python bench/collision_trace.py WORKDIR [--compare=OTHER_WORKDIR] [--seed=0]
+    PYTHONPATH=. python tools/collision_trace.py WORKDIR [--compare=OTHER_WORKDIR] [--seed=0]
         [--kind=front] [--chunks=10] [--show=4] [--before=8]
 
 Draws the random scenes ``eval.py --seed=SEED`` draws (chunks of 1000 from ``fold_in(key,

@@ -1,6 +1,6 @@
 """Does a lane change pay where the ego stands blocked? (the probe behind RESULTS.md, "Learning")
 
-    PYTHONPATH=. python bench/forced_change.py runs/WORKDIR [--n=256] [--seed=3] [--delays=0,4,8]
+    PYTHONPATH=. python tools/forced_change.py runs/WORKDIR [--n=256] [--seed=3] [--delays=0,4,8]
         [--states=blocked|approach] [--config.KEY=VALUE ...]
 
 Runs the workdir's greedy planner over 512 scenes of its training distribution for 100
