@@ -34,7 +34,7 @@ is stopped as soon as its lane-keep reward per decision first reaches ``--target
 
 ``--full`` runs the first jaxplan process to the end of its phase (its time is still that of the
 first hit) and prints where the reward goes: first chunk, plateau, and 95% of the rise, the
-target's definition (BENCHMARKS.md).
+target's definition (docs/experiments/perf_history.md, "Issue 10: time to the lane-keep reward").
 
 Prints both wall times, the decisions each needed, and the ratio (SB3 wall / jaxplan wall);
 ``--json`` prints only one JSON object. Stable-Baselines3 is optional (``pip install
@@ -59,7 +59,8 @@ from typing import Any
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 # 95% of the rise of train.py's default lane-keep phase now (``--full`` on 2026-12-17: 0.9377 ->
 # plateau 1.1837; PPO with the boundary-jump cost). The earlier defaults' targets were 1.3335 (A2C,
-# the paper's lane-keep reward) and the issue's 1.295 (an earlier, 1 M-decision run): BENCHMARKS.md
+# the paper's lane-keep reward) and the issue's 1.295 (an earlier, 1 M-decision run):
+# docs/experiments/perf_history.md
 TARGET = 1.1714
 REWARD_KEYS = ("lk_reward", "reward")  # the lane-keep phase logs both; lk_reward first
 SB3_MISSING = (

@@ -57,7 +57,8 @@ def pytest_configure(config):
     if DEVICE_FLAG not in os.environ.get("XLA_FLAGS", ""):
         os.environ["XLA_FLAGS"] = _flags_with_devices(1)  # JAX's default, spelled out
     # Every program is stored: the eager comparisons compile hundreds of tiny ones, and
-    # reading one back is several times cheaper than compiling it (BENCHMARKS.md, 2026-12-18).
+    # reading one back is several times cheaper than compiling it (docs/experiments/perf_history.md,
+    # "The suite: every program in the cache").
     runtime.use_compilation_cache(min_compile_s=0.0)
 
 

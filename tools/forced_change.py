@@ -1,4 +1,4 @@
-"""Does a lane change pay where the ego stands blocked? (the probe behind RESULTS.md, "Learning")
+"""Does a lane change pay where the ego stands blocked? (docs/experiments/lane_change_learner.md)
 
     PYTHONPATH=. python tools/forced_change.py runs/WORKDIR [--n=256] [--seed=3] [--delays=0,4,8]
         [--states=blocked|approach] [--config.KEY=VALUE ...]
