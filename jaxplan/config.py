@@ -107,6 +107,7 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "train.num_steps": (_ge(1), "an integer >= 1 (N_d)"),
     "train.total_env_steps": (_ge(1), "an integer >= 1"),
     "train.lc_env_steps": (_ge(0), "an integer >= 0 (0: train.total_env_steps)"),
+    "train.plateau_window": (_ge(0), "an integer >= 0 (chunks; 0: no early stop)"),
     "train.actor_lr": (_pos, "a number > 0"),
     "train.critic_lr": (_pos, "a number > 0"),
     "train.gamma": (lambda x: 0 <= x < 1, "a number in [0, 1)"),

@@ -471,6 +471,25 @@ def entropy_warning(rows: list[dict], head: str, floor: float) -> str | None:
     )
 
 
+def plateaued(rewards: list[float], window: int) -> bool:
+    """Whether a phase's reward has stopped rising: the mean of its last ``window`` chunk rewards
+    is at most one standard error of the difference above the mean of the ``window`` before.
+
+    ``rewards`` are the phase's chunk rewards so far (the mean over seeds in a multi-seed run).
+    Fewer than ``2 * window`` chunks, or ``window`` 0: not yet (0 never stops a phase).
+    """
+    if window <= 0 or len(rewards) < 2 * window:
+        return False
+    last = np.asarray(rewards[-window:], np.float64)
+    prev = np.asarray(rewards[-2 * window : -window], np.float64)
+    noise = np.sqrt((last.var(ddof=1) + prev.var(ddof=1)) / window) if window > 1 else 0.0
+    return bool(last.mean() - prev.mean() <= noise)
+
+
+def _phase_done(rows: list[dict], window: int) -> bool:
+    return plateaued([r["reward"] for r in rows], window)
+
+
 def run_phase(plan: _Plan, p_idx: int, runner: Any, loop: _Loop) -> Any:
     """Runs the remaining chunks of phase ``p_idx``; returns the final runner state.
 
@@ -486,6 +505,15 @@ def run_phase(plan: _Plan, p_idx: int, runner: Any, loop: _Loop) -> Any:
     )
     phase_rows = [r for r in read(plan.log_path) if r.get("phase") == p_idx]
     for g in range(max(plan.start_chunk, first), end):
+        if _phase_done(phase_rows, tc.plateau_window):  # the phase ends before its cap
+            if loop.bar is not None:
+                loop.bar.total -= (end - g) * trainer.chunk_env_steps * tc.num_seeds
+                loop.bar.write(
+                    f"{tc.phases[p_idx]}: the reward plateaued after {g - first} of "
+                    f"{end - first} chunks ({phase_rows[-1]['env_steps']:,} decisions)"
+                )
+                loop.bar.refresh()
+            break
         t0 = time.perf_counter()
         runner, m = step_fn(runner)
         m, params_ok = jax.device_get((m, _all_finite(runner.params)))

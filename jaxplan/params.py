@@ -385,6 +385,7 @@ LATER_KEYS: dict[str, Any] = {
     "train.lc_temperature": 0.1,
     "train.lc_branch_policy": "sample",
     "train.lc_env_steps": 0,
+    "train.plateau_window": 0,
 }
 
 

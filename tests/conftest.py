@@ -134,3 +134,55 @@ def bench_module():
 def tools_module():
     """``load(name)``: the diagnostic script ``tools/NAME.py`` as a module."""
     return _script_loader("tools")
+
+
+def _source_key(args: tuple[str, ...]) -> str:
+    """A hash of everything a training's result depends on: the package's source and configs,
+    jax's version and the config arguments."""
+    import hashlib
+    import pathlib
+
+    import jax
+
+    root = pathlib.Path(__file__).resolve().parent.parent / "jaxplan"
+    h = hashlib.sha256(jax.__version__.encode())
+    for path in sorted(root.rglob("*.py")):
+        h.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes())
+    h.update("\0".join(args).encode())
+    return h.hexdigest()[:20]
+
+
+@pytest.fixture(scope="session")
+def trained_workdir(tmp_path_factory):
+    """``get(name, args) -> Path``: a train.py workdir of ``args`` (config arguments), trained
+    once per version of the code and shared by every test file, xdist worker and later run of
+    the suite: it is kept beside the compilation cache (``<cache>/../trained/NAME-KEY``, the key
+    a hash of the package's source, jax's version and ``args``), made under a file lock by the
+    first worker that asks and read by the others. With the cache off, once per session."""
+    import fcntl
+    import pathlib
+    import shutil
+
+    from jaxplan import config as cfglib
+    from jaxplan import experiment, runtime
+
+    cache = runtime.cache_dir()
+    base = (
+        pathlib.Path(cache).parent / "trained"
+        if cache
+        else tmp_path_factory.getbasetemp() / "trained"
+    )
+
+    def get(name: str, args: tuple[str, ...]) -> pathlib.Path:
+        base.mkdir(parents=True, exist_ok=True)
+        wd = base / f"{name}-{_source_key(args)}"
+        with open(base / f"{wd.name}.lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # another worker training it: wait for it
+            if not (wd / "params.msgpack").is_file():
+                tmp = base / f"{wd.name}.partial"
+                shutil.rmtree(tmp, ignore_errors=True)
+                experiment.train(cfglib.parse_args(list(args))[0], tmp, progress=False)
+                tmp.rename(wd)  # complete, or absent
+        return wd
+
+    return get

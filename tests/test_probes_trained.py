@@ -14,8 +14,6 @@ seed (RESULTS.md says why).
 
 import pytest
 
-from jaxplan import config as cfglib
-from jaxplan import experiment
 from jaxplan.evaluation import planners as pl
 from jaxplan.evaluation import probes
 from jaxplan.evaluation.run import load_workdir
@@ -27,11 +25,9 @@ SIZES = (
 
 
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory):
-    cfg = cfglib.parse_args(list(SIZES))[0]
-    wd = tmp_path_factory.mktemp("probe_run")
-    experiment.train(cfg, wd, progress=False)
-    return wd
+def trained(trained_workdir):
+    """The suite's shared trained workdir (tests/conftest.py: trained once per code version)."""
+    return trained_workdir("probes", SIZES)
 
 
 def test_learned_planner_passes_the_lane_change_probes(trained):

@@ -185,10 +185,9 @@ def _mean_reward(cfg, params, mode, phase, key):
 
 
 @pytest.fixture(scope="module")
-def learned(tmp_path_factory):
+def learned(trained_workdir):
     cfg = smoke(*LEARN)
-    wd = tmp_path_factory.mktemp("learn")
-    experiment.train(cfg, wd, progress=False)
+    wd = trained_workdir("learn", (f"--config={SMOKE}", *LEARN))
     target = trainer_lib.make_train(cfg, "lane_keep").networks.init(jax.random.PRNGKey(0))
     return cfg, experiment.load_params(wd / "params.msgpack", target)
 

@@ -38,6 +38,7 @@ def get_config():
     c.train.lc_estimator = "sampled"  # Algorithm 1's gradient from the sampled path [-]
     c.train.lc_branch_policy = "sample"  # (read by the branch estimator only) [-]
     c.train.lc_env_steps = 0  # every phase train.total_env_steps decisions [-]
+    c.train.plateau_window = 0  # Algorithm 1 runs its phases to their length [-]
     c.train.lc_gamma = -1.0  # Table 1's one discount, train.gamma = 0.9, for both networks [-]
     c.env.density_lo = 1.0  # every training scene at env.num_vehicles [-]
     c.env.parked_prob = 0.05  # 5% of the training cars parked [-]
