@@ -386,6 +386,10 @@ LATER_KEYS: dict[str, Any] = {
     "train.lc_branch_policy": "sample",
     "train.lc_env_steps": 0,
     "train.plateau_window": 0,
+    "train.lk_estimator": "sampled",
+    "train.lk_temperature": 0.1,
+    "train.lk_branch_policy": "greedy",
+    "train.lk_gamma": -1.0,
 }
 
 
