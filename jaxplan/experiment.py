@@ -596,12 +596,27 @@ def _summary(rows: list[dict], phases, total_chunks: int) -> dict[str, Any]:
     return summary
 
 
+def _write_seeds(plan: _Plan, params: Any) -> None:
+    """``seeds/s<k>/`` for each seed ``k`` of a multi-seed run: its networks and the config of
+    the one-seed run it stands for (``seed + k``, ``num_seeds = 1``), so that ``eval.py
+    --workdir=WD/seeds/s<k>`` evaluates it as any workdir."""
+    for k in range(plan.cfg.train.num_seeds):
+        one = cfglib.from_json(cfglib.to_json(plan.cfg))
+        one.seed = plan.cfg.seed + k
+        one.train.num_seeds = 1
+        d = plan.wd / "seeds" / f"s{k}"
+        d.mkdir(parents=True, exist_ok=True)
+        wdio.atomic_write(d / "config.json", cfglib.to_json(one))
+        save_params(d / "params.msgpack", jax.tree.map(lambda x, k=k: x[k], params))
+
+
 def _finish(plan: _Plan, params: Any) -> dict[str, Any]:
     """params.msgpack, summary.json and the learning-curve figure."""
     if params is None:  # everything was complete already
         raise WorkdirError(f"workdir {plan.wd} has no runs to continue and no params")
     params = jax.tree.map(lambda x: jnp.asarray(jax.device_get(_to_numpy(x))), params)
     if plan.cfg.train.num_seeds > 1:
+        _write_seeds(plan, params)
         params = jax.tree.map(lambda x: x[0], params)  # the first seed's networks are the result
     save_params(plan.wd / "params.msgpack", params)
     rows = read(plan.log_path)
