@@ -203,10 +203,6 @@ CROSS_RULES: list[tuple[Callable[[ml_collections.ConfigDict], bool], str]] = [
         "train.init_params names the networks to start from",
     ),
     (
-        lambda c: c.train.num_envs % c.train.num_seeds == 0 or c.train.num_seeds == 1,
-        "train.num_envs must be divisible by train.num_seeds",
-    ),
-    (
         lambda c: c.seed + c.train.num_seeds - 1 <= 2**32 - 1,
         "seed + train.num_seeds - 1 must be <= 2**32 - 1 (seed s of a multi-seed run is "
         "seed + s, and PRNG seeds are 32-bit)",

@@ -81,7 +81,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.train.hidden = (100, 100, 100)  # hidden units of every actor and critic (Fig. 5) [-]
     c.train.phases = ("lane_keep", "lane_change")  # lane_keep, lane_change, joint, in order [-]
     c.train.updates_per_chunk = 10  # updates per jitted chunk (progress, log, checkpoint) [-]
-    c.train.num_seeds = 1  # independent seeds trained at once with jax.vmap [-]
+    c.train.num_seeds = 1  # seeds trained at once (jax.vmap), each on train.num_envs scenes [-]
     c.train.keep_checkpoints = 3  # checkpoints kept in the workdir [-]
     c.train.lc_estimator = "branch"  # lane-change gradient: sampled path, or branch (all) [-]
     c.train.lc_temperature = 0.1  # branch: the policy's target is softmax(Q / this) [return]
