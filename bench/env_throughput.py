@@ -31,14 +31,13 @@ says it was skipped.
 
 The last line printed is one JSON object for B = 4096 (or the largest batch run if 4096 was not
 requested) with keys ``batch``, ``env_steps_per_s``, ``vehicle_seconds_per_s``, ``devices``,
-``step``, ``lane_change_check``, ``follow``, ``refill``; ``--json`` prints only that line.
+``step``, ``lane_change_check``, ``refill``; ``--json`` prints only that line.
 
 ``--lane_change_check`` turns on the observation's lane-change gap check (``configs/default.py``
-has it on; the library's ``EnvConfig()`` stepped here has it off). ``--follow`` adds the follow
-speed candidate (``candidates.follow``; off by default), whose IDM needs the front object's gap.
+has it on; the library's ``EnvConfig()`` stepped here has it off).
 
 Usage: ``python bench/env_throughput.py [--batches=1,256,4096,16384] [--devices=N]
-[--step=batch|vmap] [--refill=K] [--lane_change_check] [--follow] [--json]``
+[--step=batch|vmap] [--refill=K] [--lane_change_check] [--json]``
 """
 
 from __future__ import annotations
@@ -82,11 +81,6 @@ def parse_args(argv=None):
         default="0.0625",
         help="step_batch's K: scenes reset per round, a fraction of B (< 1) or an int (>= 1)",
     )
-    ap.add_argument(
-        "--follow",
-        action="store_true",
-        help="the follow speed candidate on (CandidateSpec.follow, config candidates.follow)",
-    )
     ap.add_argument("--highway_steps", type=int, default=200, help="highway-fast-v0 steps")
     ap.add_argument("--json", action="store_true", help="print only the final JSON line")
     args = ap.parse_args(argv)
@@ -122,7 +116,6 @@ def bench_jaxplan(
     repeats: int,
     mode: str = "batch",
     lane_change_check: bool = False,
-    follow: bool = False,
     refill: int | float = 1 / 16,
 ) -> dict:
     import jax
@@ -133,8 +126,7 @@ def bench_jaxplan(
     from jaxplan.planning.candidates import CandidateSpec
     from jaxplan.sim.env import EnvConfig, TrafficEnv
 
-    spec = CandidateSpec(follow=follow)
-    env = TrafficEnv(EnvConfig(spec=spec, lane_change_check=lane_change_check))
+    env = TrafficEnv(EnvConfig(spec=CandidateSpec(), lane_change_check=lane_change_check))
     num_path, num_speed = env.num_actions
     params = jax.tree.map(jnp.asarray, env.default_params())
     devices = jax.devices()
@@ -199,7 +191,6 @@ def bench_jaxplan(
         "devices": len(devices),
         "step": mode,
         "lane_change_check": lane_change_check,
-        "follow": follow,
         "refill": refill,
         "wall_s": wall,
         "compile_s": compile_s,
@@ -260,7 +251,6 @@ def main(argv=None) -> dict:
             args.repeats,
             args.step,
             args.lane_change_check,
-            args.follow,
             args.refill,
         )
         rows.append(r)
@@ -295,7 +285,6 @@ def main(argv=None) -> dict:
         "devices",
         "step",
         "lane_change_check",
-        "follow",
         "refill",
     )
     summary = {k: pick[k] for k in keys}

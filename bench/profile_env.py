@@ -95,7 +95,7 @@ def parts(env, batch: int, key):
     def trajectory(k, s, a, p):
         e = s.ego
         l_end = env.path_ends(e, p)[a[0]]
-        plans = jax.tree.map(lambda x: x[a[1]], env.speed_plans(e, p, env.follow_accel(s, p)))
+        plans = jax.tree.map(lambda x: x[a[1]], env.speed_plans(e, p))
         return couple(
             e.s,
             e.l,
@@ -133,7 +133,7 @@ def parts(env, batch: int, key):
         return jax.lax.scan(body, state, ks)
 
     def masks(k, s, a, p):
-        return env.action_masks(s.ego, p, env.follow_accel(s, p))
+        return env.action_masks(s.ego, p)
 
     def crossing(k, s, a, p):
         from jaxplan.sim.traffic import crossing_clear

@@ -195,10 +195,6 @@ TABLE: tuple[Param, ...] = (
        "C also drops per |a_n| above this; 0 disables"),
     _p("jump_weight", 0.0, "-", NONNEG, "reward.jump_weight",
        "lane-keep reward minus this x |a_tau_new(0) - a_tau_old(T_d)| / (a_e - d_e)", 2),
-    _p("lk_comfort_weight", 0.0, "-", NONNEG, "reward.lk_comfort_weight",
-       "lane-keep reward plus this x lambda_c x eq. 25's station part (every split)", 2),
-    _p("lk_comfort_brake", 1.0, "-", PROB, "reward.lk_comfort_brake",
-       "share of that charge a slower candidate pays (1: eq. 25; 0: only speeding up)", 2),
     _p("max_lat_accel", 4.0, "m/s^2", POS, "candidates.max_lat_accel",
        "speed candidates above this |a_n| are masked"),
     # Road curvature table (internal: built from the ring or a road, see the module docstring).

@@ -492,30 +492,21 @@ def test_comfort_parts_and_the_modular_split():
     """C and C_lat by hand, and each network's reward under ``split = "modular"``.
 
     Ego at s = 0, 10 m/s, lane 1 (centre 0); a_e = 2, d_e = -3, T = 2 s: S_r = 20 m and the
-    station scale is 10 m. End-point (24, 3.5): C_lon = -4 / 10 = -0.4, C_lat = -3.5 / 3.5 =
-    -1, C = -sqrt(0.16 + 1) = -1.07703. With F = 1, E = 0.5, lambda_e = lambda_c = 0.5: lane
-    keeping gets the paper's 1 + 0.25 = 1.25, lane changing 1 + 0.25 - 0.5 = 0.75, eq. 21 is
-    1 + 0.25 - 0.53852 = 0.71148. With ``lk_comfort_weight = 0.5`` lane keeping also pays
-    0.5 x 0.5 x 0.4 = 0.1 of C_lon (1.15); the others are unchanged, and at weight 0 nothing is.
+    station scale is 10 m. End-point (24, 3.5): the station part is -4 / 10 = -0.4, C_lat =
+    -3.5 / 3.5 = -1, C = -sqrt(0.16 + 1) = -1.07703. With F = 1, E = 0.5, lambda_e = lambda_c =
+    0.5: lane keeping gets the paper's 1 + 0.25 = 1.25, lane changing 1 + 0.25 - 0.5 = 0.75,
+    eq. 21 is 1 + 0.25 - 0.53852 = 0.71148.
     """
     params = P(accel=2.0, decel=-3.0)
     ego = make_ego(v=10.0)
-    c, c_lat, c_lon = ENV.comfort_parts(ego, jnp.float32(24.0), jnp.float32(3.5), params)
-    np.testing.assert_allclose([c, c_lat, c_lon], [-1.07703, -1.0, -0.4], atol=1e-4)
-    for weight, lk in ((0.0, 1.25), (0.5, 1.15)):
-        terms = reward.combine(
-            jnp.float32(1.0),
-            jnp.float32(0.5),
-            c,
-            jnp.bool_(False),
-            params.replace(lk_comfort_weight=jnp.float32(weight)),
-            "modular",
-            c_lat,
-            c_lon=c_lon,
-        )
-        np.testing.assert_allclose(
-            [terms.lane_keep, terms.lane_change, terms.total], [lk, 0.75, 0.71148], atol=1e-4
-        )
+    c, c_lat = ENV.comfort_parts(ego, jnp.float32(24.0), jnp.float32(3.5), params)
+    np.testing.assert_allclose([c, c_lat], [-1.07703, -1.0], atol=1e-4)
+    terms = reward.combine(
+        jnp.float32(1.0), jnp.float32(0.5), c, jnp.bool_(False), params, "modular", c_lat
+    )
+    np.testing.assert_allclose(
+        [terms.lane_keep, terms.lane_change, terms.total], [1.25, 0.75, 0.71148], atol=1e-4
+    )
     with pytest.raises(ValueError, match="modular"):
         reward.combine(1.0, 0.5, c, False, params, "modular")
 
@@ -943,34 +934,3 @@ def test_boundary_jump_costs_lane_keeping_only():
         np.testing.assert_allclose(
             [r1.total, r1.lane_change], [r0.total, r0.lane_change], atol=1e-6
         )
-
-
-def test_lane_keep_comfort_share_charges_its_speed_change():
-    """``lk_comfort_weight`` charges lane keeping ``kappa lambda_c C_lon``, by hand.
-
-    Ego at 10 m/s in lane 1 on the straight road, keeping the lane. ``start_accel`` candidate
-    j ends ``a_j T^2 / 2`` off the uniform end-point (``s'' = a_j (1 - tau)(1 + 2 tau)``
-    integrates twice to ``a_j T^2 (1/2 + 1/6 - 1/6)``); T = 2 s and the station scale is
-    ``(a_e - d_e) T^2 / 2 = 10`` m. With kappa = 0.5 and lambda_c = 0.5: the a_e = 2 candidate
-    (C_lon = -0.4) costs 0.1, the d_e = -3 one (C_lon = -0.6) 0.15, holding the speed nothing;
-    eq. 21 and the lane-change reward are unchanged. ``lk_comfort_brake = b`` scales the slower
-    candidates' charge by b: the emergency d_m = -5 one (C_lon = -1.0) costs 0.25 b, the -3 one
-    0.15 b, the faster one 0.1 whatever b.
-    """
-    step = jax.jit(DEFAULT_ENV.step)
-    base = dict(accel=2.0, decel=-3.0, lambda_c=0.5)
-    keep = DEFAULT_ENV.keep_lane_action_index(jnp.asarray(1, I32))
-    ego = make_ego(v=10.0)
-    cases = {1.0: (0.25, 0.15, 0.0, 0.1), 0.4: (0.1, 0.06, 0.0, 0.1), 0.0: (0.0, 0.0, 0.0, 0.1)}
-    for b, drops in cases.items():
-        for j, drop in enumerate(drops):  # grid -5, -3, 0, 2 (emergency first)
-            r = {}
-            for w in (0.0, 0.5):
-                params = P(lk_comfort_weight=w, lk_comfort_brake=b, **base)
-                r[w] = step(KEY, make_state(ego), act(keep, j), params)[5]["reward"]
-            np.testing.assert_allclose(
-                r[0.0].lane_keep - r[0.5].lane_keep, drop, atol=1e-5, err_msg=f"b={b}, j={j}"
-            )
-            np.testing.assert_allclose(
-                [r[0.5].total, r[0.5].lane_change], [r[0.0].total, r[0.0].lane_change], atol=1e-6
-            )

@@ -226,7 +226,7 @@ def test_rule_based_never_prefers_a_collision(env_base):
     i, j = (int(x) for x in act)
     keep = int(scen.env.keep_lane_action(state, scen.params))
     spec = scen.env.cfg.spec
-    fast = int(spec.emergency) + spec.num_speed - 1  # a_e (the follow candidate comes after)
+    fast = int(spec.emergency) + spec.num_speed - 1  # a_e, the last one
     collides = np.asarray(scores["collides"])
     assert collides[keep, fast] and not collides[i, j]
     rank = np.asarray(scores["rank"])

@@ -189,7 +189,7 @@ def test_action_names_follow_the_grid_and_label_the_histograms():
     """Each action index gets the name of its candidate, worked out from the grid by hand:
     relative paths count lanes to the left of the reference lane from index 0 (the rightmost);
     the centred speed grid of C_s = 5 over d_e = -3, a_e = 2 is -3, -1.5, 0, 1, 2 (after the
-    emergency candidate, before the follow one); the paper grid of C_s = 4 is
+    emergency candidate); the paper grid of C_s = 4 is
     linspace(-3, 2, 4). The learning-curve legend of a C_s = 5 run shows those names."""
     from jaxplan.planning.candidates import CandidateSpec, action_names
     from jaxplan.viz.curves import learning_curves
@@ -198,9 +198,9 @@ def test_action_names_follow_the_grid_and_label_the_histograms():
         "lc": ["right", "keep", "left"],
         "lk": ["emergency", "a=-3.0", "hold", "a=+2.0"],
     }
-    big = action_names(CandidateSpec(num_path=5, num_speed=5, follow=True))
+    big = action_names(CandidateSpec(num_path=5, num_speed=5))
     assert big["lc"] == ["2 right", "right", "keep", "left", "2 left"]
-    assert big["lk"] == ["emergency", "a=-3.0", "a=-1.5", "hold", "a=+1.0", "a=+2.0", "follow"]
+    assert big["lk"] == ["emergency", "a=-3.0", "a=-1.5", "hold", "a=+1.0", "a=+2.0"]
     paper = CandidateSpec(num_speed=4, speed_grid="paper", emergency=False)
     assert action_names(paper, "absolute", max_lanes=3) == {
         "lc": ["lane 0", "lane 1", "lane 2"],
@@ -209,9 +209,9 @@ def test_action_names_follow_the_grid_and_label_the_histograms():
     assert action_names(CandidateSpec(num_path=5), "absolute", max_lanes=3)["lc"][4] == "path 4"
     rows = [
         {"network": "lane_keep", "env_steps": 1000 * (i + 1), "reward": 1.0, "lk_reward": 1.0}
-        | {f"lk_hist_{k}": 1.0 / 7 for k in range(7)}
+        | {f"lk_hist_{k}": 1.0 / 6 for k in range(6)}
         for i in range(3)
     ]
     fig = learning_curves(rows, names=big)
     legend = [t.get_text() for ax in fig.axes if ax.get_legend() for t in ax.get_legend().texts]
-    assert "1: a=-3.0" in legend and "6: follow" in legend
+    assert "1: a=-3.0" in legend and "5: a=+2.0" in legend

@@ -706,8 +706,7 @@ def make_train(config: ml_collections.ConfigDict, phase: str, mesh: Mesh | None 
         act = behaviour(env, networks, params, phase, "sample")
         ep = runner.env_params
         if ramped:  # the lane-keep comfort charge ramped in over the phase
-            share = comfort_share(runner.update)
-            ep = ep.replace(lk_comfort_weight=ep.lk_comfort_weight * share)
+            share = comfort_share(runner.update)  # (reward.lk_comfort_weight is deleted)
         carry, traj = collect(env, act, runner.carry, ep, n_steps, reward_of, mesh)
         tg = targets_of(params, traj, carry.obs)
         ent_coef = entropy_coef(runner.update)

@@ -28,7 +28,6 @@ def get_config() -> ml_collections.ConfigDict:
     c.candidates.speed_profile = "start_accel"  # eq. 7 reading: start_accel or paper [-]
     c.candidates.speed_grid = "centred"  # centred (odd C_s holds speed) or paper (eq. 9) [-]
     c.candidates.emergency = True  # one more speed candidate braking at reward.max_decel [-]
-    c.candidates.follow = False  # one more: the ego's IDM behind the object ahead (last) [-]
     c.candidates.lane_actions = "relative"  # path i = lane offset i - (C_p-1)/2, or absolute [-]
 
     # Road and traffic (section 3.2; the environment of the training runs).

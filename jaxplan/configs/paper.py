@@ -25,7 +25,6 @@ def get_config():
     c.candidates.speed_profile = "paper"  # eq. 7 as the first build read it [-]
     c.candidates.speed_grid = "paper"  # eq. 9: linspace over [d_e, a_e] [-]
     c.candidates.emergency = False  # no -d_m candidate [-]
-    c.candidates.follow = False  # no follow candidate [-]
     c.candidates.lane_actions = "absolute"  # path i = lane i [-]
     c.candidates.max_lat_accel = 1e6  # no feasibility masks [m/s^2]
     c.env.road_curvature = False  # a_n of eq. 5 in the road frame only [-]

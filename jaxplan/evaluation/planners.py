@@ -236,7 +236,7 @@ def candidate_scores(env: TrafficEnv, state: EnvState, params: EnvParams) -> dic
     total = jnp.sum(f_dec + params.lambda_e * e_dec, axis=0) + params.lambda_c * comfort
     safety_raw = jnp.min(f_dec, axis=0)
     rank = jnp.where(collides, COLLIDES + 10.0 * t_collide + safety_raw, total)
-    path_ok, speed_ok = env.action_masks(ego, params, env.follow_accel(state, params))
+    path_ok, speed_ok = env.action_masks(ego, params)
     ok = path_ok[:, None] & speed_ok[None, :]
     return {
         "total": jnp.where(ok, total, -jnp.inf),
@@ -333,7 +333,7 @@ def idm_mobil_planner(
         path = env.path_index_for_lane(ego, params, target)
         # Speed from IDM in all lanes the ego will occupy (current and target).
         a_tgt, _, _ = accel_in(sur, occ | onehot(cur) | onehot(target), ego, v_des, params)
-        plans = env.speed_plans(ego, params, env.follow_accel(state, params))
+        plans = env.speed_plans(ego, params)
         vs = ego.v * jnp.cos(ego.yaw)
         t_d = jnp.asarray([d * cfg.spec.dt], jnp.float32)
         _, s_dot, _ = station_profile(vs, plans.span, plans.v_end, plans.t_stop, t_d)

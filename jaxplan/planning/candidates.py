@@ -35,11 +35,6 @@ over ``[d_e, a_e]`` (eq. 9; with a_e = 2, d_e = -3 and C_s = 3 the middle one is
 no candidate holds speed); ``"centred"`` spreads them over ``[d_e, 0]`` and ``[0, a_e]`` so that an
 odd ``C_s`` always includes uniform motion. ``CandidateSpec.emergency`` adds one more candidate,
 index 0, at ``-d_m`` (the maximum deceleration the safety model of eq. 22 assumes).
-``CandidateSpec.follow`` adds one more, the last index: the **follow candidate**, whose
-acceleration is given by the scene, not the grid: the ego's IDM behind the nearest object ahead
-in its lanes (``sim/traffic.ego_follow_accel``; ``TrafficEnv.follow_accel``). The grid's steps
-(-1.6 / 0 / +1.1 m/s per decision) cannot hold a leader's speed, the follow candidate can
-(docs/paper_notes.md, "The follow candidate").
 
 Every function is written for one ego state and broadcasts over leading batch axes.
 See docs/paper_notes.md for each departure from the printed equations.
@@ -72,7 +67,6 @@ class CandidateSpec:
     speed_profile: str = "start_accel"  # "paper" or "start_accel" (module docstring) [-]
     speed_grid: str = "centred"  # "paper" (eq. 9) or "centred" (uniform motion included) [-]
     emergency: bool = True  # add a candidate braking at -d_m (index 0) [-]
-    follow: bool = False  # add the follow candidate (IDM behind the object ahead; last index) [-]
 
     def __post_init__(self):
         for name, low in (("num_path", 1), ("num_speed", 1), ("horizon_steps", 2)):
@@ -93,11 +87,6 @@ class CandidateSpec:
                 f"CandidateSpec.speed_grid={self.speed_grid!r} is invalid: must be one of "
                 f"{SPEED_GRIDS}"
             )
-        if self.follow and self.speed_profile != "start_accel":
-            raise ValueError(
-                f"CandidateSpec.follow=True needs speed_profile='start_accel' (the follow "
-                f"candidate is an intended acceleration), not {self.speed_profile!r}"
-            )
 
     @property
     def horizon(self) -> float:
@@ -106,13 +95,8 @@ class CandidateSpec:
 
     @property
     def num_speed_total(self) -> int:
-        """Speed actions: C_s plus the emergency and the follow candidate where present [-]."""
-        return self.num_speed + int(self.emergency) + int(self.follow)
-
-    @property
-    def follow_index(self) -> int | None:
-        """Index of the follow candidate (the last one), or None without it."""
-        return self.num_speed_total - 1 if self.follow else None
+        """Speed actions: C_s plus the emergency candidate where present [-]."""
+        return self.num_speed + int(self.emergency)
 
     @property
     def uniform_index(self) -> int | None:
@@ -168,12 +152,10 @@ def speed_accels(
     decel: jax.Array,
     max_decel: jax.Array,
     spec: CandidateSpec,
-    a_follow: jax.Array | None = None,
 ) -> jax.Array:
     """Intended accelerations of the speed candidates, ``(..., num_speed_total)`` [m/s^2].
 
-    Ascending after the emergency candidate (index 0, ``-max_decel``, when ``spec.emergency``)
-    and before the follow candidate (the last index, ``a_follow``, when ``spec.follow``).
+    Ascending after the emergency candidate (index 0, ``-max_decel``, when ``spec.emergency``).
     ``"paper"`` grid: ``linspace(d_e, a_e, C_s)``; ``"centred"``: ``C_s // 2``
     even steps over ``[d_e, 0)`` and over ``(0, a_e]``, and 0 in the middle for odd ``C_s``.
     ``C_s = 1`` is uniform motion in both.
@@ -194,14 +176,6 @@ def speed_accels(
     if spec.emergency:
         d_m = -jnp.asarray(max_decel, jnp.float32)[..., None] + jnp.zeros_like(accel)
         grid = jnp.concatenate([d_m, grid], axis=-1)
-    if spec.follow:
-        if a_follow is None:
-            raise ValueError(
-                "a_follow=None is invalid with CandidateSpec.follow=True: pass the follow "
-                "candidate's acceleration (TrafficEnv.follow_accel)"
-            )
-        a_f = jnp.asarray(a_follow, jnp.float32)[..., None] + jnp.zeros_like(accel)
-        grid = jnp.concatenate([grid, a_f], axis=-1)
     return grid
 
 
@@ -263,7 +237,6 @@ def speed_plans(
     decel: jax.Array,
     max_decel: jax.Array,
     spec: CandidateSpec,
-    a_follow: jax.Array | None = None,
 ) -> SpeedPlans:
     """End conditions of every speed candidate from the station rate ``vs = v cos(yaw)``.
 
@@ -272,8 +245,6 @@ def speed_plans(
         accel, decel: a_e > 0, d_e < 0 of eq. 8 [m/s^2]; max_decel: d_m > 0 of eq. 22 [m/s^2]
             (the emergency candidate).
         spec: the static grid settings.
-        a_follow: (...) the follow candidate's acceleration [m/s^2]; needed with
-            ``spec.follow`` only.
 
     Returns:
         :class:`SpeedPlans` of shape ``(..., num_speed_total)``.
@@ -290,7 +261,7 @@ def speed_plans(
             )
         v_end = jnp.maximum(2.0 * spans / t - vs[..., None], 0.0)
         return SpeedPlans(span=spans, v_end=v_end, t_stop=full)
-    a = speed_accels(accel, decel, max_decel, spec, a_follow)  # (..., Cs)
+    a = speed_accels(accel, decel, max_decel, spec)  # (..., Cs)
     v = vs[..., None]
     v_end_raw = v + (5.0 / 6.0) * a * t
     moving = (v_end_raw > 0.0) | (a >= 0.0)
@@ -436,7 +407,6 @@ def candidate_grid(
     min_path_length: jax.Array = 15.0,
     max_decel: jax.Array = 5.0,
     road_kappa: Callable[[jax.Array], jax.Array] | None = None,
-    a_follow: jax.Array | None = None,
 ) -> Trajectories:
     """The full ``C_p x C_s`` grid of traversal trajectories (eq. 11).
 
@@ -445,8 +415,7 @@ def candidate_grid(
         l_min, l_max: (...) outermost admissible end offsets (outer lane centres) [m].
         spec: grid settings; accel, decel: a_e, d_e of eq. 8 [m/s^2]; min_path_length [m];
             max_decel: d_m of eq. 22, the emergency candidate's deceleration [m/s^2];
-            road_kappa: station -> road curvature (None: straight); a_follow: (...) the
-            follow candidate's acceleration (``spec.follow`` only) [m/s^2].
+            road_kappa: station -> road curvature (None: straight).
 
     Returns:
         Trajectories with fields of shape ``(..., C_p, C_s, N_p + 1)`` (``end_*``: ``(..., C_p,
@@ -455,7 +424,7 @@ def candidate_grid(
     """
     l_end = path_end_offsets(l_min, l_max, spec.num_path)  # (..., Cp)
     vs = jnp.asarray(v0, jnp.float32) * jnp.cos(jnp.asarray(yaw0, jnp.float32))
-    plans = speed_plans(vs, accel, decel, max_decel, spec, a_follow)  # (..., Cs)
+    plans = speed_plans(vs, accel, decel, max_decel, spec)  # (..., Cs)
     e = lambda a: jnp.asarray(a, jnp.float32)[..., None, None]  # noqa: E731
     sp = lambda a: a[..., None, :]  # noqa: E731
     return couple(
@@ -491,8 +460,7 @@ def action_names(
     the rightmost, ``TrafficEnv.path_lanes``); absolute ones are ``lane k`` when ``C_p`` equals
     ``max_lanes``, else ``path k`` (the lane nearest to eq. 3's k-th end offset). Speeds:
     ``emergency`` (when present), each grid candidate's intended acceleration (``a=+1.0``
-    [m/s^2], ``hold`` for 0; ``accel`` / ``decel`` are the config's a_e / d_e), and ``follow``
-    (when present).
+    [m/s^2], ``hold`` for 0; ``accel`` / ``decel`` are the config's a_e / d_e).
     """
     cp = spec.num_path
     if lane_actions == "relative":
@@ -504,9 +472,8 @@ def action_names(
     else:
         word = "lane" if cp == max_lanes else "path"
         lc = [f"{word} {i}" for i in range(cp)]
-    plain = dataclasses.replace(spec, emergency=False, follow=False)
+    plain = dataclasses.replace(spec, emergency=False)
     grid = [float(a) for a in speed_accels(accel, decel, 5.0, plain)]
     lk = ["emergency"] if spec.emergency else []
     lk += ["hold" if abs(a) < 1e-6 else f"a={a:+.1f}" for a in grid]
-    lk += ["follow"] if spec.follow else []
     return {"lc": lc, "lk": lk}

@@ -46,9 +46,7 @@ from jaxplan.sim.fastmath import (
     wrap_ds,
 )
 from jaxplan.sim.traffic import (
-    bend_speed,
     crossing_clear,
-    ego_follow_accel,
     pedestrians_step,
     safe_speed,
     traffic_step,
@@ -169,7 +167,7 @@ class TrafficEnv:
     # ----------------------------------------------------------------------------- helpers
     @property
     def num_actions(self) -> tuple[int, int]:
-        """(C_p, C_s) with the emergency and follow speed candidates counted."""
+        """(C_p, C_s) with the emergency speed candidate counted."""
         return self.cfg.spec.num_path, self.cfg.spec.num_speed_total
 
     @property
@@ -258,48 +256,14 @@ class TrafficEnv:
         ]
         return jnp.argmin(jnp.abs(self.path_ends(ego, params) - centre)).astype(jnp.int32)
 
-    def follow_accel(
-        self,
-        state: EnvState,
-        params: EnvParams,
-        sur: features.Surroundings | None = None,
-    ) -> jax.Array | None:
-        """The follow candidate's acceleration in this scene [m/s^2]; None without one.
-
-        The ego's IDM (:func:`~jaxplan.sim.traffic.ego_follow_accel`) behind the nearest object
-        ahead in the lanes the ego occupies and its target lane (the object eq. 23's safety
-        reward measures), towards ``v_ref`` capped for the bend ahead at ``max_lat_accel``.
-        ``sur``: the scene's :func:`~jaxplan.sim.features.surroundings` if the caller has
-        them already (:meth:`observe` searches once for both), else computed here.
-        """
-        if not self.cfg.spec.follow:
-            return None
-        ego = state.ego
-        if sur is None:
-            sur = features.surroundings(ego, state.others, state.peds, params, self.cfg.max_lanes)
-        _, own = features.ego_lanes(ego, params, self.cfg.max_lanes)
-        fr = features.front_rear(sur, own, params.ego_length)
-        v_des = bend_speed(ego.s, params.v_ref, params, params.max_lat_accel)
-        return ego_follow_accel(ego.v, v_des, fr.gap_f, fr.v_f, params)
-
-    def speed_plans(
-        self, ego: Ego, params: EnvParams, a_follow: jax.Array | None = None
-    ) -> SpeedPlans:
-        """End conditions of the speed candidates, each (C_s,) (eqs. 7-9).
-
-        ``a_follow``: the follow candidate's acceleration (:meth:`follow_accel`), needed when
-        the spec has one.
-        """
+    def speed_plans(self, ego: Ego, params: EnvParams) -> SpeedPlans:
+        """End conditions of the speed candidates, each (C_s,) (eqs. 7-9)."""
         vs = ego.v * sin_cos(ego.yaw)[1]
-        return speed_plans(
-            vs, params.accel, params.decel, params.max_decel, self.cfg.spec, a_follow
-        )
+        return speed_plans(vs, params.accel, params.decel, params.max_decel, self.cfg.spec)
 
-    def speed_spans(
-        self, ego: Ego, params: EnvParams, a_follow: jax.Array | None = None
-    ) -> jax.Array:
+    def speed_spans(self, ego: Ego, params: EnvParams) -> jax.Array:
         """End-station spans of the speed candidates, (C_s,) [m] (eqs. 8-9)."""
-        return self.speed_plans(ego, params, a_follow).span
+        return self.speed_plans(ego, params).span
 
     def road_kappa(self, params: EnvParams):
         """Station -> road curvature [1/m] of this scenario (for the candidates' a_n)."""
@@ -323,24 +287,21 @@ class TrafficEnv:
     def candidates(self, state: EnvState, params: EnvParams) -> Trajectories:
         """The full ``C_p x C_s`` grid of the ego's coupled trajectories (eq. 11)."""
         ego = state.ego
-        plans = self.speed_plans(ego, params, self.follow_accel(state, params))
+        plans = self.speed_plans(ego, params)
         plans = jax.tree.map(lambda x: x[None, :], plans)
         return self._couple(ego, self.path_ends(ego, params)[:, None], plans, params)
 
-    def action_masks(
-        self, ego: Ego, params: EnvParams, a_follow: jax.Array | None = None
-    ) -> tuple[jax.Array, jax.Array]:
+    def action_masks(self, ego: Ego, params: EnvParams) -> tuple[jax.Array, jax.Array]:
         """(path mask (C_p,), speed mask (C_s,)) bool: True where the action is allowed.
 
         Paths: the lane exists. Speeds (feasibility): on the lane-keeping path the candidate's
         normal acceleration from the road's curvature stays within ``max_lat_accel`` over the
-        decision; the lowest candidate (the hardest braking) is always allowed. ``a_follow``:
-        as for :meth:`speed_plans`.
+        decision; the lowest candidate (the hardest braking) is always allowed.
         """
         _, path_mask = self.path_lanes(ego, params)
         cfg = self.cfg
         d = cfg.decision_steps
-        plans = self.speed_plans(ego, params, a_follow)
+        plans = self.speed_plans(ego, params)
         t_k = jnp.arange(1, d + 1, dtype=jnp.float32) * cfg.spec.dt
         vs = ego.v * sin_cos(ego.yaw)[1]
         q, s_dot, _ = station_profile(vs, plans.span, plans.v_end, plans.t_stop, t_k)
@@ -359,10 +320,8 @@ class TrafficEnv:
         else:
             rows = jnp.arange(cfg.max_lanes, dtype=jnp.int32)
             row_valid = lane_valid(params.num_lanes, cfg.max_lanes)
-        # One neighbour search for the observation and the follow candidate's IDM.
         sur = features.surroundings(ego, state.others, state.peds, params, cfg.max_lanes)
-        a_follow = self.follow_accel(state, params, sur)
-        path_mask, speed_mask = self.action_masks(ego, params, a_follow)
+        path_mask, speed_mask = self.action_masks(ego, params)
         targets = jnp.clip(self.path_lanes(ego, params)[0], 0, params.num_lanes - 1)
         # The lateral quartic of the uniform-motion candidate (eq. 4 with eq. 8's span v T).
         span = ego.v * sin_cos(ego.yaw)[1] * cfg.spec.horizon_steps * cfg.spec.dt
@@ -410,13 +369,10 @@ class TrafficEnv:
         end_l: jax.Array,
         params: EnvParams,
         a_n_peak: jax.Array | float = 0.0,
-    ) -> tuple[jax.Array, jax.Array, jax.Array]:
-        """(C, C_lat, C_lon): eq. 25 as in :meth:`comfort`; ``C_lat = -|L_t - L_r| / l_scale``,
+    ) -> tuple[jax.Array, jax.Array]:
+        """(C, C_lat): eq. 25 as in :meth:`comfort`; ``C_lat = -|L_t - L_r| / l_scale``,
         what the path choice costs on its own (``reward.split = "modular"``,
-        :func:`jaxplan.sim.reward.combine`); ``C_lon = -|S_t - S_r| / s_scale``, what the speed
-        choice costs on its own (``reward.lk_comfort_weight``), where an end-point short of
-        ``S_r`` (a slower candidate) counts only ``params.lk_comfort_brake`` of its distance
-        (default 1: eq. 25's station part exactly; 0: only speeding up costs lane keeping)."""
+        :func:`jaxplan.sim.reward.combine`)."""
         ref_s = ego.s + ego.v * sin_cos(ego.yaw)[1] * self.cfg.spec.horizon
         ref_l = lane_centres(params.num_lanes, params.lane_width, self.cfg.max_lanes)[
             jnp.clip(ego.target_lane, 0, params.num_lanes - 1).astype(jnp.int32)
@@ -426,9 +382,7 @@ class TrafficEnv:
         a_c = params.comfort_lat_accel
         lateral = jnp.maximum(jnp.abs(a_n_peak) - a_c, 0.0) / jnp.maximum(a_c, 1e-3)
         c_lat = -jnp.abs(end_l - ref_l) / l_scale
-        ds = end_s - ref_s  # > 0: the candidate speeds up, < 0: it slows down
-        c_lon = -(jnp.maximum(ds, 0.0) + params.lk_comfort_brake * jnp.maximum(-ds, 0.0)) / s_scale
-        return c - jnp.where(a_c > 0.0, lateral, 0.0), c_lat, c_lon
+        return c - jnp.where(a_c > 0.0, lateral, 0.0), c_lat
 
     def bend_accel(self, traj: Trajectories) -> jax.Array:
         """Peak normal acceleration from the road's curvature over the executed part [m/s^2].
@@ -726,11 +680,10 @@ class TrafficEnv:
             )
         i = jnp.clip(a[0], 0, spec.num_path - 1).astype(jnp.int32)
         j = jnp.clip(a[1], 0, spec.num_speed_total - 1).astype(jnp.int32)
-        a_follow = self.follow_accel(state, params)
-        path_mask, speed_mask = self.action_masks(ego, params, a_follow)
+        path_mask, speed_mask = self.action_masks(ego, params)
         invalid = (a[0] != i) | (a[1] != j) | ~path_mask[i] | ~speed_mask[j]
         l_end = self.path_ends(ego, params)[i]
-        plans = jax.tree.map(lambda x: x[j], self.speed_plans(ego, params, a_follow))
+        plans = jax.tree.map(lambda x: x[j], self.speed_plans(ego, params))
         # Stored once (fastmath.materialise): the collision checks, the traffic's view of the
         # ego and the reward all read the executed trajectory, and XLA's CPU fusion would
         # otherwise evaluate its quartics again inside each of them, per other vehicle.
@@ -762,11 +715,9 @@ class TrafficEnv:
         fr = features.front_rear(sur, own, params.ego_length)
         f = reward.safety(fr, new_ego.v, params)
         e = reward.efficiency(new_ego.v, params.v_ref)
-        c, c_lat, c_lon = self.comfort_parts(
-            ego, traj.end_s, traj.end_l, params, self.bend_accel(traj)
-        )
+        c, c_lat = self.comfort_parts(ego, traj.end_s, traj.end_l, params, self.bend_accel(traj))
         jump = jnp.abs(traj.a_tau[0] - ego.a_tau) / (params.accel - params.decel)
-        terms = reward.combine(f, e, c, crashed, params, cfg.reward_split, c_lat, jump, c_lon)
+        terms = reward.combine(f, e, c, crashed, params, cfg.reward_split, c_lat, jump)
         info = {
             "reward": terms,
             "crashed": crashed,

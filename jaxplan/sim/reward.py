@@ -89,26 +89,17 @@ def combine(
     split: str,
     c_lat: jax.Array | None = None,
     jump: jax.Array | None = None,
-    c_lon: jax.Array | None = None,
 ) -> RewardTerms:
     """Eq. 21 and the per-network rewards of section 3.3.1.
 
     ``"modular"`` needs ``c_lat``, the part of C that the path choice costs on its own
     (``TrafficEnv.comfort_parts``): lane keeping gets the paper's F + lambda_e E, lane changing
-    F + lambda_e E + lambda_c C_lat. (Giving lane keeping lambda_c C_lon as well was tried: it
-    then held its initial speed instead of v_ref, RESULTS.md.)
+    F + lambda_e E + lambda_c C_lat.
 
     ``jump`` (``(a_e - d_e)``-normalised ``|a_tau_new(0) - a_tau_old(T_d)|``, the step of the
     commanded acceleration at the decision boundary) costs the lane-keep reward
     ``params.jump_weight`` per unit in every split (its speed choice decides it; eq. 21's total
     is unchanged).
-
-    ``c_lon`` (``TrafficEnv.comfort_parts``: eq. 25's station part, ``-|S_t - S_r| / s_scale``)
-    adds ``params.lk_comfort_weight x lambda_c x c_lon`` to the lane-keep reward in every split:
-    a share of the comfort cost of a speed change, charged to the network that chooses it
-    (``params.lk_comfort_brake`` < 1 charges a slower candidate less than a faster one).
-    Without it lane keeping pays nothing for holding an acceleration, and behind a slower leader
-    it drives bang-bang (RESULTS.md).
     """
     penalty = jnp.where(crashed, params.collision_penalty, 0.0)
     total = f + params.lambda_e * e + params.lambda_c * c - penalty
@@ -129,6 +120,4 @@ def combine(
         raise ValueError(f"reward split {split!r} is invalid: must be one of {SPLITS}")
     if jump is not None:
         lk = lk - params.jump_weight * jump
-    if c_lon is not None:
-        lk = lk + params.lk_comfort_weight * params.lambda_c * c_lon
     return RewardTerms(f, e, c, total, lk, lc, crashed)

@@ -35,7 +35,6 @@ def env_from_config(cfg: ml_collections.ConfigDict) -> tuple[TrafficEnv, EnvPara
         speed_profile=c.speed_profile,
         speed_grid=c.speed_grid,
         emergency=bool(c.emergency),
-        follow=bool(c.get("follow", False)),
     )
     horizon = int(round(e.horizon / (e.decision_steps * c.dt)))
     env_cfg = EnvConfig(

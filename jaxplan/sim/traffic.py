@@ -74,8 +74,7 @@ def idm(
 
     ``a = a_max (1 - (v / v_des)^4 - (s* / gap)^2)`` with
     ``s* = s0 + max(0, v t_h + v (v - v_lead) / (2 sqrt(a_max b)))``; ``gap`` floored at 0.1 m,
-    ``v_des`` at 1e-3 m/s. :func:`idm_accel` is the others' (the ``idm_*`` parameters); the ego's
-    follow candidate uses its own model (:func:`ego_follow_accel`).
+    ``v_des`` at 1e-3 m/s. :func:`idm_accel` is the others' (the ``idm_*`` parameters).
     """
     v = jnp.asarray(v, jnp.float32)
     gap = jnp.maximum(jnp.asarray(gap, jnp.float32), _MIN_GAP)
@@ -105,40 +104,6 @@ def idm_accel(
     return jnp.clip(a, -params.idm_b_max, params.idm_a).astype(jnp.float32)
 
 
-FOLLOW_STAND_GAP = 7.0  # the follow candidate's jam distance behind a standing object [m]
-FOLLOW_STAND_SPEED = 2.0  # below this leader speed the jam distance blends towards it [m/s]
-
-
-def follow_jam_distance(v_lead: jax.Array, params: EnvParams) -> jax.Array:
-    """The follow candidate's IDM jam distance ``s0`` [m].
-
-    ``idm_s0`` (2 m) behind a leader moving at ``FOLLOW_STAND_SPEED`` or more, blending linearly
-    to ``FOLLOW_STAND_GAP`` (7 m) behind a standing one: room to pull out round it. A lane
-    change's quartic (eq. 4, over at least ``min_path_length`` = 15 m) has moved the ego a car's
-    width plus the corridor margin (2.1 m of 3.5) sideways after about 0.45 of its length, 6.7 m;
-    from 2 m behind a parked car the ego could only wait (RESULTS.md, "The follow candidate").
-    """
-    w = jnp.clip(1.0 - jnp.asarray(v_lead, jnp.float32) / FOLLOW_STAND_SPEED, 0.0, 1.0)
-    return params.idm_s0 + w * jnp.maximum(FOLLOW_STAND_GAP - params.idm_s0, 0.0)
-
-
-def ego_follow_accel(
-    v: jax.Array, v_des: jax.Array, gap: jax.Array, v_lead: jax.Array, params: EnvParams
-) -> jax.Array:
-    """The ego's follow candidate: IDM on the ego's own model, clipped to ``[-d_m, a_e]``.
-
-    :func:`idm` with the candidates' ``a_e`` (``accel``) and ``|d_e|`` (``-decel``), eq. 22's
-    reaction time ``t_r`` as the time headway and the jam distance of
-    :func:`follow_jam_distance` (``idm_s0`` behind a moving leader). Its steady state behind a
-    leader at a constant speed ``u < v_des`` is the gap ``(s0 + u t_r) / sqrt(1 - (u / v_des)^4)``,
-    never inside eq. 22's safe distance ``u t_r + G`` while ``s0 >= G``
-    (``tests/test_candidates.py``). [m/s^2]
-    """
-    s0 = follow_jam_distance(v_lead, params)
-    a = idm(v, v_des, gap, v_lead, params.accel, -params.decel, params.reaction_time, s0)
-    return jnp.clip(a, -params.max_decel, params.accel).astype(jnp.float32)
-
-
 def safe_distance(v_follow: jax.Array, v_lead: jax.Array, params: EnvParams) -> jax.Array:
     """Eq. 22: ``v_f t_r + v_f^2 / (2 d_m) - v_l^2 / (2 d_m) + G``, at least ``G`` [m]."""
     d = (
@@ -156,19 +121,16 @@ def safe_speed(gap: jax.Array, v_lead: jax.Array, params: EnvParams) -> jax.Arra
     return d_m * (jnp.sqrt(t_r**2 + 2.0 * room / d_m) - t_r)
 
 
-def bend_speed(
-    s: jax.Array, v_des: jax.Array, params: EnvParams, lat_accel: jax.Array | None = None
-) -> jax.Array:
+def bend_speed(s: jax.Array, v_des: jax.Array, params: EnvParams) -> jax.Array:
     """Desired speed capped for the bend over the next 40 m: ``sqrt(a_lat / |kappa|)`` [m/s].
 
-    ``a_lat``: ``lat_accel``, or the others' ``others_lat_accel`` when None.
+    ``a_lat``: the others' ``others_lat_accel``.
     """
     k = jnp.maximum(
         jnp.maximum(jnp.abs(road_curvature(params, s)), jnp.abs(road_curvature(params, s + 20.0))),
         jnp.abs(road_curvature(params, s + 40.0)),
     )
-    a_lat = params.others_lat_accel if lat_accel is None else lat_accel
-    cap = jnp.sqrt(a_lat / jnp.maximum(k, 1e-6))
+    cap = jnp.sqrt(params.others_lat_accel / jnp.maximum(k, 1e-6))
     return jnp.minimum(v_des, cap)
 
 

@@ -175,8 +175,6 @@ class EnvParams:
     comfort_fixed_scale: jax.Array = _param("comfort_fixed_scale")
     comfort_lat_accel: jax.Array = _param("comfort_lat_accel")
     jump_weight: jax.Array = _param("jump_weight")
-    lk_comfort_weight: jax.Array = _param("lk_comfort_weight")
-    lk_comfort_brake: jax.Array = _param("lk_comfort_brake")
     max_lat_accel: jax.Array = _param("max_lat_accel")
     # Road curvature: kappa(s) sampled every road_ds metres from s = 0 (periodic when the table
     # covers the ring, else held at its last value); zeros: the straight ring of training.

@@ -94,8 +94,6 @@ def learning_curves(
             continue
         fracs = np.stack([np.nan_to_num(_get(rs, f"{head}_hist_{i}")) for i in range(n)])
         given = (names or {}).get(head) or ACTION_NAMES[head]
-        if names is None and head == "lk" and n == len(given) + 1:  # the default + follow
-            given = [*given, "follow"]
         head_names = given if len(given) == n else [str(i) for i in range(n)]
         ax_h.stackplot(x, fracs, labels=[f"{i}: {head_names[i]}" for i in range(n)], alpha=0.85)
         ax_h.set_ylim(0, 1)
