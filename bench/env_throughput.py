@@ -34,7 +34,7 @@ requested) with keys ``batch``, ``env_steps_per_s``, ``vehicle_seconds_per_s``, 
 ``step``, ``lane_change_check``, ``refill``; ``--json`` prints only that line.
 
 ``--lane_change_check`` turns on the observation's lane-change gap check (``configs/default.py``
-has it on; the library's ``EnvConfig()`` stepped here has it off).
+and ``EnvConfig()`` have it on; this benchmark steps it off unless asked).
 
 Usage: ``python bench/env_throughput.py [--batches=1,256,4096,16384] [--devices=N]
 [--step=batch|vmap] [--refill=K] [--lane_change_check] [--json]``
@@ -74,7 +74,7 @@ def parse_args(argv=None):
         "--lane_change_check",
         action="store_true",
         help="the observation's lane-change gap check on (EnvConfig.lane_change_check, as in "
-        "configs/default.py; off in the library's EnvConfig() that this benchmark steps)",
+        "configs/default.py; off here unless this flag asks for it)",
     )
     ap.add_argument(
         "--refill",

@@ -15,7 +15,7 @@ import pytest
 
 from jaxplan.planning.candidates import CandidateSpec, candidate_grid, speed_accels
 from jaxplan.sim import reward
-from jaxplan.sim.env import EnvState, TrafficEnv
+from jaxplan.sim.env import EnvConfig, EnvState, TrafficEnv
 from jaxplan.sim.features import safe_distance
 from jaxplan.sim.types import Ego, EnvParams, Pedestrians, Vehicles
 
@@ -23,7 +23,7 @@ F32, I32 = jnp.float32, jnp.int32
 SPEC = CandidateSpec()  # the default: start_accel, centred grid, emergency candidate
 T, TD = 2.0, 0.5  # planning horizon, decision period [s]
 A_E, D_E, D_M = 2.0, -3.0, 5.0
-ENV = TrafficEnv()
+ENV = TrafficEnv(EnvConfig(reward_split="paper", lane_change_check=False))
 PARAMS = jax.tree.map(lambda x: jnp.asarray(x, F32), EnvParams())
 
 

@@ -34,8 +34,14 @@ from jaxplan.sim.types import Ego, EnvParams, Pedestrians, Vehicles
 F32 = jnp.float32
 I32 = jnp.int32
 PAPER_SPEC = CandidateSpec(speed_profile="paper", speed_grid="paper", emergency=False)
-ENV = TrafficEnv(EnvConfig(spec=PAPER_SPEC, lane_actions="absolute"))
-DEFAULT_ENV = TrafficEnv()
+ENV = TrafficEnv(
+    EnvConfig(
+        spec=PAPER_SPEC, lane_actions="absolute", reward_split="paper", lane_change_check=False
+    )
+)
+DEFAULT_ENV = TrafficEnv(
+    EnvConfig(reward_split="paper", lane_change_check=False)
+)  # the default grid
 CFG = ENV.cfg
 N, M, LANES = CFG.max_vehicles, CFG.max_pedestrians, CFG.max_lanes
 ROW = 17  # columns of a lane row: 9 TH bins, 3 speeds, occupied, exists, 3 nearest-ahead

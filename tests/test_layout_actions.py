@@ -7,11 +7,13 @@ import numpy as np
 import pytest
 
 from jaxplan.sim import actions, features
-from jaxplan.sim.env import EnvState, TrafficEnv
+from jaxplan.sim.env import EnvConfig, EnvState, TrafficEnv
 from jaxplan.sim.types import Ego, EnvParams, Pedestrians, Vehicles
 
 F32, I32 = jnp.float32, jnp.int32
-ENV = TrafficEnv()  # relative lane actions, C_p = 3: rows right, own, left
+ENV = TrafficEnv(
+    EnvConfig(reward_split="paper", lane_change_check=False)
+)  # relative lane actions, C_p = 3: rows right, own, left
 N, M = ENV.cfg.max_vehicles, ENV.cfg.max_pedestrians
 
 

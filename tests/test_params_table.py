@@ -401,6 +401,18 @@ def test_decision_period_and_static_defaults_defined_once():
     assert (env_cfg.max_lanes, env_cfg.max_vehicles) == (cfg.env.num_lanes, cfg.env.num_vehicles)
 
 
+def test_env_config_defaults_are_the_default_configs():
+    """``EnvConfig()`` is the static part of the default config's env, field by field (both
+    read jaxplan/params.py): the split, the gap check, the grid's profile and the horizon
+    (50 s / 0.5 s = 100 decisions) included."""
+    from jaxplan.sim.scenarios import env_from_config
+
+    env, _ = env_from_config(cfglib.load("default"))
+    assert env.cfg == EnvConfig(), (env.cfg, EnvConfig())
+    assert (EnvConfig().reward_split, EnvConfig().lane_change_check) == ("modular", True)
+    assert EnvConfig().horizon == 100 and CandidateSpec().speed_profile == "start_accel"
+
+
 @pytest.mark.parametrize(
     "literal",
     ["(0.2, 0.8)", "(0.7, 0.3)", "4.5)", "0.95)", "decision_steps: int = 5", "dt: float = 0.1"],

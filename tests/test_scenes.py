@@ -25,7 +25,9 @@ from jaxplan.sim.scenarios import env_from_config, sample_roads, sample_training
 from jaxplan.sim.types import Ego, EnvParams, Pedestrians, Vehicles, lane_centres
 
 F32, I32 = jnp.float32, jnp.int32
-ENV4 = TrafficEnv(EnvConfig(max_lanes=4, max_vehicles=4))
+ENV4 = TrafficEnv(
+    EnvConfig(max_lanes=4, max_vehicles=4, reward_split="paper", lane_change_check=False)
+)
 KEEP, UNIFORM = 1, 2  # relative path "own lane"; speed index of uniform motion (after emergency)
 
 
@@ -162,7 +164,7 @@ def test_lane_change_input_rows_are_right_own_left():
     """Ego in lane 0 of 3; a car beside it in lane 1 (its right neighbour) at TH 0: row 0
     (right) has the car in bin 3 (TH 0), row 1 (own) has the ego's speed as v_o, row 2 (left)
     does not exist (all zeros, exists flag 0)."""
-    env = TrafficEnv()
+    env = TrafficEnv(EnvConfig(reward_split="paper", lane_change_check=False))
     p = params(num_lanes=3)
     st = state(ego(l=3.5, lane=0, v=10.0), [dict(s=0.0, l=0.0, v=9.0)])
     lc = np.asarray(env.observe(st, p).lc)
@@ -179,7 +181,7 @@ def test_normal_acceleration_on_a_circle():
     a_n = v^2 / R (within 1%); in the paper config (road curvature off) it is 0."""
     for radius, v in ((40.0, 7.0), (100.0, 15.0), (250.0, 25.0)):
         p = params(road_kappa=jnp.full((64,), 1.0 / radius), ring_length=400.0, road_ds=400.0 / 64)
-        env = TrafficEnv()
+        env = TrafficEnv(EnvConfig(reward_split="paper", lane_change_check=False))
         grid = env.candidates(state(ego(l=0.0, v=v)), p)
         a_n = np.asarray(grid.a_n[KEEP, UNIFORM])
         np.testing.assert_allclose(a_n, v**2 / radius, rtol=0.01)
@@ -194,7 +196,7 @@ def test_inputs_see_the_bend_ahead_and_masks_are_feasible():
     the arc at 20 m/s (v^2 / R = 10 m/s^2) only index 0 remains; at 9 m/s (2.0) all."""
     k = np.where(np.arange(128) * 1.0 >= 30.0, 1 / 40, 0.0)
     p = params(road_kappa=jnp.asarray(k, F32), road_ds=1.0, ring_length=10_000.0)
-    env = TrafficEnv()
+    env = TrafficEnv(EnvConfig(reward_split="paper", lane_change_check=False))
     obs = env.observe(state(ego(s=0.0, v=20.0)), p)
     curve_lk = np.asarray(obs.lk[16:20])
     curve_lc = np.asarray(obs.lc[-5:-1])
@@ -211,7 +213,7 @@ def test_inputs_see_the_bend_ahead_and_masks_are_feasible():
 def test_comfort_charges_speed_in_a_bend():
     """Uniform motion at 12 m/s on the centreline of an R = 40 m arc: a_n = 3.6 m/s^2, 1.6 above
     the comfortable 2.0, so C is lower by 1.6 / 2.0 = 0.8 than on a straight road."""
-    env = TrafficEnv()
+    env = TrafficEnv(EnvConfig(reward_split="paper", lane_change_check=False))
     bend = params(road_kappa=jnp.full((64,), 1 / 40), road_ds=400.0 / 64)
     straight = params()
     st = state(ego(l=0.0, v=12.0))
@@ -417,7 +419,15 @@ def test_walkers_in_the_outer_lane_with_walker_lane_prob(prob):
     """Walking (not crossing) pedestrians of a random reset on a 3-lane road (edge at 5.25 m):
     on the footway (|l| = 5.25 + 1.5) or, with probability walker_lane_prob, 0.6 m inside the
     edge (|l| = 4.65, in an outer lane by eq. 20); the other draws do not move."""
-    env = TrafficEnv(EnvConfig(max_lanes=3, max_vehicles=4, max_pedestrians=64))
+    env = TrafficEnv(
+        EnvConfig(
+            max_lanes=3,
+            max_vehicles=4,
+            max_pedestrians=64,
+            reward_split="paper",
+            lane_change_check=False,
+        )
+    )
     p = params(ped_prob=1.0, ped_cross_prob=0.0, walker_lane_prob=prob)
     keys = jax.random.split(jax.random.key(3), 16)
     reset = jax.jit(jax.vmap(env.reset_env, in_axes=(0, None)))
@@ -625,7 +635,7 @@ def test_collision_kinds(case, kind, fault):
 
 
 # ------------------------------------------------------------------------ default env properties
-DEFAULT = TrafficEnv()
+DEFAULT = TrafficEnv(EnvConfig(reward_split="paper", lane_change_check=False))
 
 
 def _default_step(key, st, action, p):

@@ -7,11 +7,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxplan.sim.env import TrafficEnv
+from jaxplan.sim.env import EnvConfig, TrafficEnv
 from jaxplan.sim.types import EnvParams
 from jaxplan.sim.validate import check_action, check_params, check_state
 
-ENV = TrafficEnv()
+ENV = TrafficEnv(EnvConfig(reward_split="paper", lane_change_check=False))
 P = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), EnvParams())
 CHECKED = jax.jit(ENV.checked_step)
 

@@ -25,16 +25,16 @@ def get_config() -> ml_collections.ConfigDict:
     c.candidates.num_speed = params.NUM_SPEED  # C_s, speed candidates (end stations, eq. 9) [-]
     c.candidates.horizon_steps = params.HORIZON_STEPS  # N_p, planning horizon in periods T_p [-]
     c.candidates.dt = params.PLANNING_PERIOD  # T_p, planning period [s]
-    c.candidates.speed_profile = "start_accel"  # eq. 7 reading: start_accel or paper [-]
-    c.candidates.speed_grid = "centred"  # centred (odd C_s holds speed) or paper (eq. 9) [-]
-    c.candidates.emergency = True  # one more speed candidate braking at reward.max_decel [-]
-    c.candidates.lane_actions = "relative"  # path i = lane offset i - (C_p-1)/2, or absolute [-]
+    c.candidates.speed_profile = params.SPEED_PROFILE  # eq. 7 reading: start_accel or paper [-]
+    c.candidates.speed_grid = params.SPEED_GRID  # centred (odd C_s holds speed) or paper [-]
+    c.candidates.emergency = params.EMERGENCY  # one more speed candidate, at reward.max_decel [-]
+    c.candidates.lane_actions = params.LANE_ACTIONS  # path i = lane offset i - (C_p-1)/2 [-]
 
     # Road and traffic (section 3.2; the environment of the training runs).
     c.env = ml_collections.ConfigDict(params.section("env"))  # EnvParams fields
     c.env.min_lanes = 2  # training scenes draw their lane count from [min_lanes, num_lanes] [-]
     c.env.decision_steps = params.DECISION_STEPS  # T_d / T_p, periods per decision (0.5 s) [-]
-    c.env.horizon = 50.0  # H_d, episode length before truncation [s]
+    c.env.horizon = params.EPISODE_SECONDS  # H_d, episode length before truncation [s]
     c.env.v_ref_lo = 7.0  # training scenes draw v_ref uniformly from [v_ref_lo, v_ref_hi] [m/s]
     c.env.v_ref_hi = 16.0  # upper bound of that draw [m/s]
     c.env.density_lo = 0.25  # training scenes keep U[density_lo, 1] of env.num_vehicles [-]
@@ -44,14 +44,14 @@ def get_config() -> ml_collections.ConfigDict:
     c.env.walker_lane_prob = 0.5  # training scenes: a walker walks in the outer lane w.p. this [-]
     c.env.curve_prob = 0.5  # chance that a training road has bends (else straight) [-]
     c.env.min_radius = 40.0  # sharpest bend of a training road (radius) [m]
-    c.env.lane_change_check = True  # mask changes into a lane without eq. 22's gaps [-]
+    c.env.lane_change_check = params.LANE_CHANGE_CHECK  # mask changes without eq. 22's gaps [-]
 
     # Reward (eqs. 21-25).
     c.reward = ml_collections.ConfigDict(params.section("reward"))  # EnvParams fields
     c.reward.style_lo = 0.1  # training samples lambda_e, lambda_c uniformly from [lo, hi] [-]
     c.reward.style_hi = 0.9  # upper bound of that draw [-]
     c.reward.sample_styles = True  # train style-conditioned networks over sampled weights [-]
-    c.reward.split = "modular"  # per-network rewards: paper, full, lc_full, modular [-]
+    c.reward.split = params.REWARD_SPLIT  # per-network rewards: paper, full, lc_full, modular [-]
     c.reward.jump_weight = 0.25  # lane keeping pays this per (a_e - d_e) of boundary jump [-]
 
     # Learner: A2C (Algorithm 1, Table 1) or PPO.

@@ -64,9 +64,9 @@ class CandidateSpec:
     num_speed: int = table.NUM_SPEED  # C_s, normal speed candidates (+ the emergency one) [-]
     horizon_steps: int = table.HORIZON_STEPS  # N_p [-]
     dt: float = table.PLANNING_PERIOD  # T_p [s]
-    speed_profile: str = "start_accel"  # "paper" or "start_accel" (module docstring) [-]
-    speed_grid: str = "centred"  # "paper" (eq. 9) or "centred" (uniform motion included) [-]
-    emergency: bool = True  # add a candidate braking at -d_m (index 0) [-]
+    speed_profile: str = table.SPEED_PROFILE  # "paper" or "start_accel" (module docstring) [-]
+    speed_grid: str = table.SPEED_GRID  # "paper" (eq. 9) or "centred" (uniform motion in) [-]
+    emergency: bool = table.EMERGENCY  # add a candidate braking at -d_m (index 0) [-]
 
     def __post_init__(self):
         for name, low in (("num_path", 1), ("num_speed", 1), ("horizon_steps", 2)):

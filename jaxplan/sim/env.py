@@ -70,19 +70,23 @@ COLLISION_KINDS = ("none", "front", "rear", "side", "pedestrian", "parked", "off
 
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
-    """Static settings: they fix array shapes or Python control flow, so they are not traced."""
+    """Static settings: they fix array shapes or Python control flow, so they are not traced.
+
+    The defaults are the default config's (``jaxplan/configs/default.py``): both read them from
+    :mod:`jaxplan.params`.
+    """
 
     spec: CandidateSpec = CandidateSpec()  # candidate grid sizes and T_p
     decision_steps: int = table.DECISION_STEPS  # planning periods per decision, T_d / T_p [-]
-    horizon: int = 100  # decisions per episode, H_d / T_d [-]
+    horizon: int = table.EPISODE_DECISIONS  # decisions per episode, H_d / T_d [-]
     max_lanes: int = table.default("num_lanes")  # lane slots in the observation [-]
     max_vehicles: int = table.default("num_active")  # vehicle slots [-]
     max_pedestrians: int = 2  # pedestrian slots [-]
     spawn_slots: int = 24  # random reset: slots per lane on the ring [-]
     traffic_substeps: int = 1  # updates of the other traffic per decision (divides decision_steps)
-    reward_split: str = "paper"  # per-network rewards, see jaxplan.sim.reward [-]
-    lane_actions: str = "relative"  # path i = lane offset i - (C_p - 1) / 2, or "absolute" [-]
-    lane_change_check: bool = False  # the observation's path mask hides unsafe changes [-]
+    reward_split: str = table.REWARD_SPLIT  # per-network rewards, see jaxplan.sim.reward [-]
+    lane_actions: str = table.LANE_ACTIONS  # path i = lane offset i - (C_p - 1) / 2, or "absolute"
+    lane_change_check: bool = table.LANE_CHANGE_CHECK  # the path mask hides unsafe changes [-]
 
     def __post_init__(self):
         checks = [
