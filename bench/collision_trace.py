@@ -5,7 +5,7 @@
 
 Draws the random scenes ``eval.py --seed=SEED`` draws (chunks of 1000 from ``fold_in(key,
 chunk)``, :func:`jaxplan.evaluation.run.random_scenes`), finds the first ``--show`` scenes whose
-learned rollout ends in a ``--kind`` collision (``sim.env.COLLISION_KINDS``) within the first
+learned rollout ends in a ``--kind`` collision (``sim.collision.COLLISION_KINDS``) within the first
 ``--chunks`` chunks, and prints for the ``--before`` decisions up to it the ego speed, the bumper
 gap and time to collision to the front object and the chosen ``(path, speed)``; with
 ``--compare``, the same rows for another workdir's networks in the same scene.
@@ -23,7 +23,7 @@ from _cli import one_workdir, opt
 from jaxplan.evaluation import planners as pl
 from jaxplan.evaluation import run as R
 from jaxplan.evaluation.rollout import rollout_batch
-from jaxplan.sim.env import COLLISION_KINDS
+from jaxplan.sim.collision import COLLISION_KINDS
 from jaxplan.sim.scenarios import with_styles
 
 BATCH = 1000

@@ -7,7 +7,7 @@
 Prints, for every decision whose ego station lies in ``[from_s, to_s]`` (and the decision a
 collision ends the scene at), the ego's station, lateral offset and speed, the chosen
 ``(path, speed)`` action, the crossing pedestrian's lateral offset, the bumper gap to the front
-object in the ego's lanes (10000: none) and the collision kind (``sim.env.COLLISION_KINDS``).
+object in the ego's lanes (10000: none) and the collision kind (``sim.collision.COLLISION_KINDS``).
 The learned planner's own view is ``bench/branch_q.py --scenario=curved``.
 ``--scenario=interaction`` traces the interaction scene (Table 3) instead, every decision by
 default (there the walker column is empty), to read its follow / change / keep phases off.
@@ -28,7 +28,7 @@ from jaxplan.evaluation import probes
 from jaxplan.evaluation import scenarios as sc
 from jaxplan.evaluation.rollout import rollout
 from jaxplan.evaluation.run import PLANNERS, load_workdir, make_planners
-from jaxplan.sim.env import COLLISION_KINDS
+from jaxplan.sim.collision import COLLISION_KINDS
 
 
 def main(argv: list[str]) -> None:

@@ -505,7 +505,9 @@ def test_comfort_parts_and_the_modular_split():
     """
     params = P(accel=2.0, decel=-3.0)
     ego = make_ego(v=10.0)
-    c, c_lat = ENV.comfort_parts(ego, jnp.float32(24.0), jnp.float32(3.5), params)
+    c, c_lat = reward.comfort_parts(
+        ego, jnp.float32(24.0), jnp.float32(3.5), params, ENV.cfg.spec.horizon, ENV.cfg.max_lanes
+    )
     np.testing.assert_allclose([c, c_lat], [-1.07703, -1.0], atol=1e-4)
     terms = reward.combine(
         jnp.float32(1.0), jnp.float32(0.5), c, jnp.bool_(False), params, "modular", c_lat
@@ -925,7 +927,7 @@ def test_boundary_jump_costs_lane_keeping_only():
 
     grid = speed_accels(jnp.float32(2.0), jnp.float32(-3.0), jnp.float32(5.0), DEFAULT_ENV.cfg.spec)
     np.testing.assert_allclose(np.asarray(grid), [-5.0, -3.0, 0.0, 2.0])  # emergency first
-    keep = DEFAULT_ENV.keep_lane_action_index(jnp.asarray(1, I32))
+    keep = DEFAULT_ENV.keep_lane_action(make_state(make_ego(v=10.0)), P())
     out = {}
     for a0 in (0.0, 2.25):
         ego = make_ego(v=10.0).replace(a_tau=jnp.asarray(a0, F32))

@@ -3,7 +3,7 @@
 All are computed over the decisions where the scene was running (``trace.alive``).
 
 * ``collision``: 1 if the scene ended in a collision (or off the road);
-* ``collision_kind``: its kind, an index into ``sim.env.COLLISION_KINDS`` (0: none), and
+* ``collision_kind``: its kind, an index into ``sim.collision.COLLISION_KINDS`` (0: none), and
   ``ego_at_fault``: 1 if the ego caused it;
 * ``min_ttc`` [s], ``min_gap`` [m]: to the front object in the ego's lanes, capped at
   ``TTC_CAP`` = 60 s and ``GAP_CAP`` = 100 m (no threat / nobody ahead);
@@ -39,7 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxplan.evaluation.rollout import Trace
-from jaxplan.sim.env import COLLISION_KINDS
+from jaxplan.sim.collision import COLLISION_KINDS
 from jaxplan.sim.types import lane_centres, nearest_lane
 
 TTC_CAP = 60.0  # [s]

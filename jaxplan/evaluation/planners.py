@@ -117,8 +117,8 @@ def predict_others(state: EnvState, params: EnvParams, dt: float):
 def _rear_contact(me: Ego, others, params: EnvParams) -> jax.Array:
     """(N,) bool: a contact with vehicle k would be k running into the ego's rear.
 
-    As :func:`jaxplan.sim.env.collision_kind` decides *rear*: the bodies overlap less along the
-    road than across it and k is behind.
+    As :func:`jaxplan.sim.collision.collision_kind` decides *rear*: the bodies overlap less
+    along the road than across it and k is behind.
     """
     ds = wrap_ds(others.s - me.s, params.ring_length)
     pen_s = 0.5 * (params.ego_length + others.length) - jnp.abs(ds)
@@ -232,7 +232,10 @@ def candidate_scores(env: TrafficEnv, state: EnvState, params: EnvParams) -> dic
     t_collide = jnp.where(collides, (first + 1) * spec.dt, n_d * d * spec.dt)
     v_dec = jnp.moveaxis(grid.v[..., d : n_d * d + 1 : d], -1, 0)  # (n_d, Cp, Cs)
     e_dec = reward.efficiency(v_dec, params.v_ref)
-    comfort = env.comfort(ego, grid.end_s, grid.end_l, params, env.bend_accel(grid))
+    a_n_peak = reward.bend_accel(grid, env.cfg.decision_steps)
+    comfort, _ = reward.comfort_parts(
+        ego, grid.end_s, grid.end_l, params, spec.horizon, env.cfg.max_lanes, a_n_peak
+    )
     total = jnp.sum(f_dec + params.lambda_e * e_dec, axis=0) + params.lambda_c * comfort
     safety_raw = jnp.min(f_dec, axis=0)
     rank = jnp.where(collides, COLLIDES + 10.0 * t_collide + safety_raw, total)

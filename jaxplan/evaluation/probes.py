@@ -227,10 +227,11 @@ def build_scene(env: TrafficEnv, base: EnvParams, probe: str, var: Variant):
         a_tau=zero,
         a_n=zero,
         target_lane=jnp.asarray(var.ego_lane, jnp.int32),
-        path_idx=env.keep_lane_action_index(jnp.asarray(var.ego_lane, jnp.int32)),
+        path_idx=jnp.zeros((), jnp.int32),  # the keep-lane candidate, set below
         speed_idx=jnp.asarray(env.cfg.spec.uniform_index or 0, jnp.int32),
     )
-    return EnvState(ego=ego, others=others, peds=peds, t=jnp.zeros((), jnp.int32)), params
+    state = EnvState(ego=ego, others=others, peds=peds, t=jnp.zeros((), jnp.int32))
+    return state.replace(ego=ego.replace(path_idx=env.keep_lane_action(state, params))), params
 
 
 def _stack(trees):

@@ -40,7 +40,7 @@ class Trace:
     gap_front: jax.Array  # (T,) bumper gap to the front object in the ego's lanes [m]
     ttc: jax.Array  # (T,) time to collision with it (inf when not closing) [s]
     crashed: jax.Array  # (T,) bool: this decision ended in a collision
-    collision_kind: jax.Array  # (T,) int32 index into sim.env.COLLISION_KINDS (0: none)
+    collision_kind: jax.Array  # (T,) int32 index into sim.collision.COLLISION_KINDS (0: none)
     ego_at_fault: jax.Array  # (T,) bool: the ego caused this decision's collision
     alive: jax.Array  # (T,) bool: the scene was running at this decision
     others_s: jax.Array  # (T, N) [m]

@@ -15,6 +15,9 @@ import jax.numpy as jnp
 from jaxplan.sim.fastmath import sin_cos, wrap_ds
 from jaxplan.sim.types import Ego, EnvParams, Pedestrians, Vehicles
 
+# Kinds of the first collision of a decision (info["collision_kind"]); see collision_kind().
+COLLISION_KINDS = ("none", "front", "rear", "side", "pedestrian", "parked", "offroad")
+
 
 def _axes(yaw: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Forward and left unit axes of a body with heading ``yaw``, each ``(..., 2)``."""
@@ -204,3 +207,40 @@ def off_road(
     sin, cos = sin_cos(yaw) if trig is None else trig
     reach = 0.5 * length * jnp.abs(sin) + half_width * jnp.abs(cos)
     return jnp.abs(jnp.asarray(l, jnp.float32)) + reach > edge
+
+
+def collision_kind(
+    ego: Ego,
+    others: Vehicles,
+    with_v: jax.Array,
+    with_p: jax.Array,
+    out: jax.Array,
+    params: EnvParams,
+) -> tuple[jax.Array, jax.Array]:
+    """Kind of a contact (index into :data:`COLLISION_KINDS`) and whether the ego caused it.
+
+    A pedestrian, then a parked car, then the first moving vehicle touched, then leaving the
+    road. With a moving vehicle the contact is *front* (the ego runs into it: ego at fault) or
+    *rear* (it runs into the ego) when the bodies overlap less along the road than across it
+    (axis-aligned penetration depths), else *side*, caused by whichever moves towards the other
+    faster across the road.
+    """
+    k = jnp.argmax(with_v)
+    ds = wrap_ds(others.s[k] - ego.s, params.ring_length)
+    dl = others.l[k] - ego.l
+    pen_s = 0.5 * (params.ego_length + others.length[k]) - jnp.abs(ds)
+    pen_l = params.ego_half_width + others.half_width[k] - jnp.abs(dl)
+    towards = jnp.where(dl >= 0.0, 1.0, -1.0)
+    ego_lat = ego.v * sin_cos(ego.yaw)[0] * towards
+    other_lat = -others.v[k] * sin_cos(others.yaw[k])[0] * towards
+    longitudinal = pen_s <= pen_l
+    kind_v = jnp.where(longitudinal, jnp.where(ds > 0.0, 1, 2), 3)
+    fault_v = jnp.where(longitudinal, ds > 0.0, ego_lat >= other_lat)
+    any_v = jnp.any(with_v)
+    parked = any_v & others.parked[k]
+    ped = jnp.any(with_p)
+    kind = jnp.where(
+        ped, 4, jnp.where(parked, 5, jnp.where(any_v, kind_v, jnp.where(out, 6, 0)))
+    ).astype(jnp.int32)
+    fault = jnp.where(ped | parked, True, jnp.where(any_v, fault_v, out))
+    return kind, fault

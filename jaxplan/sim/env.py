@@ -29,13 +29,12 @@ from jaxplan.planning.candidates import (
     Trajectories,
     action_names,
     couple,
-    min_span,
     path_end_offsets,
     speed_plans,
     station_profile,
 )
 from jaxplan.sim import features, reward
-from jaxplan.sim.collision import ego_collision, off_road
+from jaxplan.sim.collision import collision_kind, ego_collision, off_road
 from jaxplan.sim.fastmath import (
     materialise,
     ring_mod,
@@ -64,8 +63,6 @@ from jaxplan.sim.types import (
 from jaxplan.sim.validate import MAX_YAW, state_flag
 
 LANE_ACTIONS = ("relative", "absolute")
-# Kinds of the first collision of a decision (info["collision_kind"]); see collision_kind().
-COLLISION_KINDS = ("none", "front", "rear", "side", "pedestrian", "parked", "offroad")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -347,80 +344,6 @@ class TrafficEnv:
             sur=sur,
         )
 
-    def comfort(
-        self,
-        ego: Ego,
-        end_s: jax.Array,
-        end_l: jax.Array,
-        params: EnvParams,
-        a_n_peak: jax.Array | float = 0.0,
-    ):
-        """Eq. 25 of a decided end-point ``(end_s, end_l)`` (any shape) from state ``ego``.
-
-        The reference ``(S_r, L_r)`` is the end-point of uniform motion, ``s + v cos(yaw) T``,
-        while keeping the lane the ego is in: the lane its last decision ended in
-        (``ego.target_lane``). Continuing a lane change therefore costs no comfort; starting,
-        reversing or aborting one does (docs/paper_notes.md, eq. 25). With
-        ``comfort_lat_accel > 0`` the bend's peak normal acceleration over the executed part,
-        ``a_n_peak`` (:meth:`bend_accel`), costs ``max(0, a_n_peak - a_c) / a_c`` on top.
-        """
-        return self.comfort_parts(ego, end_s, end_l, params, a_n_peak)[0]
-
-    def comfort_parts(
-        self,
-        ego: Ego,
-        end_s: jax.Array,
-        end_l: jax.Array,
-        params: EnvParams,
-        a_n_peak: jax.Array | float = 0.0,
-    ) -> tuple[jax.Array, jax.Array]:
-        """(C, C_lat): eq. 25 as in :meth:`comfort`; ``C_lat = -|L_t - L_r| / l_scale``,
-        what the path choice costs on its own (``reward.split = "modular"``,
-        :func:`jaxplan.sim.reward.combine`)."""
-        ref_s = ego.s + ego.v * sin_cos(ego.yaw)[1] * self.cfg.spec.horizon
-        ref_l = lane_centres(params.num_lanes, params.lane_width, self.cfg.max_lanes)[
-            jnp.clip(ego.target_lane, 0, params.num_lanes - 1).astype(jnp.int32)
-        ]
-        s_scale, l_scale = self.comfort_scales(ego, params)
-        c = reward.comfort(end_s, end_l, ref_s, ref_l, s_scale, l_scale)
-        a_c = params.comfort_lat_accel
-        lateral = jnp.maximum(jnp.abs(a_n_peak) - a_c, 0.0) / jnp.maximum(a_c, 1e-3)
-        c_lat = -jnp.abs(end_l - ref_l) / l_scale
-        return c - jnp.where(a_c > 0.0, lateral, 0.0), c_lat
-
-    def bend_accel(self, traj: Trajectories) -> jax.Array:
-        """Peak normal acceleration from the road's curvature over the executed part [m/s^2].
-
-        ``v^2 |kappa_r| / (1 - kappa_r l)``: what driving this speed through the bend costs,
-        without the lane change's own lateral acceleration (eq. 25 charges the lane change).
-        """
-        d = self.cfg.decision_steps + 1
-        k = traj.kappa_road[..., :d]
-        q = jnp.maximum(1.0 - k * traj.l[..., :d], 1e-3)
-        return jnp.max(traj.v[..., :d] ** 2 * jnp.abs(k) / q, axis=-1)
-
-    def comfort_scales(self, ego: Ego, params: EnvParams) -> tuple[jax.Array, jax.Array]:
-        """Station and lateral scales of eq. 25 (1 m each when not normalised).
-
-        The station scale is the spread of the speed candidates' end stations. With
-        ``comfort_fixed_scale`` (default) it is the spread at speed, ``(a_e - d_e) T^2 / 2``, at
-        every speed, so one acceleration costs the same comfort at standstill as at speed;
-        without it, the spread at the ego's speed, which shrinks to ``a_e T^2 / 2`` at
-        standstill (where the braking candidates cannot brake) and so makes moving off 2.5x as
-        uncomfortable as the same acceleration at speed (docs/paper_notes.md, eq. 25).
-        """
-        spec = self.cfg.spec
-        t = spec.horizon
-        vs = ego.v * sin_cos(ego.yaw)[1]
-        s_max = vs * t + 0.5 * params.accel * t**2
-        s_min = min_span(vs, t, params.decel)
-        at_speed = 0.5 * (params.accel - params.decel) * t**2
-        spread = jnp.where(params.comfort_fixed_scale > 0.5, at_speed, s_max - s_min)
-        on = params.comfort_normalise > 0.5
-        s_scale = jnp.where(on, jnp.maximum(spread, 1e-3), 1.0)
-        l_scale = jnp.where(on, params.lane_width, 1.0)
-        return s_scale, l_scale
-
     # ----------------------------------------------------------------------------- reset
     def reset(self, key: jax.Array, params: EnvParams):
         state = self.reset_env(key, params)
@@ -490,7 +413,7 @@ class TrafficEnv:
             a_tau=jnp.zeros((), f32),
             a_n=jnp.zeros((), f32),
             target_lane=ego_lane.astype(jnp.int32),
-            path_idx=self.keep_lane_action_index(ego_lane),
+            path_idx=jnp.zeros((), jnp.int32),  # the keep-lane candidate, set below
             speed_idx=jnp.asarray(cfg.spec.uniform_index or 0, jnp.int32),
         )
         others = Vehicles(
@@ -510,13 +433,8 @@ class TrafficEnv:
         peds = self._spawn_pedestrians(
             (k_ped, k_ped_s, k_ped_side, k_ped_dir, k_ped_cross, k_ped_wait), m, hard, params
         )
-        return EnvState(ego=ego, others=others, peds=peds, t=jnp.zeros((), jnp.int32))
-
-    def keep_lane_action_index(self, lane: jax.Array) -> jax.Array:
-        """The path index that keeps ``lane`` (relative: the middle one; absolute: the lane)."""
-        if self.relative:
-            return jnp.asarray((self.cfg.spec.num_path - 1) // 2, jnp.int32)
-        return jnp.clip(lane, 0, self.cfg.spec.num_path - 1).astype(jnp.int32)
+        state = EnvState(ego=ego, others=others, peds=peds, t=jnp.zeros((), jnp.int32))
+        return state.replace(ego=ego.replace(path_idx=self.keep_lane_action(state, params)))
 
     def _safe_spawn_speeds(self, s, lane, v, active, ego_lane, ego_v, params: EnvParams):
         """Caps each speed so the gap ahead in its lane is eq. 22's safe distance to a standstill.
@@ -719,7 +637,10 @@ class TrafficEnv:
         fr = features.front_rear(sur, own, params.ego_length)
         f = reward.safety(fr, new_ego.v, params)
         e = reward.efficiency(new_ego.v, params.v_ref)
-        c, c_lat = self.comfort_parts(ego, traj.end_s, traj.end_l, params, self.bend_accel(traj))
+        a_n_peak = reward.bend_accel(traj, cfg.decision_steps)
+        c, c_lat = reward.comfort_parts(
+            ego, traj.end_s, traj.end_l, params, spec.horizon, cfg.max_lanes, a_n_peak
+        )
         jump = jnp.abs(traj.a_tau[0] - ego.a_tau) / (params.accel - params.decel)
         terms = reward.combine(f, e, c, crashed, params, cfg.reward_split, c_lat, jump)
         info = {
@@ -786,7 +707,7 @@ class TrafficEnv:
 
         Returns:
             (others, peds, {"crashed", "kind", "ego_fault"}) after the decision; ``kind`` indexes
-            :data:`COLLISION_KINDS` for the first contact.
+            :data:`~jaxplan.sim.collision.COLLISION_KINDS` for the first contact.
         """
         cfg = self.cfg
         spec = cfg.spec
@@ -850,40 +771,3 @@ def _where_rows(mask: jax.Array, a, b):
         return jnp.where(mask.reshape(mask.shape + (1,) * (x.ndim - 1)), x, y)
 
     return jax.tree.map(pick, a, b)
-
-
-def collision_kind(
-    ego: Ego,
-    others: Vehicles,
-    with_v: jax.Array,
-    with_p: jax.Array,
-    out: jax.Array,
-    params: EnvParams,
-) -> tuple[jax.Array, jax.Array]:
-    """Kind of a contact (index into :data:`COLLISION_KINDS`) and whether the ego caused it.
-
-    A pedestrian, then a parked car, then the first moving vehicle touched, then leaving the
-    road. With a moving vehicle the contact is *front* (the ego runs into it: ego at fault) or
-    *rear* (it runs into the ego) when the bodies overlap less along the road than across it
-    (axis-aligned penetration depths), else *side*, caused by whichever moves towards the other
-    faster across the road.
-    """
-    k = jnp.argmax(with_v)
-    ds = wrap_ds(others.s[k] - ego.s, params.ring_length)
-    dl = others.l[k] - ego.l
-    pen_s = 0.5 * (params.ego_length + others.length[k]) - jnp.abs(ds)
-    pen_l = params.ego_half_width + others.half_width[k] - jnp.abs(dl)
-    towards = jnp.where(dl >= 0.0, 1.0, -1.0)
-    ego_lat = ego.v * sin_cos(ego.yaw)[0] * towards
-    other_lat = -others.v[k] * sin_cos(others.yaw[k])[0] * towards
-    longitudinal = pen_s <= pen_l
-    kind_v = jnp.where(longitudinal, jnp.where(ds > 0.0, 1, 2), 3)
-    fault_v = jnp.where(longitudinal, ds > 0.0, ego_lat >= other_lat)
-    any_v = jnp.any(with_v)
-    parked = any_v & others.parked[k]
-    ped = jnp.any(with_p)
-    kind = jnp.where(
-        ped, 4, jnp.where(parked, 5, jnp.where(any_v, kind_v, jnp.where(out, 6, 0)))
-    ).astype(jnp.int32)
-    fault = jnp.where(ped | parked, True, jnp.where(any_v, fault_v, out))
-    return kind, fault

@@ -29,7 +29,10 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from jaxplan.planning.candidates import Trajectories, min_span
+from jaxplan.sim.fastmath import sin_cos
 from jaxplan.sim.features import FrontRear, safe_distance
+from jaxplan.sim.types import Ego, lane_centres
 
 
 @struct.dataclass
@@ -77,6 +80,73 @@ def comfort(
     return -jnp.sqrt(((end_s - ref_s) / s_scale) ** 2 + ((end_l - ref_l) / l_scale) ** 2)
 
 
+def comfort_scales(ego: Ego, params, horizon: float) -> tuple[jax.Array, jax.Array]:
+    """Station and lateral scales of eq. 25 [m] (1 m each when not normalised).
+
+    The station scale is the spread of the speed candidates' end stations over the planning
+    horizon ``T = horizon`` [s]. With ``comfort_fixed_scale`` (default) it is the spread at
+    speed, ``(a_e - d_e) T^2 / 2``, at every speed, so one acceleration costs the same comfort at
+    standstill as at speed; without it, the spread at the ego's speed, which shrinks to
+    ``a_e T^2 / 2`` at standstill (where the braking candidates cannot brake) and so makes moving
+    off 2.5x as uncomfortable as the same acceleration at speed (docs/paper_notes.md, eq. 25).
+    """
+    t = horizon
+    vs = ego.v * sin_cos(ego.yaw)[1]
+    s_max = vs * t + 0.5 * params.accel * t**2
+    s_min = min_span(vs, t, params.decel)
+    at_speed = 0.5 * (params.accel - params.decel) * t**2
+    spread = jnp.where(params.comfort_fixed_scale > 0.5, at_speed, s_max - s_min)
+    on = params.comfort_normalise > 0.5
+    s_scale = jnp.where(on, jnp.maximum(spread, 1e-3), 1.0)
+    l_scale = jnp.where(on, params.lane_width, 1.0)
+    return s_scale, l_scale
+
+
+def comfort_parts(
+    ego: Ego,
+    end_s: jax.Array,
+    end_l: jax.Array,
+    params,
+    horizon: float,
+    max_lanes: int,
+    a_n_peak: jax.Array | float = 0.0,
+) -> tuple[jax.Array, jax.Array]:
+    """``(C, C_lat)`` of a decided end-point ``(end_s, end_l)`` (any shape) from state ``ego``.
+
+    C is eq. 25 (:func:`comfort`). The reference ``(S_r, L_r)`` is the end-point of uniform
+    motion over the horizon ``T = horizon`` [s], ``s + v cos(yaw) T``, while keeping the lane
+    the ego is in: the lane its last decision ended in (``ego.target_lane``; ``max_lanes`` lane
+    slots). Continuing a lane change therefore costs no comfort; starting, reversing or aborting
+    one does (docs/paper_notes.md, eq. 25). With ``comfort_lat_accel > 0`` the bend's peak normal
+    acceleration over the executed part, ``a_n_peak`` [m/s^2] (:func:`bend_accel`), costs
+    ``max(0, a_n_peak - a_c) / a_c`` on top. ``C_lat = -|L_t - L_r| / l_scale`` is what the path
+    choice costs on its own (``reward.split = "modular"``, :func:`combine`).
+    """
+    ref_s = ego.s + ego.v * sin_cos(ego.yaw)[1] * horizon
+    ref_l = lane_centres(params.num_lanes, params.lane_width, max_lanes)[
+        jnp.clip(ego.target_lane, 0, params.num_lanes - 1).astype(jnp.int32)
+    ]
+    s_scale, l_scale = comfort_scales(ego, params, horizon)
+    c = comfort(end_s, end_l, ref_s, ref_l, s_scale, l_scale)
+    a_c = params.comfort_lat_accel
+    lateral = jnp.maximum(jnp.abs(a_n_peak) - a_c, 0.0) / jnp.maximum(a_c, 1e-3)
+    c_lat = -jnp.abs(end_l - ref_l) / l_scale
+    return c - jnp.where(a_c > 0.0, lateral, 0.0), c_lat
+
+
+def bend_accel(traj: Trajectories, decision_steps: int) -> jax.Array:
+    """Peak normal acceleration from the road's curvature over the executed part [m/s^2].
+
+    ``v^2 |kappa_r| / (1 - kappa_r l)`` over the first ``decision_steps`` planning periods of
+    ``traj`` (``(..., K)`` samples, result ``(...)``): what driving this speed through the bend
+    costs, without the lane change's own lateral acceleration (eq. 25 charges the lane change).
+    """
+    d = decision_steps + 1
+    k = traj.kappa_road[..., :d]
+    q = jnp.maximum(1.0 - k * traj.l[..., :d], 1e-3)
+    return jnp.max(traj.v[..., :d] ** 2 * jnp.abs(k) / q, axis=-1)
+
+
 SPLITS = ("paper", "full", "lc_full", "modular")
 
 
@@ -93,7 +163,7 @@ def combine(
     """Eq. 21 and the per-network rewards of section 3.3.1.
 
     ``"modular"`` needs ``c_lat``, the part of C that the path choice costs on its own
-    (``TrafficEnv.comfort_parts``): lane keeping gets the paper's F + lambda_e E, lane changing
+    (:func:`comfort_parts`): lane keeping gets the paper's F + lambda_e E, lane changing
     F + lambda_e E + lambda_c C_lat.
 
     ``jump`` (``(a_e - d_e)``-normalised ``|a_tau_new(0) - a_tau_old(T_d)|``, the step of the
