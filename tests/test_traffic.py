@@ -14,9 +14,15 @@ import pytest
 
 from jaxplan.sim.traffic import (
     idm_accel,
+    idm_step,
+    integrate,
+    leaders,
+    mobil_step,
+    occupancy,
     occupied_lane_range,
     occupied_lanes,
     pedestrians_step,
+    traffic_bodies,
     traffic_step,
 )
 from jaxplan.sim.types import Ego, EnvParams, Pedestrians, Vehicles
@@ -444,6 +450,119 @@ def test_pedestrians_step():
     out = walk(peds)
     assert bool(jnp.all((out.l >= 4.0) & (out.l <= 6.0)))
     np.testing.assert_allclose(out.s[0], 10.0 + 20.0, rtol=1e-5)
+
+
+# --------------------------------------------------------------------------- the named steps
+# Two lanes of 3.5 m: lane 0 (left) centred at l = +1.75, lane 1 at -1.75; a body of half width
+# 0.95 occupies a lane when its centre is within 1.75 + 0.95 = 2.7 m of the lane's centre.
+TWO = EnvParams(num_lanes=2)
+L0, L1 = 1.75, -1.75
+
+
+def _idm_np(v, v_des, gap, v_lead, a=1.5, b=2.0, t_h=1.2, s0=2.0):
+    """The others' IDM (defaults idm_a, idm_b, idm_T, idm_s0) written out in float64."""
+    s_star = s0 + max(0.0, v * t_h + v * (v - v_lead) / (2.0 * np.sqrt(a * b)))
+    return a * (1.0 - (v / v_des) ** 4 - (s_star / gap) ** 2)
+
+
+def _steps(others, ego, params):
+    occ = occupancy(others, ego, params)
+    bodies = traffic_bodies(others, ego, occ, params)
+    return occ, bodies, leaders(others, bodies, occ, params)
+
+
+def test_leaders_by_hand():
+    """A (s = 10) and B (s = 40) in lane 1, C (s = 25) in lane 0, the ego off the road: A's
+    leader is B 30 m ahead, B and C have none (A is behind B; nothing ahead in lane 0); B's
+    follower is A 30 m back, A has none; A's left leader is C 15 m ahead, B's left follower C
+    15 m back; C's right leader is B and its right follower A, both 15 m away."""
+    others = make_vehicles([10.0, 40.0, 25.0], [L1, L1, L0], [10, 8, 9], [15] * 3, [1, 1, 0])
+    _, _, near = _steps(others, make_ego(), TWO)
+    inf = np.inf
+    np.testing.assert_allclose(near["own"].d, [30.0, inf, inf])
+    np.testing.assert_allclose(near["own"].v[0], 8.0)  # B's speed
+    np.testing.assert_allclose(near["cur_foll"].d, [inf, 30.0, inf])
+    np.testing.assert_allclose(near["left_lead"].d[0], 15.0)
+    np.testing.assert_allclose(near["left_foll"].d[1], 15.0)
+    np.testing.assert_allclose([near["right_lead"].d[2], near["right_foll"].d[2]], [15.0, 15.0])
+    np.testing.assert_allclose(near["right_lead"].v[2], 8.0)  # B
+    np.testing.assert_allclose(near["right_foll"].v[2], 10.0)  # A
+    # The ego in lane 1 at s = 20 (between A and B) is A's leader instead, 10 m ahead.
+    ego = make_ego(s=20.0, l=L1, v=5.0)
+    _, _, near = _steps(others, ego, TWO)
+    assert bool(near["own"].is_ego[0])
+    np.testing.assert_allclose([near["own"].d[0], near["own"].v[0]], [10.0, 5.0])
+
+
+def test_idm_step_by_hand():
+    """A (lane 1, 10 m/s, wants 15) 30 m behind B (8 m/s): bumper gap 25.5 m, the numpy IDM.
+    C (lane 0, 10 m/s, free road, coop 0.5) with the ego 20 m ahead in lane 1 signalling lane
+    0: a = 0.5 a_free + 0.5 min(a_free, a_behind_ego); without the signal a = a_free."""
+    others = make_vehicles(
+        [0.0, 30.0, 100.0], [L1, L1, L0], [10, 8, 10], [15, 8, 15], [1, 1, 0], coop=[0, 0, 0.5]
+    )
+    want_a = _idm_np(10.0, 15.0, 25.5, 8.0)
+    a_free = 1.5 * (1.0 - (10.0 / 15.0) ** 4)
+    a_ego = _idm_np(10.0, 15.0, 20.0 - 4.5, 8.0)
+    assert a_ego < a_free  # so the min is the ego's
+    for target, want_c in ((0, 0.5 * a_free + 0.5 * a_ego), (1, a_free)):
+        ego = make_ego(s=120.0, l=L1, v=8.0, target_lane=target)
+        occ, _, near = _steps(others, ego, TWO)
+        got = idm_step(others, ego, near["own"], occ, TWO)
+        np.testing.assert_allclose([got[0], got[2]], [want_a, want_c], rtol=1e-5, atol=1e-6)
+
+
+def test_mobil_step_changes_when_the_incentive_beats_the_threshold():
+    """Car 0 (lane 1, 12 m/s, wants 15) 50 m behind a 5 m/s leader, lane 0 free (car 2 half a
+    ring away counts as behind): incentive a_new - a_old = IDM on a free road minus IDM at the
+    45.5 m bumper gap (politeness 0). With the threshold just below it car 0 targets lane 0, just
+    above it keeps lane 1; a vehicle that does not consider a change (mobil_rate 0) keeps."""
+    others = _mobil_scene(None)
+    ego = make_ego()
+    incentive = 1.5 * (1.0 - (12.0 / 15.0) ** 4) - _idm_np(12.0, 15.0, 45.5, 5.0)
+    np.testing.assert_allclose(incentive, 1.1972, atol=1e-4)  # the test above, by hand
+    key = jax.random.PRNGKey(0)
+    for a_th, rate, want in ((incentive - 0.01, 20.0, 0), (incentive + 0.01, 20.0, 1),
+                             (incentive - 0.01, 0.0, 1)):  # fmt: skip
+        params = MOBIL_PARAMS.replace(mobil_threshold=F32(a_th), mobil_rate=F32(rate))
+        occ, bodies, near = _steps(others, ego, params)
+        target = mobil_step(key, others, ego, near, bodies, occ, params, DT)
+        assert int(target[0]) == want, (a_th, rate)
+        np.testing.assert_array_equal(target[1:], [1, 0])
+
+
+def test_integrate_by_hand():
+    """dt = 0.5 s. Car 0 keeps its lane at 10 m/s with a = 1: v = 10.5, s += 10 x 0.5 + 0.5 x
+    0.25 = 5.125. Car 1 starts a change from lane 1 to lane 0: progress floor 0.01, lateral
+    speed (pi 3.5 / 4) sqrt(0.01 x 0.99), l += 0.5 of it, yaw = atan2(l_dot, 10), the station
+    step shortened by cos(yaw). Car 2 at 1 m/s brakes at -4: stops without rolling back (v = 0,
+    s += max(0, 0.5 - 0.5) = 0). Car 3 is parked: nothing moves."""
+    others = make_vehicles(
+        [10.0, 50.0, 90.0, 130.0], [L1] * 4, [10, 10, 1, 0], [15] * 4, [1] * 4,
+        parked=[False, False, False, True],
+    )  # fmt: skip
+    accel = jnp.asarray([1.0, 1.0, -4.0, 1.0], F32)
+    target = jnp.asarray([1, 0, 1, 0], jnp.int32)
+    out = integrate(others, accel, target, TWO, 0.5)
+    lat = np.pi * 3.5 / 4.0 * np.sqrt(0.01 * 0.99)
+    yaw = np.arctan2(lat, 10.0)
+    np.testing.assert_allclose(out.v, [10.5, 10.5, 0.0, 0.0], rtol=1e-6)
+    np.testing.assert_allclose(out.s, [15.125, 50.0 + 5.125 * np.cos(yaw), 90.0, 130.0], rtol=1e-6)
+    np.testing.assert_allclose(out.l, [L1, L1 + 0.5 * lat, L1, L1], rtol=1e-5)
+    np.testing.assert_allclose(out.yaw, [0.0, yaw, 0.0, 0.0], atol=1e-6)
+    np.testing.assert_array_equal(out.target_lane, [1, 0, 1, 1])  # the parked car keeps its own
+    np.testing.assert_array_equal(out.lane, [1, 1, 1, 1])
+
+
+def test_traffic_step_is_its_named_steps():
+    """traffic_step == integrate(idm_step, mobil_step) on the MOBIL scene, field by field."""
+    others, ego, key = _mobil_scene(1.75), make_ego(), jax.random.PRNGKey(3)
+    occ, bodies, near = _steps(others, ego, MOBIL_PARAMS)
+    accel = idm_step(others, ego, near["own"], occ, MOBIL_PARAMS)
+    target = mobil_step(key, others, ego, near, bodies, occ, MOBIL_PARAMS, DT)
+    want = integrate(others, accel, target, MOBIL_PARAMS, DT)
+    got = traffic_step(key, others, ego, MOBIL_PARAMS, DT)
+    chex.assert_trees_all_close(got, want, rtol=1e-6, atol=1e-6)
 
 
 if __name__ == "__main__":

@@ -443,60 +443,35 @@ def _idm_behind(v, v_des, length, d, lead_v, lead_length, params):
     return idm_accel(v, v_des, d - 0.5 * (length + lead_length), lead_v, params)
 
 
-def traffic_step(
-    key: jax.Array,
-    others: Vehicles,
-    ego: Ego,
-    params: EnvParams,
-    dt: float,
-    peds: Pedestrians | None = None,
-) -> Vehicles:
-    """Advances the other vehicles by ``dt`` seconds (IDM + MOBIL + cooperative yielding).
+class Occupancy(NamedTuple):
+    """Lanes the other vehicles and the ego occupy by eq. 20, as index intervals (int32)."""
 
-    Longitudinal: IDM behind the nearest object ahead (other active vehicles, parked ones at
-    speed 0, and the ego) that occupies one of the lanes the vehicle occupies (eq. 20).
+    lo: jax.Array  # (N,) lowest lane each vehicle occupies
+    hi: jax.Array  # (N,) highest (lo > hi: none)
+    ego_lo: jax.Array  # () lowest lane the ego occupies
+    ego_hi: jax.Array  # () highest
 
-    Cooperative yielding: when ``ego.target_lane`` is a lane vehicle ``k`` occupies, the ego does
-    not occupy that lane yet and is ahead of ``k`` by at most 60 m (centre distance), ``k`` uses
-    ``a = (1 - coop_k) a_without_ego + coop_k min(a_without_ego, a_ego_as_leader)``.
 
-    Lateral: a vehicle that is not changing lanes considers a change with probability
-    ``mobil_rate * dt``. MOBIL: a neighbour lane qualifies if
-    ``a_new_self - a_old_self + p (a_nf' - a_nf + a_of' - a_of) > a_th`` (nf: new follower, of: old
-    follower, primes after the change, ``p = mobil_politeness``, ``a_th = mobil_threshold``), the
-    new follower brakes no harder than ``mobil_b_safe`` (``a_nf' >= -b_safe``) and both new bumper
-    gaps are positive. Parked followers do not count in the incentive (they never accelerate).
-    The ego counts as a follower with IDM desired speed ``v_ref``. If both neighbours qualify,
-    the larger incentive wins (left on a tie).
-
-    A change moves ``l`` towards the target centre with the cosine profile of duration
-    ``T = lane_change_time``: lateral speed ``(pi L / T) sqrt(x (1 - x))`` at progress
-    ``x = 1 - |l_target - l| / L`` (floored at 0.01 so it starts; this autonomous law traces
-    ``l(t) = L (1 - cos(pi t / T)) / 2``), capped at ``v tan(0.3)``; ``yaw = atan2(l_dot, v)``.
-    Within 0.05 m of the target centre ``l`` snaps to it, ``yaw = 0`` and the change ends.
-
-    Integration: ``v' = max(v + a dt, 0)``, ``s' = mod(s + max(0, v dt + a dt^2 / 2) cos(yaw'),
-    ring_length)``. Parked and inactive vehicles do not move.
-
-    Args:
-        key: PRNG key for the lane-change considerations.
-        others: the other vehicles, shapes ``(N,)``.
-        ego: the ego (scalars); it is not moved here.
-        params: scenario parameters.
-        dt: time step [s].
-        peds: pedestrians (obstacles in the lanes they claim, :func:`ped_lane_range`).
-
-    Returns:
-        The vehicles after ``dt``.
-    """
-    f32 = jnp.float32
-    n = others.s.shape[0]
-    ring = params.ring_length
-    moves = others.active & ~others.parked
-    v = others.v.astype(f32)
+def occupancy(others: Vehicles, ego: Ego, params: EnvParams) -> Occupancy:
+    """The eq. 20 lane intervals of the others and of the ego (:func:`occupied_lane_range`)."""
     lo, hi = occupied_lane_range(others.l, others.half_width, params)
     ego_lo, ego_hi = occupied_lane_range(ego.l, params.ego_half_width, params)
+    return Occupancy(lo, hi, ego_lo, ego_hi)
 
+
+def traffic_bodies(
+    others: Vehicles,
+    ego: Ego,
+    occ: Occupancy,
+    params: EnvParams,
+    peds: Pedestrians | None = None,
+) -> _Bodies:
+    """Everything a vehicle may follow or be followed by: the others (parked ones at speed 0),
+    the ego (index N, IDM desired speed ``v_ref``) and the pedestrians (N + 1 ...), each in the
+    lanes it occupies or claims (eq. 20; a pedestrian's claim is :func:`ped_lane_range`), with
+    lengths along the road (a pedestrian is a disc, ``2 r`` long). ``(N + 1 + M,)``."""
+    f32 = jnp.float32
+    n = others.s.shape[0]
     if peds is None:
         peds = Pedestrians.free(*(jnp.zeros((0,), f32) for _ in range(7)), jnp.zeros((0,), bool))
     p_lo, p_hi = ped_lane_range(peds, params)
@@ -510,29 +485,37 @@ def traffic_step(
         return jnp.concatenate(parts)
 
     m = peds.s.shape[0]
-    bodies = _Bodies(
-        s=cat(others.s.astype(f32), ego.s, ring_mod(peds.s, ring)),
+    v = others.v.astype(f32)
+    return _Bodies(
+        s=cat(others.s.astype(f32), ego.s, ring_mod(peds.s, params.ring_length)),
         v=cat(jnp.where(others.parked, 0.0, v), ego.v, peds.vs),
         v_des=cat(others.v_des.astype(f32), params.v_ref, jnp.zeros((m,), f32)),
         length=cat(others.length.astype(f32), params.ego_length, 2.0 * peds.radius),
-        lo=cat(lo, ego_lo, p_lo),
-        hi=cat(hi, ego_hi, p_hi),
+        lo=cat(occ.lo, occ.ego_lo, p_lo),
+        hi=cat(occ.hi, occ.ego_hi, p_hi),
         present=cat(others.active, True, peds.active & (p_lo <= p_hi)),
         reacts=cat(~others.parked, True, jnp.zeros((m,), bool)),
         is_ego=cat(jnp.zeros((n,), bool), True, jnp.zeros((m,), bool)),
     )
-    v_des = bend_speed(others.s, others.v_des.astype(f32), params)
 
-    def follow(lead: _Nearest):
-        return _idm_behind(v, v_des, others.length, lead.d, lead.v, lead.length, params)
 
+def leaders(others: Vehicles, bodies: _Bodies, occ: Occupancy, params: EnvParams) -> dict:
+    """The nearest bodies each vehicle's IDM and MOBIL read (:func:`_nearest_bodies`).
+
+    ``"own"``: the leader over every lane the vehicle occupies (its IDM); ``"cur_lead"`` /
+    ``"cur_foll"``: leader and follower in the lane its CG is in; ``"left_*"`` / ``"right_*"``:
+    the same in the lane to its left (index - 1) and right (+ 1), MOBIL's candidates.
+
+    Returns:
+        ``name -> _Nearest``, each field ``(N,)``.
+    """
     lane = others.lane
-    near = _nearest_bodies(
+    return _nearest_bodies(
         others.s,
         bodies,
-        ring,
+        params.ring_length,
         {
-            "own": (lo, hi, True),  # longitudinal: leader over all occupied lanes
+            "own": (occ.lo, occ.hi, True),  # longitudinal: leader over all occupied lanes
             "cur_lead": (lane, lane, True),  # MOBIL: the lane the CG is in and its neighbours
             "cur_foll": (lane, lane, False),
             "left_lead": (lane - 1, lane - 1, True),
@@ -542,26 +525,103 @@ def traffic_step(
         },
     )
 
-    # Longitudinal: leader over all occupied lanes.
-    a_own = follow(near["own"])
 
-    # Cooperative yielding to an ego that signals a change into k's lane.
-    ego_ahead = wrap_ds(ego.s - others.s, ring)
+def _desired_speed(others: Vehicles, params: EnvParams) -> jax.Array:
+    """The others' IDM desired speed, capped for the bend ahead (:func:`bend_speed`) [m/s]."""
+    return bend_speed(others.s, others.v_des.astype(jnp.float32), params)
+
+
+def _behind(others: Vehicles, lead: _Nearest, params: EnvParams) -> jax.Array:
+    """Each vehicle's IDM acceleration behind ``lead`` (free road where there is none)."""
+    v = others.v.astype(jnp.float32)
+    v_des = _desired_speed(others, params)
+    return _idm_behind(v, v_des, others.length, lead.d, lead.v, lead.length, params)
+
+
+def idm_step(
+    others: Vehicles, ego: Ego, own: _Nearest, occ: Occupancy, params: EnvParams
+) -> jax.Array:
+    """The others' longitudinal accelerations, ``(N,)`` [m/s^2]: IDM and cooperative yielding.
+
+    IDM (:func:`idm_accel`) behind ``own``, the nearest body ahead in any lane the vehicle
+    occupies (:func:`leaders`), towards its desired speed capped for the bend ahead.
+    Cooperative yielding: when ``ego.target_lane`` is a lane vehicle ``k`` occupies, the ego does
+    not occupy that lane yet and is ahead of ``k`` by at most 60 m (centre distance), ``k`` uses
+    ``a = (1 - coop_k) a_without_ego + coop_k min(a_without_ego, a_ego_as_leader)``.
+    """
+    v = others.v.astype(jnp.float32)
+    v_des = _desired_speed(others, params)
+    a_own = _behind(others, own, params)
+    ego_ahead = wrap_ds(ego.s - others.s, params.ring_length)
     tgt = ego.target_lane
     yields = (
-        (lo <= tgt)
-        & (tgt <= hi)
+        (occ.lo <= tgt)
+        & (tgt <= occ.hi)
         & (ego_ahead > 0.0)
         & (ego_ahead <= _YIELD_RANGE)
-        & ~((ego_lo <= tgt) & (tgt <= ego_hi))
+        & ~((occ.ego_lo <= tgt) & (tgt <= occ.ego_hi))
     )
     a_ego = idm_accel(
         v, v_des, ego_ahead - 0.5 * (others.length + params.ego_length), ego.v, params
     )
     a_yield = (1.0 - others.coop) * a_own + others.coop * jnp.minimum(a_own, a_ego)
-    accel = jnp.where(yields, a_yield, a_own)
+    return jnp.where(yields, a_yield, a_own)
 
-    # MOBIL lane-change decisions.
+
+def _respects_ego(others: Vehicles, ego: Ego, occ: Occupancy, params: EnvParams):
+    """``lane -> (N,) bool``: a change into ``lane`` leaves the ego the safe distance of eq. 22.
+
+    A lane the ego occupies or is changing into is allowed only where the bumper gap between
+    the vehicle and the ego is at least eq. 22's safe distance for whichever follows (always in
+    hard mode).
+    """
+    v = others.v.astype(jnp.float32)
+    ego_d = wrap_ds(others.s - ego.s, params.ring_length)  # > 0: the vehicle is ahead of the ego
+    ego_gap = jnp.abs(ego_d) - 0.5 * (others.length + params.ego_length)
+    need = jnp.where(
+        ego_d > 0.0,
+        safe_distance(ego.v, v, params),  # the ego would follow the vehicle
+        safe_distance(v, ego.v, params),  # the vehicle would follow the ego
+    )
+    ego_far = (ego_gap >= need) | (params.hard > 0.5)
+
+    def respects(t):
+        in_ego_lane = ((occ.ego_lo <= t) & (t <= occ.ego_hi)) | (t == ego.target_lane)
+        return ~in_ego_lane | ego_far
+
+    return respects
+
+
+def mobil_step(
+    key: jax.Array,
+    others: Vehicles,
+    ego: Ego,
+    near: dict,
+    bodies: _Bodies,
+    occ: Occupancy,
+    params: EnvParams,
+    dt: float,
+) -> jax.Array:
+    """The others' target lanes after MOBIL's lane-change decisions, ``(N,)`` int32.
+
+    A vehicle that is not changing lanes (its target is its lane and it is centred in it)
+    considers a change with probability ``mobil_rate * dt``. MOBIL: a neighbour lane qualifies
+    if ``a_new_self - a_old_self + p (a_nf' - a_nf + a_of' - a_of) > a_th`` (nf: new follower,
+    of: old follower, primes after the change, ``p = mobil_politeness``, ``a_th =
+    mobil_threshold``), the new follower brakes no harder than ``mobil_b_safe`` (``a_nf' >=
+    -b_safe``), both new bumper gaps are positive and the change respects the ego
+    (:func:`_respects_ego`). Parked followers do not count in the incentive (they never
+    accelerate); the ego counts as a follower with IDM desired speed ``v_ref``. If both
+    neighbours qualify, the larger incentive wins (left on a tie).
+
+    Args:
+        key: PRNG key of the considerations.
+        near: :func:`leaders`; bodies: :func:`traffic_bodies`; occ: :func:`occupancy`.
+        dt: the update's time step [s].
+    """
+    n = others.s.shape[0]
+    lane = others.lane
+    moves = others.active & ~others.parked
     centred = jnp.abs(others.l - _lane_centre(others.target_lane, params)) < _SNAP_TOL
     keeping = (others.target_lane == lane) & centred
     consider = rng_uniform(key, (n,)) < params.mobil_rate * dt
@@ -580,28 +640,14 @@ def traffic_step(
         return behind_self, behind_lead
 
     cur_lead, cur_foll = near["cur_lead"], near["cur_foll"]
-    a_old_self = follow(cur_lead)
+    a_old_self = _behind(others, cur_lead, params)
     o_reacts = jnp.isfinite(cur_foll.d) & cur_foll.reacts
     a_of, a_of_new = follower_change(cur_foll, cur_lead)
     d_old_follower = jnp.where(o_reacts, a_of_new - a_of, 0.0)
-
-    # The ego as a neighbour of the new lane: the change must leave it (or the changer) the
-    # safe distance of eq. 22, unless hard mode.
-    ego_d = wrap_ds(others.s - ego.s, ring)  # > 0: the vehicle is ahead of the ego
-    ego_gap = jnp.abs(ego_d) - 0.5 * (others.length + params.ego_length)
-    need = jnp.where(
-        ego_d > 0.0,
-        safe_distance(ego.v, v, params),  # the ego would follow the vehicle
-        safe_distance(v, ego.v, params),  # the vehicle would follow the ego
-    )
-    ego_far = (ego_gap >= need) | (params.hard > 0.5)
-
-    def respects_ego(t):
-        in_ego_lane = ((ego_lo <= t) & (t <= ego_hi)) | (t == ego.target_lane)
-        return ~in_ego_lane | ego_far
+    respects_ego = _respects_ego(others, ego, occ, params)
 
     def mobil(t, new_lead: _Nearest, new_foll: _Nearest):
-        a_new_self = follow(new_lead)
+        a_new_self = _behind(others, new_lead, params)
         f_reacts = jnp.isfinite(new_foll.d) & new_foll.reacts
         a_nf_new, a_nf = follower_change(new_foll, new_lead)
         d_new_follower = jnp.where(f_reacts, a_nf_new - a_nf, 0.0)
@@ -623,12 +669,30 @@ def traffic_step(
     go_left = can_change & ok_left & (~ok_right | (inc_left >= inc_right))
     go_right = can_change & ok_right & ~go_left
     target = jnp.where(go_left, lane - 1, jnp.where(go_right, lane + 1, others.target_lane))
-    # Stored once: every field of the result depends on the target lane or the acceleration,
-    # and XLA's CPU fusion would otherwise evaluate the IDM and MOBIL chains behind them once
-    # per field (BENCHMARKS.md, "the environment step after the fusion fix").
-    target, accel = materialise((target.astype(jnp.int32), accel))
+    return target.astype(jnp.int32)
 
-    # Lateral motion towards the target centre.
+
+def integrate(
+    others: Vehicles, accel: jax.Array, target: jax.Array, params: EnvParams, dt: float
+) -> Vehicles:
+    """The vehicles after ``dt`` seconds at accelerations ``accel`` towards lanes ``target``.
+
+    Lateral: ``l`` moves towards the target centre with the cosine profile of duration
+    ``T = lane_change_time``: lateral speed ``(pi L / T) sqrt(x (1 - x))`` at progress
+    ``x = 1 - |l_target - l| / L`` (floored at 0.01 so it starts; this autonomous law traces
+    ``l(t) = L (1 - cos(pi t / T)) / 2``), capped at ``v tan(0.3)``; ``yaw = atan2(l_dot, v)``.
+    Within 0.05 m of the target centre ``l`` snaps to it, ``yaw = 0`` and the change ends.
+    Longitudinal, without rolling backwards: ``v' = max(v + a dt, 0)``, ``s' = mod(s + max(0,
+    v dt + a dt^2 / 2) cos(yaw'), ring_length)``. Parked and inactive vehicles do not move.
+
+    Args:
+        others: the vehicles, ``(N,)``; accel: ``(N,)`` [m/s^2]; target: ``(N,)`` int32 lanes.
+        params: ``lane_width``, ``lane_change_time``, ``num_lanes``, ``ring_length``.
+        dt: time step [s].
+    """
+    f32 = jnp.float32
+    moves = others.active & ~others.parked
+    v = others.v.astype(f32)
     c_tgt = _lane_centre(target, params)
     err = c_tgt - others.l
     progress = jnp.clip(1.0 - jnp.abs(err) / params.lane_width, _LAT_KICK, 1.0)
@@ -648,10 +712,9 @@ def traffic_step(
     yaw_new = jnp.where(done, 0.0, yaw_new)
     cos_new = jnp.where(done, 1.0, cos_new)
 
-    # Longitudinal integration without rolling backwards.
     v_new = jnp.maximum(v + accel * dt, 0.0)
     ds = jnp.maximum(0.0, v * dt + 0.5 * accel * dt**2) * cos_new
-    s_new = ring_mod(others.s + ds, ring)
+    s_new = ring_mod(others.s + ds, params.ring_length)
 
     return others.replace(
         s=jnp.where(moves, s_new, others.s).astype(f32),
@@ -663,6 +726,45 @@ def traffic_step(
         ).astype(jnp.int32),
         target_lane=jnp.where(moves, target, others.target_lane).astype(jnp.int32),
     )
+
+
+def traffic_step(
+    key: jax.Array,
+    others: Vehicles,
+    ego: Ego,
+    params: EnvParams,
+    dt: float,
+    peds: Pedestrians | None = None,
+) -> Vehicles:
+    """Advances the other vehicles by ``dt`` seconds: IDM + MOBIL + cooperative yielding.
+
+    In named steps: the bodies in the lanes they occupy (:func:`occupancy`,
+    :func:`traffic_bodies`; the pedestrians are obstacles in the lanes they claim), the nearest
+    of them (:func:`leaders`), the accelerations (:func:`idm_step`), the lane changes
+    (:func:`mobil_step`) and the motion (:func:`integrate`). A vehicle driven from outside
+    (a human car) replaces its acceleration and target lane between the last two.
+
+    Args:
+        key: PRNG key for the lane-change considerations.
+        others: the other vehicles, shapes ``(N,)``.
+        ego: the ego (scalars); it is not moved here.
+        params: scenario parameters.
+        dt: time step [s].
+        peds: pedestrians (obstacles in the lanes they claim, :func:`ped_lane_range`).
+
+    Returns:
+        The vehicles after ``dt``.
+    """
+    occ = occupancy(others, ego, params)
+    bodies = traffic_bodies(others, ego, occ, params, peds)
+    near = leaders(others, bodies, occ, params)
+    accel = idm_step(others, ego, near["own"], occ, params)
+    target = mobil_step(key, others, ego, near, bodies, occ, params, dt)
+    # Stored once: every field of the result depends on the target lane or the acceleration,
+    # and XLA's CPU fusion would otherwise evaluate the IDM and MOBIL chains behind them once
+    # per field (BENCHMARKS.md, "the environment step after the fusion fix").
+    target, accel = materialise((target, accel))
+    return integrate(others, accel, target, params, dt)
 
 
 def pedestrians_step(
