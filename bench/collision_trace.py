@@ -24,7 +24,7 @@ from jaxplan.evaluation import planners as pl
 from jaxplan.evaluation import run as R
 from jaxplan.evaluation.rollout import rollout_batch
 from jaxplan.sim.collision import COLLISION_KINDS
-from jaxplan.sim.scenarios import with_styles
+from jaxplan.sim.distribution import with_styles
 
 BATCH = 1000
 

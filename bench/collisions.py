@@ -2,7 +2,7 @@
 
 Each planner (IDM + MOBIL mapped onto the candidates, and the greedy eq. 21 rule-based planner)
 drives the same ``--scenes`` random 50 s scenes drawn by
-``jaxplan.sim.scenarios.sample_training_params`` (2-3 lanes, bends, parked cars, crossing and
+``jaxplan.sim.distribution.sample_training_params`` (2-3 lanes, bends, parked cars, crossing and
 footway pedestrians, sampled styles and reference speeds); the table counts the scenes that end
 in a collision by kind (``jaxplan.sim.collision.COLLISION_KINDS``) and by who caused it, and prints
 them as one table, a row per planner.
@@ -36,7 +36,7 @@ def main(argv: list[str]) -> int:
     from jaxplan.evaluation import planners as pl
     from jaxplan.evaluation.rollout import rollout
     from jaxplan.sim.collision import COLLISION_KINDS
-    from jaxplan.sim.scenarios import env_from_config, sample_training_params
+    from jaxplan.sim.distribution import env_from_config, sample_training_params
 
     cfg = cfglib.parse_args(rest)[0]
     env, base = env_from_config(cfg)

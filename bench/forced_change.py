@@ -26,8 +26,8 @@ import numpy as np
 from jaxplan.agents import a2c
 from jaxplan.agents import networks as nn
 from jaxplan.evaluation.run import load_workdir
+from jaxplan.sim.distribution import sample_training_params
 from jaxplan.sim.features import LK_LAYOUT, V_SCALE
-from jaxplan.sim.scenarios import sample_training_params
 
 SCENES, STEPS, HORIZON, GAMMA = 512, 100, 30, 0.9
 

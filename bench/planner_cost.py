@@ -50,7 +50,7 @@ def main(argv: list[str]) -> dict:
     from jaxplan import config as cfglib
     from jaxplan.agents.a2c import Networks
     from jaxplan.evaluation import run
-    from jaxplan.sim.scenarios import env_from_config
+    from jaxplan.sim.distribution import env_from_config
 
     cfg = cfglib.validate(cfglib.load())
     env, base = env_from_config(cfg)

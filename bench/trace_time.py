@@ -40,7 +40,7 @@ def main(argv=None) -> dict:
     import jax.numpy as jnp
 
     from jaxplan import config as cfglib
-    from jaxplan.sim.scenarios import env_from_config
+    from jaxplan.sim.distribution import env_from_config
 
     env, params = env_from_config(cfglib.parse_args([])[0])
     key = jax.random.PRNGKey(0)

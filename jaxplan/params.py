@@ -4,7 +4,7 @@
 ``jaxplan/configs/default.py`` builds its ``candidates``, ``env`` and ``reward`` fields for the
 params from it (:func:`section`); :mod:`jaxplan.config` builds their validation rules from it
 (:func:`config_rules`); :func:`jaxplan.sim.validate.check_params` checks params with the same
-rules; and :func:`jaxplan.sim.scenarios.env_from_config` maps a config to ``EnvParams`` by the
+rules; and :func:`jaxplan.sim.distribution.env_from_config` maps a config to ``EnvParams`` by the
 table's keys (:func:`values_from_config`). Nothing maps a config key to a field by hand.
 
 A row of the table::

@@ -27,8 +27,8 @@ import pytest
 
 from jaxplan.planning.candidates import CandidateSpec
 from jaxplan.sim import features, reward
+from jaxplan.sim.distribution import sample_roads
 from jaxplan.sim.env import EnvConfig, EnvState, TrafficEnv
-from jaxplan.sim.scenarios import sample_roads
 from jaxplan.sim.types import Ego, EnvParams, Pedestrians, Vehicles
 
 F32 = jnp.float32

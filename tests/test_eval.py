@@ -16,8 +16,8 @@ from jaxplan.evaluation import metrics as mt
 from jaxplan.evaluation import planners as pl
 from jaxplan.evaluation import scenarios as sc
 from jaxplan.evaluation.rollout import Trace
+from jaxplan.sim.distribution import env_from_config
 from jaxplan.sim.env import TrafficEnv
-from jaxplan.sim.scenarios import env_from_config
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 SMOKE = str(ROOT / "configs" / "smoke.py")
@@ -526,7 +526,7 @@ def test_rollout_batch_is_rollout_per_scene(env_base):
     3 m ahead of its ego, so the frozen-after-a-collision rule is compared too)."""
     from jaxplan.evaluation.rollout import rollout, rollout_batch
     from jaxplan.evaluation.run import random_scene_params
-    from jaxplan.sim.scenarios import with_styles
+    from jaxplan.sim.distribution import with_styles
 
     env, base = env_base
     plan = pl.idm_mobil_planner(env)
@@ -641,7 +641,7 @@ import numpy as np
 from jaxplan import config as cfglib
 from jaxplan.agents.a2c import Networks
 from jaxplan.evaluation import run
-from jaxplan.sim.scenarios import env_from_config
+from jaxplan.sim.distribution import env_from_config
 assert len(jax.devices()) == 2, jax.devices()
 env, base = env_from_config(cfglib.load())
 nets = Networks(env, (16, 16))

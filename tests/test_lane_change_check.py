@@ -22,8 +22,8 @@ import pytest
 
 from jaxplan import config as cfglib
 from jaxplan.evaluation import scenarios as sc
+from jaxplan.sim.distribution import env_from_config
 from jaxplan.sim.env import EnvState, TrafficEnv
-from jaxplan.sim.scenarios import env_from_config
 from jaxplan.sim.types import Pedestrians, lane_centres
 
 LW = 3.5

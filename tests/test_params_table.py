@@ -19,8 +19,8 @@ from jaxplan import config as cfglib
 from jaxplan import params as table
 from jaxplan.io import checkpoint as ckpt
 from jaxplan.planning.candidates import CandidateSpec
+from jaxplan.sim.distribution import env_from_config
 from jaxplan.sim.env import EnvConfig
-from jaxplan.sim.scenarios import env_from_config
 from jaxplan.sim.types import EnvParams
 from jaxplan.sim.validate import check_params
 
@@ -405,7 +405,7 @@ def test_env_config_defaults_are_the_default_configs():
     """``EnvConfig()`` is the static part of the default config's env, field by field (both
     read jaxplan/params.py): the split, the gap check, the grid's profile and the horizon
     (50 s / 0.5 s = 100 decisions) included."""
-    from jaxplan.sim.scenarios import env_from_config
+    from jaxplan.sim.distribution import env_from_config
 
     env, _ = env_from_config(cfglib.load("default"))
     assert env.cfg == EnvConfig(), (env.cfg, EnvConfig())

@@ -20,8 +20,8 @@ from jaxplan import config as cfglib
 from jaxplan.agents import a2c
 from jaxplan.evaluation import scenarios as sc
 from jaxplan.sim import features
+from jaxplan.sim.distribution import env_from_config
 from jaxplan.sim.env import EnvState
-from jaxplan.sim.scenarios import env_from_config
 from jaxplan.sim.types import Pedestrians
 
 LW = 3.5

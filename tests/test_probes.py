@@ -9,7 +9,7 @@ from jaxplan import config as cfglib
 from jaxplan.evaluation import planners as pl
 from jaxplan.evaluation import probes
 from jaxplan.sim import features
-from jaxplan.sim.scenarios import env_from_config
+from jaxplan.sim.distribution import env_from_config
 
 
 @pytest.fixture(scope="module")

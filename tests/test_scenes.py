@@ -21,8 +21,8 @@ from jaxplan.evaluation import planners as pl
 from jaxplan.evaluation.rollout import rollout
 from jaxplan.sim import traffic
 from jaxplan.sim.collision import COLLISION_KINDS
+from jaxplan.sim.distribution import env_from_config, sample_roads, sample_training_params
 from jaxplan.sim.env import EnvConfig, EnvState, TrafficEnv
-from jaxplan.sim.scenarios import env_from_config, sample_roads, sample_training_params
 from jaxplan.sim.types import Ego, EnvParams, Pedestrians, Vehicles, lane_centres
 
 F32, I32 = jnp.float32, jnp.int32

@@ -13,7 +13,7 @@ from jaxplan import experiment
 from jaxplan.agents import a2c
 from jaxplan.io import checkpoint as ckpt
 from jaxplan.io.metrics import read
-from jaxplan.sim.scenarios import sample_styles
+from jaxplan.sim.distribution import sample_styles
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 SMOKE = str(ROOT / "configs" / "smoke.py")

@@ -18,9 +18,10 @@ from jaxplan.evaluation import planners as pl  # noqa: E402
 from jaxplan.evaluation import rollout as ro  # noqa: E402
 from jaxplan.evaluation import scenarios as sc  # noqa: E402
 from jaxplan.geometry import road as rd  # noqa: E402
-from jaxplan.sim.scenarios import env_from_config  # noqa: E402
+from jaxplan.sim.distribution import env_from_config  # noqa: E402
 from jaxplan.viz import figures as fg  # noqa: E402
 from jaxplan.viz.animate import animate  # noqa: E402
+from jaxplan.viz.traversal import global_pose  # noqa: E402
 
 T = 6  # decisions per test trace
 
@@ -71,7 +72,8 @@ def test_fig9_interaction(runs):
     scen, tr = runs["interaction"]
     times = {"learned": np.full(T, 2e-3), "rule-based": np.full(T, 2e-2)}
     traces = {"learned": tr, "rule-based": tr, "IDM+MOBIL": tr}
-    fig = fg.fig9_interaction(traces, times, scen)
+    inc = {k: np.asarray(mt.action_increment(t.a_tau, t.a_n)) for k, t in traces.items()}
+    fig = fg.fig9_interaction(traces, times, scen, inc)
     assert isinstance(fig, Figure)
     panels = [ax for ax in fig.axes if ax.get_title().startswith("(")]
     assert [ax.get_title()[:3] for ax in panels] == ["(a)", "(b)", "(c)", "(d)", "(e)"]
@@ -92,15 +94,23 @@ def test_fig9_interaction(runs):
 
 def test_unwrap_and_extrapolation():
     assert np.allclose(fg.unwrap_s([9982.0, 5.0], 10_000.0), [-18.0, 5.0])
-    x, y, h = fg.to_global(rd.straight(100.0), np.array([-10.0, 50.0, 110.0]), 2.0)
+    # Beyond the ends of a straight road a point moves on along the road (x = s).
+    x, y, h = global_pose(rd.straight(100.0), np.array([-10.0, 50.0, 110.0]), 2.0)
     assert np.allclose(x, [-10.0, 50.0, 110.0], atol=1e-4) and np.allclose(y, 2.0, atol=1e-4)
+    assert x.dtype == np.float64 and x.shape == (3,)
     road = rd.s_curve()
     s = np.linspace(0.0, float(road.length), 97)
     l = np.linspace(-4.0, 4.0, 97)
-    xs, ys, hs = fg.to_global(road, s, l, 0.1)
+    xs, ys, hs = global_pose(road, s, l, 0.1)
     xj, yj, hj = rd.frenet_to_cartesian(road, s, l, np.full(97, 0.1))
     assert np.allclose(xs, xj, atol=1e-3) and np.allclose(ys, yj, atol=1e-3)
     assert np.allclose(hs, hj, atol=1e-5)
+    # 20 m past the end: the end pose plus 20 m along the end heading.
+    end = float(road.length)
+    xe, ye, he = global_pose(road, np.array([end, end + 20.0]), 0.0)
+    np.testing.assert_allclose(
+        [xe[1], ye[1]], [xe[0] + 20.0 * np.cos(he[0]), ye[0] + 20.0 * np.sin(he[0])], atol=1e-3
+    )
     c = fg.box_corners(0.0, 0.0, np.pi / 2, 4.0, 1.0)
     assert np.allclose(np.sort(c[:, 1]), [-2, -2, 2, 2]) and np.allclose(np.abs(c[:, 0]), 1.0)
 

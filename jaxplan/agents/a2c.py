@@ -54,9 +54,9 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from jaxplan.agents import losses
 from jaxplan.agents import networks as nets
 from jaxplan.agents.returns import gae, n_step_returns
+from jaxplan.sim.distribution import env_from_config, sample_training_params
 from jaxplan.sim.env import EnvState, TrafficEnv
 from jaxplan.sim.features import Observation
-from jaxplan.sim.scenarios import env_from_config, sample_training_params
 from jaxplan.sim.types import EnvParams
 
 PHASES = ("lane_keep", "lane_change", "joint")

@@ -48,6 +48,21 @@ PHASE_MOVE = 0.05  # a decision that moves the ego sideways by more than this st
 PHASE_SETTLED = 0.1  # within this of a lane's centre the ego keeps that lane [m]
 
 
+def action_increment(a_tau: jax.Array, a_n: jax.Array) -> jax.Array:
+    """Fig. 9(d) per decision pair: ``|d mean(a_tau)| + |d mean(a_n)|`` [m/s^2].
+
+    Args:
+        a_tau, a_n: ``(T, D)`` tangential and normal accelerations at the ``D`` planning instants
+            of each of ``T`` decisions [m/s^2].
+
+    Returns:
+        ``(T - 1,)``: the change of the decision means between consecutive decisions.
+    """
+    a_mean = jnp.mean(a_tau, axis=-1)
+    n_mean = jnp.mean(a_n, axis=-1)
+    return jnp.abs(jnp.diff(a_mean)) + jnp.abs(jnp.diff(n_mean))
+
+
 def _mean(x, w):
     w = w.astype(jnp.float32)
     return jnp.sum(x * w) / jnp.maximum(jnp.sum(w), 1.0)
@@ -57,9 +72,7 @@ def scene_metrics(trace: Trace, dt: float, num_lanes, lane_width) -> dict[str, j
     """Metrics of one scenario's trace (see module docstring). ``dt`` is T_p [s]."""
     alive = trace.alive
     pair = alive[1:] & alive[:-1]
-    a_mean = jnp.mean(trace.a_tau, axis=-1)
-    n_mean = jnp.mean(trace.a_n, axis=-1)
-    inc = jnp.abs(jnp.diff(a_mean)) + jnp.abs(jnp.diff(n_mean))
+    inc = action_increment(trace.a_tau, trace.a_n)
     idx_inc = jnp.sum(jnp.abs(jnp.diff(trace.action, axis=0)), axis=-1).astype(jnp.float32)
     lane = nearest_lane(trace.l, num_lanes, lane_width)
     changes = jnp.sum((jnp.diff(lane) != 0) & pair)

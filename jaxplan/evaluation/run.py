@@ -33,8 +33,8 @@ from jaxplan.evaluation import scenarios as sc
 from jaxplan.evaluation.rollout import Trace, rollout, rollout_batch
 from jaxplan.io.workdir import WorkdirLock, atomic_write, check_dir, check_kind, check_unlocked
 from jaxplan.params import later_defaults
+from jaxplan.sim.distribution import env_from_config, with_styles
 from jaxplan.sim.env import TrafficEnv
-from jaxplan.sim.scenarios import env_from_config, with_styles
 from jaxplan.sim.types import EnvParams
 
 PLANNERS = ("learned", "rule-based", "IDM+MOBIL")
@@ -714,6 +714,7 @@ def _run_experiments(out_dir, env, base, programs, only, sizes, seed, prog):
 
 def _write_outputs(out_dir, wd, figs, results, gif, all_figures, gif_frames=None, names=None):
     """Figures and the Markdown table (host only; imports matplotlib lazily)."""
+    from jaxplan.evaluation import seeds
     from jaxplan.io.metrics import read
     from jaxplan.viz import figures as vf
     from jaxplan.viz.curves import learning_curves
@@ -743,7 +744,8 @@ def _write_outputs(out_dir, wd, figs, results, gif, all_figures, gif_frames=None
         save(learning_curves(rows, names=names), "fig6_learning_curves.png")
     if "interaction" in figs:
         scen, traces, times = figs["interaction"]
-        save(vf.fig9_interaction(traces, times, scen), "fig9_interaction.png")
+        inc = {k: np.asarray(mt.action_increment(tr.a_tau, tr.a_n)) for k, tr in traces.items()}
+        save(vf.fig9_interaction(traces, times, scen, inc), "fig9_interaction.png")
         if gif:
             from jaxplan.viz.animate import animate
 
@@ -786,6 +788,7 @@ def _write_outputs(out_dir, wd, figs, results, gif, all_figures, gif_frames=None
                 planner=name,
             )
             save(fig, _pareto_name(name))
-        save(vf.sweep_speed(figs["sweep"]), "sweep_speed.png")
+        lines = {name: seeds.speed_lines(sw) for name, sw in figs["sweep"].items()}
+        save(vf.sweep_speed(lines), "sweep_speed.png")
     results["files"] = sorted(set(results["files"]))
     atomic_write(out_dir / "metrics.json", json.dumps(results, indent=2) + "\n")

@@ -48,6 +48,14 @@ def sweep_rise(sweep: dict) -> tuple[np.ndarray, bool, float]:
     return means, bool(np.all(np.diff(means) >= 0)), rise
 
 
+def speed_lines(sweep: dict) -> tuple[np.ndarray, list[np.ndarray], np.ndarray, float]:
+    """What ``viz.figures.sweep_speed`` draws of one sweep: ``(grid, per, mean, rise)`` of
+    :func:`speed_by_lambda_e` and :func:`sweep_rise`."""
+    grid, per = speed_by_lambda_e(sweep)
+    mean, _, rise = sweep_rise(sweep)
+    return grid, per, mean, rise
+
+
 def load(workdirs: Sequence[str | pathlib.Path]) -> list[dict[str, Any]]:
     """The ``metrics`` section of each workdir's ``eval/metrics.json``.
 

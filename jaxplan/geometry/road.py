@@ -160,7 +160,11 @@ def centreline(road: Road, s: jax.Array):
 
 
 def frenet_to_cartesian(road: Road, s: jax.Array, l: jax.Array, phi: jax.Array | None = None):
-    """Eq. 6 (corrected): road-frame pose -> global pose.
+    """Eq. 6 (corrected): road-frame pose -> global pose, the one Frenet-to-global map.
+
+    Beyond an end of the road (``s < 0`` or ``s > road.length``) a point moves on along that
+    end's tangent (the figures draw a body a little before the start or past the end).
+    Host-side callers (the figures) jit it once and take ``np.asarray`` of the result.
 
     Args:
         s: (...) station [m].
@@ -168,11 +172,15 @@ def frenet_to_cartesian(road: Road, s: jax.Array, l: jax.Array, phi: jax.Array |
         phi: (...) yaw relative to the road tangent [rad], optional.
 
     Returns:
-        x, y [m] and the global heading ``psi(s) + phi`` [rad] (``psi(s)`` if ``phi`` is None).
+        x, y [m] and the global heading ``psi(s) + phi`` [rad] (``psi(s)`` if ``phi`` is None),
+        each of the broadcast shape of ``s`` and ``l``.
     """
-    xc, yc, psi, _ = centreline(road, s)
-    x = xc - l * jnp.sin(psi)
-    y = yc + l * jnp.cos(psi)
+    s = jnp.asarray(s, jnp.float32)
+    s_in = jnp.clip(s, 0.0, road.length)
+    extra = s - s_in
+    xc, yc, psi, _ = centreline(road, s_in)
+    x = xc + extra * jnp.cos(psi) - l * jnp.sin(psi)
+    y = yc + extra * jnp.sin(psi) + l * jnp.cos(psi)
     heading = psi if phi is None else psi + phi
     return x, y, heading
 

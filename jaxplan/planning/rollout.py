@@ -15,7 +15,6 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jaxplan.geometry.road import Road, frenet_to_cartesian
 from jaxplan.planning.candidates import Trajectories
 
 
@@ -81,8 +80,3 @@ def kinematic_rollout(
         jnp.concatenate([x0[..., None], jnp.moveaxis(o, 0, -1)], axis=-1)
         for x0, o in zip(init, out, strict=True)
     )
-
-
-def to_global(road: Road, traj: Trajectories) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Global x, y [m] and heading [rad] of every sample of ``traj`` along ``road`` (eq. 6)."""
-    return frenet_to_cartesian(road, traj.s, traj.l, traj.yaw)

@@ -28,7 +28,7 @@ gives :class:`VectorTrafficEnv`, which steps all N scenes in one call of the jit
   ``collision_kind`` (an index into ``COLLISION_KINDS``), the masks and the decision count.
 
 Scene parameters: by default every reset draws them from the training distribution of a config
-(:func:`~jaxplan.sim.scenarios.sample_training_params`; the default config unless
+(:func:`~jaxplan.sim.distribution.sample_training_params`; the default config unless
 ``config=`` names another), so a client trains on what ``train.py`` trains on. ``params=`` fixes
 them; ``style=(lambda_e, lambda_c)`` fixes the style weights of either. The vector env draws
 one scene's params per slot at ``reset()`` and keeps them through its auto-resets, as training
@@ -52,8 +52,8 @@ import numpy as np
 from jaxplan import config as cfglib
 from jaxplan.registration import ENV_ID, register
 from jaxplan.sim import features
+from jaxplan.sim.distribution import env_from_config, sample_training_params
 from jaxplan.sim.env import TrafficEnv
-from jaxplan.sim.scenarios import env_from_config, sample_training_params
 from jaxplan.sim.types import EnvParams, nearest_lane
 from jaxplan.sim.validate import check_params
 

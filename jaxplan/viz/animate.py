@@ -20,13 +20,8 @@ from matplotlib.collections import LineCollection, PolyCollection  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 from PIL import Image  # noqa: E402
 
-from jaxplan.viz.figures import (  # noqa: E402
-    DECISION_PERIOD,
-    alive_count,
-    box_corners,
-    to_global,
-    unwrap_s,
-)
+from jaxplan.viz.figures import DECISION_PERIOD, alive_count, box_corners, unwrap_s  # noqa: E402
+from jaxplan.viz.traversal import global_pose  # noqa: E402
 
 WINDOW = (60.0, 30.0)  # camera window, width x height [m]
 LOOK_AHEAD = 5.0  # camera centre ahead of the ego along its heading [m]
@@ -38,7 +33,7 @@ def _road_lines(road, num_lanes: int, lane_width: float, s_lo: float, s_hi: floa
     half = 0.5 * num_lanes * lane_width
     edges, dividers = [], []
     for k in range(num_lanes + 1):
-        x, y, _ = to_global(road, s, np.full(s.shape, half - k * lane_width))
+        x, y, _ = global_pose(road, s, np.full(s.shape, half - k * lane_width))
         (edges if k in (0, num_lanes) else dividers).append(np.stack([x, y], -1))
     return edges, dividers
 
@@ -68,21 +63,21 @@ def animate(
         n = max(1, min(n, int(max_frames)))
 
     # Everything in global coordinates up front.
-    ex, ey, eh = to_global(road, tr["s"][:n], tr["l"][:n], tr["yaw"][:n])
+    ex, ey, eh = global_pose(road, tr["s"][:n], tr["l"][:n], tr["yaw"][:n])
     ego_box = box_corners(ex, ey, eh, float(params.ego_length), float(params.ego_half_width))
     st = scenario.state
     o_act = np.asarray(st.others.active).astype(bool)
     o_park = np.asarray(st.others.parked).astype(bool)
     o_s = unwrap_s(tr["others_s"][:n], ring)
-    ox, oy, oh = to_global(road, o_s, tr["others_l"][:n], tr["others_yaw"][:n])
+    ox, oy, oh = global_pose(road, o_s, tr["others_l"][:n], tr["others_yaw"][:n])
     o_box = box_corners(
         ox, oy, oh, np.asarray(st.others.length), np.asarray(st.others.half_width)
     )  # (n, N, 4, 2)
     p_act = np.asarray(st.peds.active).astype(bool)
-    px, py, _ = to_global(road, tr["peds_s"][:n], tr["peds_l"][:n])
+    px, py, _ = global_pose(road, tr["peds_s"][:n], tr["peds_l"][:n])
     has_fan = tr["fan_s"].ndim == 4 and tr["fan_s"].shape[-1] > 1
     if has_fan:
-        fx, fy, _ = to_global(road, tr["fan_s"][:n], tr["fan_l"][:n])  # (n, Cp, Cs, K)
+        fx, fy, _ = global_pose(road, tr["fan_s"][:n], tr["fan_l"][:n])  # (n, Cp, Cs, K)
         fan = np.stack([fx, fy], -1)
         act = tr["action"][:n].astype(int)
         chosen = fan[np.arange(n), act[:, 0], act[:, 1]]  # (n, K, 2)

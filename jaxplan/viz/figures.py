@@ -17,10 +17,8 @@ import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 
-from jaxplan.evaluation.seeds import speed_by_lambda_e, sweep_rise  # noqa: E402
-from jaxplan.geometry import road as rd  # noqa: E402
 from jaxplan.params import STYLES  # noqa: E402
-from jaxplan.viz.traversal import draw_road  # noqa: E402
+from jaxplan.viz.traversal import draw_road, global_pose  # noqa: E402
 
 DECISION_PERIOD = 0.5  # T_d [s]: time between two decisions of a trace
 STYLE_COLORS = {"cautious": "tab:blue", "moderate": "tab:green", "agile": "tab:red"}
@@ -70,36 +68,6 @@ def unwrap_s(s, ring: float) -> np.ndarray:
     return np.where(s > 0.5 * ring, s - ring, s)
 
 
-def to_global(road: rd.Road, s, l, phi=None):
-    """``frenet_to_cartesian`` in numpy (host-side, any shape), extended linearly beyond the ends.
-
-    Mirrors :func:`jaxplan.geometry.road.centreline` (exact arcs between samples) without JAX's
-    per-shape dispatch; beyond an end a point moves along that end's tangent.
-
-    Returns x, y [m] and the global heading [rad] (``psi(s) + phi``), each of ``s``'s shape.
-    """
-    s = np.asarray(s, np.float64)
-    l = np.broadcast_to(np.asarray(l, np.float64), s.shape)
-    rx, ry, rpsi = (np.asarray(a, np.float64) for a in (road.x, road.y, road.psi))
-    ds = float(road.ds)
-    n = rx.shape[-1]
-    sc = np.clip(s, 0.0, ds * (n - 1))
-    u = sc / ds
-    i0 = np.clip(np.floor(u).astype(np.int64), 0, n - 2)
-    f = u - i0
-    psi0 = rpsi[i0]
-    dpsi = (rpsi[i0 + 1] - psi0) * f
-    chord = ds * f * np.sinc(dpsi / (2 * np.pi)) + (s - sc)
-    mean = psi0 + 0.5 * dpsi
-    psi = psi0 + dpsi
-    # Beyond an end f is 0 or 1 and dpsi is the end heading change: extend along psi.
-    extra = s - sc
-    x = rx[i0] + (chord - extra) * np.cos(mean) + extra * np.cos(psi) - l * np.sin(psi)
-    y = ry[i0] + (chord - extra) * np.sin(mean) + extra * np.sin(psi) + l * np.cos(psi)
-    head = psi if phi is None else psi + np.asarray(phi, np.float64)
-    return x, y, head
-
-
 def box_corners(x, y, heading, length, half_width) -> np.ndarray:
     """Corners (..., 4, 2) of rectangles centred at (x, y), rotated by ``heading``."""
     x, y, heading, length, half_width = np.broadcast_arrays(
@@ -119,13 +87,6 @@ def alive_count(trace) -> int:
     """Number of leading decisions where the scene was running."""
     alive = _np(trace.alive).astype(bool)
     return int(np.argmin(alive)) if not alive.all() else int(alive.size)
-
-
-def action_increment(trace) -> np.ndarray:
-    """Fig. 9(d) per decision pair: ``|d mean(a_tau)| + |d mean(a_n)|`` [m/s^2], shape (T-1,)."""
-    a = _np(trace.a_tau).mean(axis=-1)
-    n = _np(trace.a_n).mean(axis=-1)
-    return np.abs(np.diff(a)) + np.abs(np.diff(n))
 
 
 def _lane_lines(ax, num_lanes: int, lane_width: float, s_lo: float, s_hi: float):
@@ -178,7 +139,7 @@ def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
     # Size panel (a) to the road's extent so that the equal-aspect S-road fills it.
     s_grid = np.linspace(0.0, s_max, 200)
     half = 0.5 * lanes * width
-    ex, ey, _ = to_global(
+    ex, ey, _ = global_pose(
         road,
         np.concatenate([s_grid, s_grid]),
         np.concatenate([np.full(200, half), np.full(200, -half)]),
@@ -202,7 +163,7 @@ def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
     first_park, first_move = True, True
     for k in np.flatnonzero(o_act):
         if o_park[k]:
-            x, y, h = to_global(road, o_s[0, k], o_l[0, k], o_yaw[0, k])
+            x, y, h = global_pose(road, o_s[0, k], o_l[0, k], o_yaw[0, k])
             ax.add_patch(
                 Polygon(
                     box_corners(x, y, h, length[k], half_w[k]),
@@ -216,7 +177,7 @@ def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
             )
             first_park = False
         else:
-            x, y, _ = to_global(road, o_s[:, k], o_l[:, k])
+            x, y, _ = global_pose(road, o_s[:, k], o_l[:, k])
             ax.plot(
                 x, y, color="0.5", lw=1.0, zorder=2, label="other vehicle" if first_move else None
             )
@@ -228,7 +189,7 @@ def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
     t_marks = np.arange(0, n_ref, step)
     first = True
     for m in np.flatnonzero(p_act):
-        x, y, _ = to_global(road, p_s[:, m], p_l[:, m])
+        x, y, _ = global_pose(road, p_s[:, m], p_l[:, m])
         ax.plot(x, y, color="darkorange", lw=0.8, alpha=0.7, zorder=2)
         ax.scatter(
             x[t_marks],
@@ -245,7 +206,7 @@ def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
     # Ego paths, with a marker every ``peds_every`` seconds (same times as the pedestrians).
     for k, (name, tr) in enumerate(traces.items()):
         n = max(alive_count(tr), 1)
-        x, y, _ = to_global(road, _np(tr.s)[:n], _np(tr.l)[:n])
+        x, y, _ = global_pose(road, _np(tr.s)[:n], _np(tr.l)[:n])
         col = _color(name, k, STYLE_COLORS)
         crashed = bool(np.any(_np(tr.crashed)[:n]))
         ax.plot(
@@ -261,7 +222,7 @@ def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
         ax.scatter(x[marks], y[marks], s=14, color=col, zorder=5 + k)
         if crashed:
             ax.scatter(x[-1:], y[-1:], marker="X", s=80, color=col, ec="k", zorder=9)
-    x0, y0, _ = to_global(road, _np(ref.s)[0], _np(ref.l)[0])
+    x0, y0, _ = global_pose(road, _np(ref.s)[0], _np(ref.l)[0])
     ax.scatter([x0], [y0], marker="s", s=40, color="crimson", ec="k", zorder=10, label="ego start")
     ax.set_xlim(*x_lim)
     ax.set_ylim(*y_lim)
@@ -303,18 +264,20 @@ def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
 # ------------------------------------------------------------------------------------ Fig. 9
 
 
-def fig9_interaction(traces: dict, times: dict, scenario, human: int = 0):
+def fig9_interaction(traces: dict, times: dict, scenario, increments: dict, human: int = 0):
     """Fig. 9: the interaction with the human driver, per planner.
 
     Panels: (a) the human driver's (``others_*[:, human]``, the paper's vehicle No. 2) speed and
     lateral offset; (b) the ego path (s, l) with the lane lines; (c) the ego speed; (d) the action
-    increment per decision (as ``metrics.action_increment``); (e) the decision computing time.
+    increment per decision (``increments``); (e) the decision computing time.
 
     Args:
         traces: planner name ("learned", "rule-based", "IDM+MOBIL", ...) -> Trace.
         times: planner name -> (T,) seconds per decision; planners missing here are skipped in
             (e).
         scenario: the interaction :class:`~jaxplan.evaluation.scenarios.Scenario`.
+        increments: planner name -> (T - 1,) action increment per decision pair [m/s^2]
+            (``jaxplan.evaluation.metrics.action_increment``).
     """
     params = scenario.params
     lanes, width = int(round(float(params.num_lanes))), float(params.lane_width)
@@ -338,7 +301,7 @@ def fig9_interaction(traces: dict, times: dict, scenario, human: int = 0):
         ax_p.plot(s, _np(tr.l)[:n], color=col, lw=1.8, marker=".", ms=4)
         s_lo, s_hi = min(s_lo, float(s.min())), max(s_hi, float(s.max()))
         ax_v.plot(t, _np(tr.v)[:n], color=col, lw=1.8, marker=".", ms=4)
-        inc = action_increment(tr)[: n - 1]
+        inc = np.asarray(increments[name])[: n - 1]
         ax_i.plot(t[1:], inc, color=col, lw=1.5, marker=".", ms=5)
         crashed = bool(np.any(_np(tr.crashed)[:n]))
         handles.append(
@@ -597,18 +560,17 @@ def pareto(
     return fig
 
 
-def sweep_speed(sweeps: dict) -> plt.Figure:
+def sweep_speed(lines: dict) -> plt.Figure:
     """Mean speed against lambda_e, one line per planner: the style sweep's target quantity.
 
-    ``sweeps`` maps a planner's name to its sweep (1-D ``lambda_e``, ``lambda_c`` and
-    ``mean_speed`` over the grid points, means over scenes). Each line is the mean over the
-    grid's lambda_c values at each lambda_e; the band spans their smallest to largest; the
-    legend gives the rise from the smallest to the largest lambda_e.
+    ``lines`` maps a planner's name to ``(grid, per, mean, rise)``
+    (``jaxplan.evaluation.seeds.speed_lines`` of its sweep): the lambda_e values, for each the
+    mean speeds over the grid's lambda_c values [m/s], their mean, and the rise of the mean from
+    the smallest to the largest lambda_e [-]. Each line is the mean; the band spans the smallest
+    to the largest; the legend gives the rise.
     """
     fig, ax = plt.subplots(figsize=(7.0, 4.4))
-    for k, (name, sw) in enumerate(sweeps.items()):
-        grid, per = speed_by_lambda_e(sw)
-        mean, _, rise = sweep_rise(sw)
+    for k, (name, (grid, per, mean, rise)) in enumerate(lines.items()):
         colour = _color(name, k, PLANNER_COLORS)
         label = f"{name} ({100.0 * rise:+.1f}%)"
         ax.plot(grid, mean, "o-", color=colour, lw=1.6, ms=4, label=label)

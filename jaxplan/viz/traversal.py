@@ -20,18 +20,29 @@ import numpy as np  # noqa: E402
 
 from jaxplan.geometry import road as rd  # noqa: E402
 from jaxplan.planning.candidates import CandidateSpec, candidate_grid  # noqa: E402
-from jaxplan.planning.rollout import to_global  # noqa: E402
 
 # Jitted as a whole: eagerly, each of their few dozen jnp operations compiles a program of its
 # own, which made the figures of eval.py take seconds (BENCHMARKS.md, "eager work in eval.py").
 _frenet_to_cartesian = jax.jit(rd.frenet_to_cartesian)
 
 
+def global_pose(road: rd.Road, s, l, phi=None):
+    """:func:`jaxplan.geometry.road.frenet_to_cartesian` for the host: numpy in, numpy out.
+
+    ``s``, ``l`` (and ``phi``) any shape (``l`` and ``phi`` broadcast to ``s``'s). Returns x, y
+    [m] and the global heading [rad] (``psi(s) + phi``) as float64 arrays of ``s``'s shape.
+    """
+    s = np.asarray(s, np.float32)
+    l = np.broadcast_to(np.asarray(l, np.float32), s.shape)
+    phi = None if phi is None else np.broadcast_to(np.asarray(phi, np.float32), s.shape)
+    return tuple(np.asarray(a, np.float64) for a in _frenet_to_cartesian(road, s, l, phi))
+
+
 @functools.partial(jax.jit, static_argnames="spec")
 def _candidates_global(road, s0, l0, v0, yaw0, l_min, l_max, spec):
     """Global x, y [m] of every candidate of the grid and its speeds [m/s]."""
     tr = candidate_grid(s0, l0, v0, yaw0, l_min, l_max, spec)
-    x, y, _ = to_global(road, tr)
+    x, y, _ = rd.frenet_to_cartesian(road, tr.s, tr.l, tr.yaw)
     return x, y, tr.v
 
 
