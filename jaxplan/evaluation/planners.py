@@ -126,47 +126,14 @@ def _rear_contact(me: Ego, others, params: EnvParams) -> jax.Array:
     return (pen_s <= pen_l) & (ds < 0.0)
 
 
-@traced_once
-def candidate_scores(env: TrafficEnv, state: EnvState, params: EnvParams) -> dict:
-    """Eq. 21 of every candidate over its horizon, with safety checked along the whole candidate.
-
-    Jitted with the env static (:func:`jaxplan.sim.env.traced_once`): its trace, the largest of
-    the rule-based planner, is kept and reused by every program of the process that scores
-    candidates.
-
-    The candidate is followed over its horizon ``T`` against :func:`predict_others`, and scored
-    by the reward the environment would pay over the ``n_d = T / T_d`` decisions it spans if it
-    were executed (docs/paper_notes.md, "The rule-based planner"):
-    ``sum_d (F_d + lambda_e E_d) + lambda_c C``, where
-
-    * ``F_d``: the worst eq. 23 over decision ``d``'s samples, as printed (unbounded; floored at
-      ``RAW_FLOOR`` only to stay finite), of the front object and, during the rear vehicle's
-      reaction time ``t_r`` only, of the rear vehicle, in the lanes the candidate ends in (its
-      target lane and the lanes it occupies at its end). Eq. 22's rear safe distance already
-      assumes the follower brakes after ``t_r``; holding it at its speed beyond that made every
-      braking candidate look as unsafe as driving into the leader. Objects in the lane a lane
-      change leaves are the collision check's business (eq. 22 on them would forbid steering
-      away from a parked car that the ego could not stop for);
-    * ``E_d``: eq. 24 of the candidate's speed at the end of decision ``d``;
-    * ``C``: eq. 25 exactly as the environment charges the decision (:meth:`TrafficEnv.comfort`),
-      once;
-    * collides: any contact (vehicle, pedestrian, off the road) within the horizon, except a
-      vehicle running into the ego's rear after ``t_r`` (it brakes by then). A colliding
-      candidate ranks below every other.
-
-    Returns:
-        dict of ``(C_p, C_s)`` arrays: ``total`` (the score above; masked candidates -inf),
-        ``rank`` (what the planner maximises: ``total``, or ``COLLIDES`` plus 10 x the time to
-        the first contact plus the worst F for a candidate that collides; -inf where masked),
-        ``safety`` (the worst F over the horizon floored at ``params.safety_floor``),
-        ``safety_raw`` (unfloored), ``efficiency`` (mean of ``E_d``), ``comfort``,
-        ``collides`` (bool), ``t_collide`` [s] (the horizon if none).
-    """
+def _safety_along(env: TrafficEnv, state: EnvState, params: EnvParams, grid) -> tuple:
+    """F (eq. 23, floored at ``RAW_FLOOR``) and contact of every candidate of ``grid`` at every
+    planning instant of its horizon against :func:`predict_others`, ``(n_d d, C_p, C_s)`` each
+    (float, bool); see :func:`candidate_scores` for the rules."""
     cfg = env.cfg
     spec = cfg.spec
     d = cfg.decision_steps
     n_d = spec.horizon_steps // d
-    grid = env.candidates(state, params)  # (Cp, Cs, K)
     k_idx = jnp.arange(1, n_d * d + 1)
     ego = state.ego
     at = predict_others(state, params, spec.dt)
@@ -225,7 +192,52 @@ def candidate_scores(env: TrafficEnv, state: EnvState, params: EnvParams) -> dic
         at_k = (g_s[..., k], g_l[..., k], g_v[..., k], g_yaw[..., k], g_lanes)
         return jax.vmap(jax.vmap(one))(*at_k, (g_sin[..., k], g_cos[..., k]))
 
-    f_k, crash_k = jax.vmap(at_time)(k_idx)  # (n_d d, Cp, Cs)
+    return jax.vmap(at_time)(k_idx)  # (n_d d, Cp, Cs)
+
+
+@traced_once
+def candidate_scores(env: TrafficEnv, state: EnvState, params: EnvParams) -> dict:
+    """Eq. 21 of every candidate over its horizon, with safety checked along the whole candidate.
+
+    Jitted with the env static (:func:`jaxplan.sim.env.traced_once`): its trace, the largest of
+    the rule-based planner, is kept and reused by every program of the process that scores
+    candidates.
+
+    The candidate is followed over its horizon ``T`` against :func:`predict_others`, and scored
+    by the reward the environment would pay over the ``n_d = T / T_d`` decisions it spans if it
+    were executed (docs/paper_notes.md, "The rule-based planner"):
+    ``sum_d (F_d + lambda_e E_d) + lambda_c C``, where
+
+    * ``F_d``: the worst eq. 23 over decision ``d``'s samples, as printed (unbounded; floored at
+      ``RAW_FLOOR`` only to stay finite), of the front object and, during the rear vehicle's
+      reaction time ``t_r`` only, of the rear vehicle, in the lanes the candidate ends in (its
+      target lane and the lanes it occupies at its end). Eq. 22's rear safe distance already
+      assumes the follower brakes after ``t_r``; holding it at its speed beyond that made every
+      braking candidate look as unsafe as driving into the leader. Objects in the lane a lane
+      change leaves are the collision check's business (eq. 22 on them would forbid steering
+      away from a parked car that the ego could not stop for);
+    * ``E_d``: eq. 24 of the candidate's speed at the end of decision ``d``;
+    * ``C``: eq. 25 exactly as the environment charges the decision
+      (:func:`jaxplan.sim.reward.comfort_parts`), once;
+    * collides: any contact (vehicle, pedestrian, off the road) within the horizon, except a
+      vehicle running into the ego's rear after ``t_r`` (it brakes by then). A colliding
+      candidate ranks below every other.
+
+    Returns:
+        dict of ``(C_p, C_s)`` arrays: ``total`` (the score above; masked candidates -inf),
+        ``rank`` (what the planner maximises: ``total``, or ``COLLIDES`` plus 10 x the time to
+        the first contact plus the worst F for a candidate that collides; -inf where masked),
+        ``safety`` (the worst F over the horizon floored at ``params.safety_floor``),
+        ``safety_raw`` (unfloored), ``efficiency`` (mean of ``E_d``), ``comfort``,
+        ``collides`` (bool), ``t_collide`` [s] (the horizon if none).
+    """
+    cfg = env.cfg
+    spec = cfg.spec
+    d = cfg.decision_steps
+    n_d = spec.horizon_steps // d
+    grid = env.candidates(state, params)  # (Cp, Cs, K)
+    ego = state.ego
+    f_k, crash_k = _safety_along(env, state, params, grid)  # (n_d d, Cp, Cs)
     f_dec = jnp.min(f_k.reshape((n_d, d) + f_k.shape[1:]), axis=1)  # (n_d, Cp, Cs)
     collides = jnp.any(crash_k, axis=0)
     first = jnp.argmax(crash_k, axis=0)

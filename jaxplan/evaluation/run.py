@@ -712,9 +712,34 @@ def _run_experiments(out_dir, env, base, programs, only, sizes, seed, prog):
     return results, figs
 
 
+def _write_sweep(save, out_dir, sweeps: dict, results: dict) -> None:
+    """The style sweeps' figures: a Pareto plot per planner and ``sweep_speed.png``."""
+    from jaxplan.evaluation import seeds
+    from jaxplan.viz import figures as vf
+
+    # The sweep's figures of an earlier evaluation that this one does not redraw go.
+    fresh = {"sweep_speed.png"} | {_pareto_name(n) for n in sweeps}
+    for name in [f for f in results["files"] if f.startswith(("pareto_styles", "sweep_"))]:
+        if name not in fresh:
+            results["files"].remove(name)
+            (out_dir / name).unlink(missing_ok=True)
+    for name, sw in sweeps.items():
+        fig = vf.pareto(
+            sw["lambda_e"],
+            sw["lambda_c"],
+            sw["efficiency"],
+            sw["comfort"],
+            sw["safety"],
+            sw["collision"],
+            planner=name,
+        )
+        save(fig, _pareto_name(name))
+    lines = {name: seeds.speed_lines(sw) for name, sw in sweeps.items()}
+    save(vf.sweep_speed(lines), "sweep_speed.png")
+
+
 def _write_outputs(out_dir, wd, figs, results, gif, all_figures, gif_frames=None, names=None):
     """Figures and the Markdown table (host only; imports matplotlib lazily)."""
-    from jaxplan.evaluation import seeds
     from jaxplan.io.metrics import read
     from jaxplan.viz import figures as vf
     from jaxplan.viz.curves import learning_curves
@@ -771,24 +796,6 @@ def _write_outputs(out_dir, wd, figs, results, gif, all_figures, gif_frames=None
             )
             results["files"].append("curved_moderate_learned.gif")
     if "sweep" in figs:
-        # The sweep's figures of an earlier evaluation that this one does not redraw go.
-        fresh = {"sweep_speed.png"} | {_pareto_name(n) for n in figs["sweep"]}
-        for name in [f for f in results["files"] if f.startswith(("pareto_styles", "sweep_"))]:
-            if name not in fresh:
-                results["files"].remove(name)
-                (out_dir / name).unlink(missing_ok=True)
-        for name, sw in figs["sweep"].items():
-            fig = vf.pareto(
-                sw["lambda_e"],
-                sw["lambda_c"],
-                sw["efficiency"],
-                sw["comfort"],
-                sw["safety"],
-                sw["collision"],
-                planner=name,
-            )
-            save(fig, _pareto_name(name))
-        lines = {name: seeds.speed_lines(sw) for name, sw in figs["sweep"].items()}
-        save(vf.sweep_speed(lines), "sweep_speed.png")
+        _write_sweep(save, out_dir, figs["sweep"], results)
     results["files"] = sorted(set(results["files"]))
     atomic_write(out_dir / "metrics.json", json.dumps(results, indent=2) + "\n")

@@ -38,56 +38,42 @@ def _road_lines(road, num_lanes: int, lane_width: float, s_lo: float, s_hi: floa
     return edges, dividers
 
 
-def animate(
-    scenario,
-    trace,
-    path,
-    fps: int = 6,
-    max_frames: int | None = None,
-    dpi: int = 70,
-    figsize: tuple[float, float] = (6.0, 3.5),
-):
-    """Writes an animated GIF of ``trace`` (one scenario) to ``path``; returns the path.
-
-    Frames: the alive decisions plus one (the frozen scene after a collision), at most
-    ``max_frames``.
-    """
-    road = scenario.road
-    params = scenario.params
+def _global_scene(scenario, tr: dict, n: int) -> dict:
+    """The first ``n`` decisions of trace ``tr`` (field -> array) in global coordinates: the
+    ego's pose and box, the others' boxes, the pedestrians, and the candidate fan if traced."""
+    road, params, st = scenario.road, scenario.params, scenario.state
     lanes, width = int(round(float(params.num_lanes))), float(params.lane_width)
     ring = float(params.ring_length)
-    tr = {f.name: np.asarray(getattr(trace, f.name)) for f in dataclasses.fields(trace)}
-    T = tr["s"].shape[0]
-    n = min(T, alive_count(trace) + 1)
-    if max_frames is not None:
-        n = max(1, min(n, int(max_frames)))
-
-    # Everything in global coordinates up front.
+    g = {}
     ex, ey, eh = global_pose(road, tr["s"][:n], tr["l"][:n], tr["yaw"][:n])
-    ego_box = box_corners(ex, ey, eh, float(params.ego_length), float(params.ego_half_width))
-    st = scenario.state
-    o_act = np.asarray(st.others.active).astype(bool)
-    o_park = np.asarray(st.others.parked).astype(bool)
+    g["ego"] = (ex, ey, eh)
+    g["ego_box"] = box_corners(ex, ey, eh, float(params.ego_length), float(params.ego_half_width))
+    g["o_act"] = np.asarray(st.others.active).astype(bool)
+    g["o_park"] = np.asarray(st.others.parked).astype(bool)
     o_s = unwrap_s(tr["others_s"][:n], ring)
     ox, oy, oh = global_pose(road, o_s, tr["others_l"][:n], tr["others_yaw"][:n])
-    o_box = box_corners(
+    g["o_box"] = box_corners(
         ox, oy, oh, np.asarray(st.others.length), np.asarray(st.others.half_width)
     )  # (n, N, 4, 2)
-    p_act = np.asarray(st.peds.active).astype(bool)
-    px, py, _ = global_pose(road, tr["peds_s"][:n], tr["peds_l"][:n])
-    has_fan = tr["fan_s"].ndim == 4 and tr["fan_s"].shape[-1] > 1
-    if has_fan:
+    g["p_act"] = np.asarray(st.peds.active).astype(bool)
+    g["peds"] = global_pose(road, tr["peds_s"][:n], tr["peds_l"][:n])[:2]
+    g["has_fan"] = tr["fan_s"].ndim == 4 and tr["fan_s"].shape[-1] > 1
+    if g["has_fan"]:
         fx, fy, _ = global_pose(road, tr["fan_s"][:n], tr["fan_l"][:n])  # (n, Cp, Cs, K)
         fan = np.stack([fx, fy], -1)
         act = tr["action"][:n].astype(int)
-        chosen = fan[np.arange(n), act[:, 0], act[:, 1]]  # (n, K, 2)
-        fan = fan.reshape(n, -1, fan.shape[-2], 2)
+        g["chosen"] = fan[np.arange(n), act[:, 0], act[:, 1]]  # (n, K, 2)
+        g["fan"] = fan.reshape(n, -1, fan.shape[-2], 2)
         # Candidates ending outside the road (e.g. the masked third lane of a two-lane road).
         half = 0.5 * lanes * width
-        off = np.abs(tr["fan_l"][:n, ..., -1].reshape(n, -1)) > half + 0.25
+        g["off"] = np.abs(tr["fan_l"][:n, ..., -1].reshape(n, -1)) > half + 0.25
+    return g
 
-    fig, ax = plt.subplots(figsize=figsize, dpi=dpi)
-    fig.subplots_adjust(left=0.1, right=0.98, bottom=0.14, top=0.9)
+
+def _artists(ax, scenario, tr: dict, n: int, g: dict) -> dict:
+    """The road (static) and the artists each frame updates, drawn into ``ax``."""
+    road, params = scenario.road, scenario.params
+    lanes, width = int(round(float(params.num_lanes))), float(params.lane_width)
     s_all = tr["s"][:n]
     s_lo = float(s_all.min()) - WINDOW[0]
     s_hi = min(float(s_all.max()) + WINDOW[0], float(road.length) + WINDOW[0])
@@ -96,20 +82,22 @@ def animate(
     ax.add_collection(
         LineCollection(dividers, colors="0.6", linewidths=0.8, linestyles="--", zorder=1)
     )
-    others = PolyCollection([], closed=True, edgecolors="k", linewidths=0.5, zorder=3)
-    ax.add_collection(others)
-    colours = np.where(
-        o_park[:, None], np.array([[0.3, 0.3, 0.3, 1.0]]), np.array([[0.7, 0.7, 0.7, 1.0]])
+    a = {"others": PolyCollection([], closed=True, edgecolors="k", linewidths=0.5, zorder=3)}
+    ax.add_collection(a["others"])
+    a["colours"] = np.where(
+        g["o_park"][:, None], np.array([[0.3, 0.3, 0.3, 1.0]]), np.array([[0.7, 0.7, 0.7, 1.0]])
     )
-    fan_lines = LineCollection([], colors="tab:blue", linewidths=0.6, alpha=0.5, zorder=2)
-    ax.add_collection(fan_lines)
-    fan_off = LineCollection([], colors="0.6", linewidths=0.5, linestyles=":", alpha=0.6, zorder=2)
-    ax.add_collection(fan_off)
-    (chosen_line,) = ax.plot([], [], color="tab:green", lw=2.2, zorder=4)
-    ego = Polygon(ego_box[0], closed=True, fc="red", ec="k", lw=0.6, zorder=5)
-    ax.add_patch(ego)
-    peds = ax.scatter([], [], s=18, color="darkorange", ec="k", lw=0.3, zorder=5)
-    label = ax.text(
+    a["fan"] = LineCollection([], colors="tab:blue", linewidths=0.6, alpha=0.5, zorder=2)
+    ax.add_collection(a["fan"])
+    a["fan_off"] = LineCollection(
+        [], colors="0.6", linewidths=0.5, linestyles=":", alpha=0.6, zorder=2
+    )
+    ax.add_collection(a["fan_off"])
+    (a["chosen"],) = ax.plot([], [], color="tab:green", lw=2.2, zorder=4)
+    a["ego"] = Polygon(g["ego_box"][0], closed=True, fc="red", ec="k", lw=0.6, zorder=5)
+    ax.add_patch(a["ego"])
+    a["peds"] = ax.scatter([], [], s=18, color="darkorange", ec="k", lw=0.3, zorder=5)
+    a["label"] = ax.text(
         0.02,
         0.95,
         "",
@@ -125,35 +113,68 @@ def animate(
     ax.set_ylabel("y [m]", fontsize=8)
     ax.tick_params(labelsize=7)
     ax.set_title(f"{scenario.name}: ego (red), chosen (green), candidates (blue)", fontsize=8)
-    crashed_at = np.flatnonzero(tr["crashed"][:n])
+    return a
 
-    def frame(t: int) -> None:
-        ego.set_xy(ego_box[t])
-        others.set_verts(list(o_box[t, o_act]))
-        others.set_facecolors(colours[o_act])
-        if p_act.any():
-            peds.set_offsets(np.stack([px[t, p_act], py[t, p_act]], -1))
-        if has_fan:
-            fan_lines.set_segments(list(fan[t][~off[t]]))
-            fan_off.set_segments(list(fan[t][off[t]]))
-            chosen_line.set_data(chosen[t, :, 0], chosen[t, :, 1])
-        note = ""
-        if crashed_at.size and t >= crashed_at[0]:
-            note = "  COLLISION"
-        elif t >= alive_count(trace):
-            note = "  (ended)"
-        label.set_text(f"t = {t * DECISION_PERIOD:4.1f} s   v = {tr['v'][t]:4.1f} m/s{note}")
-        cx = ex[t] + LOOK_AHEAD * np.cos(eh[t])
-        cy = ey[t] + LOOK_AHEAD * np.sin(eh[t])
-        ax.set_xlim(cx - 0.5 * WINDOW[0], cx + 0.5 * WINDOW[0])
-        ax.set_ylim(cy - 0.5 * WINDOW[1], cy + 0.5 * WINDOW[1])
+
+def _draw_frame(ax, a: dict, g: dict, tr: dict, t: int, alive: int) -> None:
+    """Moves the artists to decision ``t`` and the camera to the ego."""
+    a["ego"].set_xy(g["ego_box"][t])
+    o_act, p_act = g["o_act"], g["p_act"]
+    a["others"].set_verts(list(g["o_box"][t, o_act]))
+    a["others"].set_facecolors(a["colours"][o_act])
+    if p_act.any():
+        px, py = g["peds"]
+        a["peds"].set_offsets(np.stack([px[t, p_act], py[t, p_act]], -1))
+    if g["has_fan"]:
+        fan, off, chosen = g["fan"], g["off"], g["chosen"]
+        a["fan"].set_segments(list(fan[t][~off[t]]))
+        a["fan_off"].set_segments(list(fan[t][off[t]]))
+        a["chosen"].set_data(chosen[t, :, 0], chosen[t, :, 1])
+    crashed_at = np.flatnonzero(tr["crashed"][: g["ego_box"].shape[0]])
+    note = ""
+    if crashed_at.size and t >= crashed_at[0]:
+        note = "  COLLISION"
+    elif t >= alive:
+        note = "  (ended)"
+    a["label"].set_text(f"t = {t * DECISION_PERIOD:4.1f} s   v = {tr['v'][t]:4.1f} m/s{note}")
+    ex, ey, eh = g["ego"]
+    cx = ex[t] + LOOK_AHEAD * np.cos(eh[t])
+    cy = ey[t] + LOOK_AHEAD * np.sin(eh[t])
+    ax.set_xlim(cx - 0.5 * WINDOW[0], cx + 0.5 * WINDOW[0])
+    ax.set_ylim(cy - 0.5 * WINDOW[1], cy + 0.5 * WINDOW[1])
+
+
+def animate(
+    scenario,
+    trace,
+    path,
+    fps: int = 6,
+    max_frames: int | None = None,
+    dpi: int = 70,
+    figsize: tuple[float, float] = (6.0, 3.5),
+):
+    """Writes an animated GIF of ``trace`` (one scenario) to ``path``; returns the path.
+
+    Frames: the alive decisions plus one (the frozen scene after a collision), at most
+    ``max_frames``.
+    """
+    tr = {f.name: np.asarray(getattr(trace, f.name)) for f in dataclasses.fields(trace)}
+    T = tr["s"].shape[0]
+    alive = alive_count(trace)
+    n = min(T, alive + 1)
+    if max_frames is not None:
+        n = max(1, min(n, int(max_frames)))
+    g = _global_scene(scenario, tr, n)  # everything in global coordinates up front
+    fig, ax = plt.subplots(figsize=figsize, dpi=dpi)
+    fig.subplots_adjust(left=0.1, right=0.98, bottom=0.14, top=0.9)
+    a = _artists(ax, scenario, tr, n, g)
 
     # One draw per frame, read straight from the canvas: FuncAnimation + PillowWriter drew every
     # frame twice (its draw_idle, then savefig's own draw), half of the GIF's time
     # (BENCHMARKS.md, "the GIFs").
     images = []
     for t in range(n):
-        frame(t)
+        _draw_frame(ax, a, g, tr, t, alive)
         fig.canvas.draw()
         rgba = np.asarray(fig.canvas.buffer_rgba())
         images.append(Image.fromarray(rgba[..., :3].copy(), "RGB"))  # opaque: as PillowWriter

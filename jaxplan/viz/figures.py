@@ -107,25 +107,13 @@ def _lane_lines(ax, num_lanes: int, lane_width: float, s_lo: float, s_hi: float)
 # ------------------------------------------------------------------------------------ Fig. 7
 
 
-def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
-    """Fig. 7: (a) the styles' ego paths on the S-road in the global frame, (b) their speeds.
-
-    Args:
-        traces: style name ("cautious", "moderate", "agile", ...) -> Trace of
-            ``curved_overtaking`` (only the alive decisions are drawn).
-        scenario: the :class:`~jaxplan.evaluation.scenarios.Scenario` (road, params, state).
-        peds_every: pedestrians are marked every this many seconds [s].
-    """
-    road = scenario.road
-    params = scenario.params
-    lanes, width = int(round(float(params.num_lanes))), float(params.lane_width)
-    ring = float(params.ring_length)
+def _fig7_extent(traces: dict, scenario, n_ref: int) -> float:
+    """The last station panel (a) shows: past every ego, vehicle and pedestrian by 15 m [m]."""
+    ring = float(scenario.params.ring_length)
     ref = next(iter(traces.values()))
-    n_ref = max(alive_count(t) for t in traces.values())
-    s_hi = max(float(np.max(_np(t.s)[: max(alive_count(t), 1)])) for t in traces.values())
     st = scenario.state
+    s_hi = max(float(np.max(_np(t.s)[: max(alive_count(t), 1)])) for t in traces.values())
     o_act = _np(st.others.active).astype(bool)
-    o_park = _np(st.others.parked).astype(bool)
     o_s = unwrap_s(_np(ref.others_s)[:n_ref], ring)
     p_act = _np(st.peds.active).astype(bool)
     p_s = _np(ref.peds_s)[:n_ref]
@@ -134,9 +122,12 @@ def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
         s_objects.append(float(o_s[:, o_act].max()))
     if p_act.any():
         s_objects.append(float(p_s[:, p_act].max()))
-    s_max = min(max(s_objects) + 15.0, float(road.length))
+    return min(max(s_objects) + 15.0, float(scenario.road.length))
 
-    # Size panel (a) to the road's extent so that the equal-aspect S-road fills it.
+
+def _fig7_axes(road, lanes: int, width: float, s_max: float):
+    """The figure, sized so that the equal-aspect road fills panel (a): ``(fig, ax, axv,
+    x_lim, y_lim)``, the road drawn in ``ax``."""
     s_grid = np.linspace(0.0, s_max, 200)
     half = 0.5 * lanes * width
     ex, ey, _ = global_pose(
@@ -154,12 +145,18 @@ def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
     ax = fig.add_subplot(gs[0])
     axv = fig.add_subplot(gs[1])
     draw_road(ax, road, lanes, width, s_max=s_max)
+    return fig, ax, axv, x_lim, y_lim
 
-    # Parked cars (rectangles at their first position) and moving vehicles (tracks).
+
+def _draw_others(ax, road, ref, state, n_ref: int, ring: float) -> None:
+    """Parked cars (rectangles at their first position) and moving vehicles (tracks)."""
+    o_act = _np(state.others.active).astype(bool)
+    o_park = _np(state.others.parked).astype(bool)
+    o_s = unwrap_s(_np(ref.others_s)[:n_ref], ring)
     o_l = _np(ref.others_l)[:n_ref]
     o_yaw = _np(ref.others_yaw)[:n_ref]
-    length = _np(st.others.length)
-    half_w = _np(st.others.half_width)
+    length = _np(state.others.length)
+    half_w = _np(state.others.half_width)
     first_park, first_move = True, True
     for k in np.flatnonzero(o_act):
         if o_park[k]:
@@ -183,9 +180,12 @@ def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
             )
             first_move = False
 
-    # Pedestrians: track (thin) and positions every ``peds_every`` seconds (numbered by time).
+
+def _draw_pedestrians(ax, road, ref, state, n_ref: int, step: int, peds_every: float) -> None:
+    """Pedestrians: track (thin) and positions every ``step`` decisions."""
+    p_act = _np(state.peds.active).astype(bool)
+    p_s = _np(ref.peds_s)[:n_ref]
     p_l = _np(ref.peds_l)[:n_ref]
-    step = max(int(round(peds_every / DECISION_PERIOD)), 1)
     t_marks = np.arange(0, n_ref, step)
     first = True
     for m in np.flatnonzero(p_act):
@@ -203,7 +203,10 @@ def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
         )
         first = False
 
-    # Ego paths, with a marker every ``peds_every`` seconds (same times as the pedestrians).
+
+def _draw_ego_paths(ax, road, traces: dict, step: int) -> None:
+    """Each style's ego path, a marker every ``step`` decisions, an X where it crashed, and the
+    ego's start."""
     for k, (name, tr) in enumerate(traces.items()):
         n = max(alive_count(tr), 1)
         x, y, _ = global_pose(road, _np(tr.s)[:n], _np(tr.l)[:n])
@@ -222,19 +225,13 @@ def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
         ax.scatter(x[marks], y[marks], s=14, color=col, zorder=5 + k)
         if crashed:
             ax.scatter(x[-1:], y[-1:], marker="X", s=80, color=col, ec="k", zorder=9)
+    ref = next(iter(traces.values()))
     x0, y0, _ = global_pose(road, _np(ref.s)[0], _np(ref.l)[0])
     ax.scatter([x0], [y0], marker="s", s=40, color="crimson", ec="k", zorder=10, label="ego start")
-    ax.set_xlim(*x_lim)
-    ax.set_ylim(*y_lim)
-    ax.set_aspect("equal", adjustable="box")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_title(
-        f"(a) decided trajectories of the styles (global frame; dots every {peds_every:g} s)"
-    )
-    ax.grid(alpha=0.25)
-    ax.legend(loc="best", fontsize=9, framealpha=0.9)
 
+
+def _draw_style_speeds(axv, traces: dict, v_ref: float) -> None:
+    """Panel (b): each style's speed over time and the reference speed."""
     for k, (name, tr) in enumerate(traces.items()):
         n = max(alive_count(tr), 1)
         t = np.arange(n) * DECISION_PERIOD
@@ -246,7 +243,6 @@ def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
             ls=LINESTYLES[k % 4],
             label=name,
         )
-    v_ref = float(params.v_ref)
     axv.axhline(v_ref, color="0.4", lw=0.9, ls=":", label=f"reference speed {v_ref:g} m/s")
     axv.set_xlabel("time [s]")
     axv.set_ylabel("speed [m/s]")
@@ -257,6 +253,40 @@ def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
     axv.set_ylim(-0.03 * v_top, 1.35 * v_top)  # headroom for the legend above the curves
     axv.grid(alpha=0.3)
     axv.legend(loc="upper center", fontsize=9, ncol=len(traces) + 1)
+
+
+def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
+    """Fig. 7: (a) the styles' ego paths on the S-road in the global frame, (b) their speeds.
+
+    Args:
+        traces: style name ("cautious", "moderate", "agile", ...) -> Trace of
+            ``curved_overtaking`` (only the alive decisions are drawn).
+        scenario: the :class:`~jaxplan.evaluation.scenarios.Scenario` (road, params, state).
+        peds_every: pedestrians (and the egos) are marked every this many seconds [s].
+    """
+    road = scenario.road
+    params = scenario.params
+    lanes, width = int(round(float(params.num_lanes))), float(params.lane_width)
+    ring = float(params.ring_length)
+    ref = next(iter(traces.values()))
+    n_ref = max(alive_count(t) for t in traces.values())
+    s_max = _fig7_extent(traces, scenario, n_ref)
+    fig, ax, axv, x_lim, y_lim = _fig7_axes(road, lanes, width, s_max)
+    _draw_others(ax, road, ref, scenario.state, n_ref, ring)
+    step = max(int(round(peds_every / DECISION_PERIOD)), 1)
+    _draw_pedestrians(ax, road, ref, scenario.state, n_ref, step, peds_every)
+    _draw_ego_paths(ax, road, traces, step)
+    ax.set_xlim(*x_lim)
+    ax.set_ylim(*y_lim)
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(
+        f"(a) decided trajectories of the styles (global frame; dots every {peds_every:g} s)"
+    )
+    ax.grid(alpha=0.25)
+    ax.legend(loc="best", fontsize=9, framealpha=0.9)
+    _draw_style_speeds(axv, traces, float(params.v_ref))
     fig.tight_layout()
     return fig
 
@@ -264,27 +294,9 @@ def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
 # ------------------------------------------------------------------------------------ Fig. 9
 
 
-def fig9_interaction(traces: dict, times: dict, scenario, increments: dict, human: int = 0):
-    """Fig. 9: the interaction with the human driver, per planner.
-
-    Panels: (a) the human driver's (``others_*[:, human]``, the paper's vehicle No. 2) speed and
-    lateral offset; (b) the ego path (s, l) with the lane lines; (c) the ego speed; (d) the action
-    increment per decision (``increments``); (e) the decision computing time.
-
-    Args:
-        traces: planner name ("learned", "rule-based", "IDM+MOBIL", ...) -> Trace.
-        times: planner name -> (T,) seconds per decision; planners missing here are skipped in
-            (e).
-        scenario: the interaction :class:`~jaxplan.evaluation.scenarios.Scenario`.
-        increments: planner name -> (T - 1,) action increment per decision pair [m/s^2]
-            (``jaxplan.evaluation.metrics.action_increment``).
-    """
-    params = scenario.params
-    lanes, width = int(round(float(params.num_lanes))), float(params.lane_width)
-    ring = float(params.ring_length)
-    fig, axes = plt.subplots(3, 2, figsize=(11, 10.5))
-    ax_h, ax_p, ax_v, ax_i, ax_t, ax_leg = axes.ravel()
-    ax_hl = ax_h.twinx()
+def _fig9_planners(axes, traces: dict, increments: dict, human: int):
+    """Panels (a)-(d), one line per planner: ``(legend handles, s_lo, s_hi, t_max)``."""
+    ax_h, ax_hl, ax_p, ax_v, ax_i = axes
     handles = []
     s_lo, s_hi = np.inf, -np.inf
     t_max = 0.0
@@ -307,7 +319,11 @@ def fig9_interaction(traces: dict, times: dict, scenario, increments: dict, huma
         handles.append(
             Line2D([], [], color=col, lw=2.0, label=name + (" (collision)" if crashed else ""))
         )
-    # Human driver's path in (b) for context (first planner's trace).
+    return handles, s_lo, s_hi, t_max
+
+
+def _fig9_human_path(ax_p, traces: dict, human: int, ring: float, s_lo, s_hi, handles):
+    """The human driver's path in (b) for context (first planner's trace): ``(s_lo, s_hi)``."""
     if traces:
         tr = next(iter(traces.values()))
         n = max(alive_count(tr), 1)
@@ -324,7 +340,12 @@ def fig9_interaction(traces: dict, times: dict, scenario, increments: dict, huma
                 label=f"human driver No. 2 path (with {next(iter(traces))})",
             )
         )
+    return s_lo, s_hi
 
+
+def _fig9_label(axes, lanes: int, width: float, s_lo, s_hi, v_ref: float) -> None:
+    """Titles, labels, lane lines and grids of panels (a)-(d)."""
+    ax_h, ax_hl, ax_p, ax_v, ax_i = axes
     ax_h.set_title("(a) human driver (No. 2): speed (solid), lateral offset (dashed)", fontsize=10)
     ax_h.set_xlabel("time [s]")
     ax_h.set_ylabel("speed [m/s]")
@@ -352,7 +373,7 @@ def fig9_interaction(traces: dict, times: dict, scenario, increments: dict, huma
     ax_v.set_title("(c) ego speed", fontsize=10)
     ax_v.set_xlabel("time [s]")
     ax_v.set_ylabel("speed [m/s]")
-    ax_v.axhline(float(params.v_ref), color="0.4", lw=0.9, ls=":")
+    ax_v.axhline(v_ref, color="0.4", lw=0.9, ls=":")
     ax_v.grid(alpha=0.3)
 
     ax_i.set_title(r"(d) action increment $|\Delta \bar a_\tau| + |\Delta \bar a_n|$", fontsize=10)
@@ -360,6 +381,9 @@ def fig9_interaction(traces: dict, times: dict, scenario, increments: dict, huma
     ax_i.set_ylabel("action increment [m/s$^2$]")
     ax_i.grid(alpha=0.3)
 
+
+def _fig9_times(ax_t, traces: dict, times: dict) -> None:
+    """Panel (e): the decision computing time of each planner ``times`` has [ms]."""
     ax_t.set_title("(e) decision computing time", fontsize=10)
     ax_t.set_xlabel("time [s]")
     ax_t.set_ylabel("computing time [ms]")
@@ -390,6 +414,34 @@ def fig9_interaction(traces: dict, times: dict, scenario, increments: dict, huma
             transform=ax_t.transAxes,
             color="0.4",
         )
+
+
+def fig9_interaction(traces: dict, times: dict, scenario, increments: dict, human: int = 0):
+    """Fig. 9: the interaction with the human driver, per planner.
+
+    Panels: (a) the human driver's (``others_*[:, human]``, the paper's vehicle No. 2) speed and
+    lateral offset; (b) the ego path (s, l) with the lane lines; (c) the ego speed; (d) the action
+    increment per decision (``increments``); (e) the decision computing time.
+
+    Args:
+        traces: planner name ("learned", "rule-based", "IDM+MOBIL", ...) -> Trace.
+        times: planner name -> (T,) seconds per decision; planners missing here are skipped in
+            (e).
+        scenario: the interaction :class:`~jaxplan.evaluation.scenarios.Scenario`.
+        increments: planner name -> (T - 1,) action increment per decision pair [m/s^2]
+            (``jaxplan.evaluation.metrics.action_increment``).
+    """
+    params = scenario.params
+    lanes, width = int(round(float(params.num_lanes))), float(params.lane_width)
+    ring = float(params.ring_length)
+    fig, axes = plt.subplots(3, 2, figsize=(11, 10.5))
+    ax_h, ax_p, ax_v, ax_i, ax_t, ax_leg = axes.ravel()
+    ax_hl = ax_h.twinx()
+    panels = (ax_h, ax_hl, ax_p, ax_v, ax_i)
+    handles, s_lo, s_hi, t_max = _fig9_planners(panels, traces, increments, human)
+    s_lo, s_hi = _fig9_human_path(ax_p, traces, human, ring, s_lo, s_hi, handles)
+    _fig9_label(panels, lanes, width, s_lo, s_hi, float(params.v_ref))
+    _fig9_times(ax_t, traces, times)
     for a in (ax_h, ax_v, ax_i, ax_t):
         a.set_xlim(0.0, max(t_max, DECISION_PERIOD))
     top = max(ax_i.get_ylim()[1], 0.1)
@@ -423,6 +475,86 @@ def pareto_front(x, y) -> np.ndarray:
             keep.append(i)
     keep = np.asarray(keep, int)
     return keep[np.argsort(x[keep], kind="stable")]
+
+
+def _annotate_styles(ax, lam_e, lam_c, eff, com, tol: float) -> None:
+    """The paper's styles at the nearest grid point within ``tol`` in (lambda_e, lambda_c)."""
+    for name, (we, wc) in STYLE_WEIGHTS.items():
+        if lam_e.size == 0:
+            break
+        d = np.hypot(lam_e - we, lam_c - wc)
+        i = int(np.argmin(d))
+        if d[i] > tol or not (np.isfinite(eff[i]) and np.isfinite(com[i])):
+            continue
+        ax.annotate(
+            f"{name}\n({lam_e[i]:.2g}/{lam_c[i]:.2g})",
+            (eff[i], com[i]),
+            xytext=(12, 12),
+            textcoords="offset points",
+            fontsize=9,
+            color=STYLE_COLORS[name],
+            fontweight="bold",
+            bbox=dict(boxstyle="round,pad=0.2", fc="white", ec=STYLE_COLORS[name], alpha=0.85),
+            arrowprops=dict(arrowstyle="-", color=STYLE_COLORS[name], lw=1.2),
+            zorder=6,
+        )
+        ax.scatter(
+            eff[i : i + 1],
+            com[i : i + 1],
+            marker="*",
+            s=120,
+            color=STYLE_COLORS[name],
+            ec="k",
+            lw=0.6,
+            zorder=5,
+        )
+
+
+def _pareto_legend(lo: float, hi: float, col: np.ndarray) -> list:
+    """Legend handles: the front, the smallest and largest safety marker, the collision edge."""
+    return [
+        Line2D(
+            [],
+            [],
+            color="k",
+            ls="--",
+            marker="o",
+            mfc="none",
+            ms=10,
+            label="Pareto front (max. both)",
+        ),
+        Line2D(
+            [],
+            [],
+            ls="",
+            marker="o",
+            color="0.6",
+            mec="0.2",
+            ms=5,
+            label=f"safety F = {lo:.3g} (small)",
+        ),
+        Line2D(
+            [],
+            [],
+            ls="",
+            marker="o",
+            color="0.6",
+            mec="0.2",
+            ms=12,
+            label=f"safety F = {hi:.3g} (large)",
+        ),
+        Line2D(
+            [],
+            [],
+            ls="",
+            marker="o",
+            color="0.6",
+            mec=(0.85, 0.1, 0.1),
+            mew=2.5,
+            ms=9,
+            label=f"collisions (max rate {np.nanmax(col) if col.size else 0:.2g})",
+        ),
+    ]
 
 
 def pareto(
@@ -477,78 +609,8 @@ def pareto(
             linewidths=1.4,
             zorder=4,
         )
-    for name, (we, wc) in STYLE_WEIGHTS.items():
-        if lam_e.size == 0:
-            break
-        d = np.hypot(lam_e - we, lam_c - wc)
-        i = int(np.argmin(d))
-        if d[i] > tol or not (np.isfinite(eff[i]) and np.isfinite(com[i])):
-            continue
-        ax.annotate(
-            f"{name}\n({lam_e[i]:.2g}/{lam_c[i]:.2g})",
-            (eff[i], com[i]),
-            xytext=(12, 12),
-            textcoords="offset points",
-            fontsize=9,
-            color=STYLE_COLORS[name],
-            fontweight="bold",
-            bbox=dict(boxstyle="round,pad=0.2", fc="white", ec=STYLE_COLORS[name], alpha=0.85),
-            arrowprops=dict(arrowstyle="-", color=STYLE_COLORS[name], lw=1.2),
-            zorder=6,
-        )
-        ax.scatter(
-            eff[i : i + 1],
-            com[i : i + 1],
-            marker="*",
-            s=120,
-            color=STYLE_COLORS[name],
-            ec="k",
-            lw=0.6,
-            zorder=5,
-        )
-    handles = [
-        Line2D(
-            [],
-            [],
-            color="k",
-            ls="--",
-            marker="o",
-            mfc="none",
-            ms=10,
-            label="Pareto front (max. both)",
-        ),
-        Line2D(
-            [],
-            [],
-            ls="",
-            marker="o",
-            color="0.6",
-            mec="0.2",
-            ms=5,
-            label=f"safety F = {lo:.3g} (small)",
-        ),
-        Line2D(
-            [],
-            [],
-            ls="",
-            marker="o",
-            color="0.6",
-            mec="0.2",
-            ms=12,
-            label=f"safety F = {hi:.3g} (large)",
-        ),
-        Line2D(
-            [],
-            [],
-            ls="",
-            marker="o",
-            color="0.6",
-            mec=(0.85, 0.1, 0.1),
-            mew=2.5,
-            ms=9,
-            label=f"collisions (max rate {np.nanmax(col) if col.size else 0:.2g})",
-        ),
-    ]
+    _annotate_styles(ax, lam_e, lam_c, eff, com, tol)
+    handles = _pareto_legend(lo, hi, col)
     ax.legend(handles=handles, loc="best", fontsize=8, framealpha=0.9)
     ax.set_xlabel("efficiency E (mean per decision) [-]")
     ax.set_ylabel("comfort C (mean per decision) [-]")
