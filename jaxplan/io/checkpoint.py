@@ -293,10 +293,8 @@ def _read_meta(path: Path) -> dict[str, Any]:
     return meta
 
 
-def _check_and_fill(path: Path, target: Any, state: Any) -> Any:
-    """Checks ``state`` against ``target``'s structure and returns it restored into ``target``."""
-    tgt_state = serialization.to_state_dict(target)
-    tgt_flat, got_flat = _flat(tgt_state), _flat(state)
+def _check_keys(path: Path, tgt_flat: dict, got_flat: dict) -> None:
+    """Raises ``CheckpointError`` naming up to three missing and three unexpected keys."""
     missing = sorted(set(tgt_flat) - set(got_flat))
     unexpected = sorted(set(got_flat) - set(tgt_flat))
     if missing or unexpected:
@@ -311,54 +309,62 @@ def _check_and_fill(path: Path, target: Any, state: Any) -> Any:
             f"checkpoint at {path} does not match the target structure: {'; '.join(parts)}{suffix}"
         )
 
-    out_flat = {}
-    for key, want in tgt_flat.items():
-        got = got_flat[key]
-        name = _fmt_key(key)
-        if want is traverse_util.empty_node or want is None or isinstance(want, str):
-            if type(got) is not type(want) and not (want is None and got is None):
-                raise CheckpointError(
-                    f"checkpoint at {path} does not match the target structure at {name}: "
-                    f"expected {type(want).__name__}, found {type(got).__name__}"
-                )
-            out_flat[key] = got
-            continue
-        if not isinstance(got, (np.ndarray, np.generic, bool, int, float, complex)):
-            raise CheckpointError(
-                f"checkpoint at {path} does not match the target structure at {name}: "
-                f"expected an array, found {type(got).__name__}"
-            )
-        got = np.asarray(got)
-        is_key = _is_prng_key(want)
-        ref = jax.random.key_data(want) if is_key else want
-        want_shape = tuple(getattr(ref, "shape", np.shape(ref)))
-        want_dtype = np.dtype(getattr(ref, "dtype", np.asarray(ref).dtype))
-        if got.shape != want_shape:
-            raise CheckpointError(
-                f"checkpoint at {path} does not match the target structure at {name}: "
-                f"shape {got.shape} != target shape {want_shape}"
-            )
-        if got.dtype != want_dtype and not np.can_cast(got.dtype, want_dtype, "same_kind"):
-            raise CheckpointError(
-                f"checkpoint at {path} does not match the target structure at {name}: "
-                f"dtype {got.dtype} cannot be cast to target dtype {want_dtype}"
-            )
-        if is_key:
-            value = jax.random.wrap_key_data(
-                jnp.asarray(got, want_dtype), impl=jax.random.key_impl(want)
-            )
-        elif isinstance(want, (jax.Array, jax.ShapeDtypeStruct)):
-            value = jnp.asarray(got, dtype=want_dtype)
-        elif isinstance(want, (np.ndarray, np.generic)):
-            value = np.array(got, dtype=want_dtype)  # copy: the decoded buffer is read-only
-            if isinstance(want, np.generic):
-                value = value[()]
-        elif isinstance(want, (bool, int, float, complex)):
-            value = type(want)(got.item())
-        else:
-            value = np.array(got, dtype=want_dtype)
-        out_flat[key] = value
 
+def _fill_leaf(path: Path, name: str, want: Any, got: Any) -> Any:
+    """The checkpoint's leaf ``got`` as the target's leaf ``want`` holds it (type, shape,
+    dtype checked; ``name`` is its key in the error)."""
+    if want is traverse_util.empty_node or want is None or isinstance(want, str):
+        if type(got) is not type(want) and not (want is None and got is None):
+            raise CheckpointError(
+                f"checkpoint at {path} does not match the target structure at {name}: "
+                f"expected {type(want).__name__}, found {type(got).__name__}"
+            )
+        return got
+    if not isinstance(got, (np.ndarray, np.generic, bool, int, float, complex)):
+        raise CheckpointError(
+            f"checkpoint at {path} does not match the target structure at {name}: "
+            f"expected an array, found {type(got).__name__}"
+        )
+    got = np.asarray(got)
+    is_key = _is_prng_key(want)
+    ref = jax.random.key_data(want) if is_key else want
+    want_shape = tuple(getattr(ref, "shape", np.shape(ref)))
+    want_dtype = np.dtype(getattr(ref, "dtype", np.asarray(ref).dtype))
+    if got.shape != want_shape:
+        raise CheckpointError(
+            f"checkpoint at {path} does not match the target structure at {name}: "
+            f"shape {got.shape} != target shape {want_shape}"
+        )
+    if got.dtype != want_dtype and not np.can_cast(got.dtype, want_dtype, "same_kind"):
+        raise CheckpointError(
+            f"checkpoint at {path} does not match the target structure at {name}: "
+            f"dtype {got.dtype} cannot be cast to target dtype {want_dtype}"
+        )
+    if is_key:
+        value = jax.random.wrap_key_data(
+            jnp.asarray(got, want_dtype), impl=jax.random.key_impl(want)
+        )
+    elif isinstance(want, (jax.Array, jax.ShapeDtypeStruct)):
+        value = jnp.asarray(got, dtype=want_dtype)
+    elif isinstance(want, (np.ndarray, np.generic)):
+        value = np.array(got, dtype=want_dtype)  # copy: the decoded buffer is read-only
+        if isinstance(want, np.generic):
+            value = value[()]
+    elif isinstance(want, (bool, int, float, complex)):
+        value = type(want)(got.item())
+    else:
+        value = np.array(got, dtype=want_dtype)
+    return value
+
+
+def _check_and_fill(path: Path, target: Any, state: Any) -> Any:
+    """Checks ``state`` against ``target``'s structure and returns it restored into ``target``."""
+    tgt_state = serialization.to_state_dict(target)
+    tgt_flat, got_flat = _flat(tgt_state), _flat(state)
+    _check_keys(path, tgt_flat, got_flat)
+    out_flat = {
+        key: _fill_leaf(path, _fmt_key(key), want, got_flat[key]) for key, want in tgt_flat.items()
+    }
     if not isinstance(tgt_state, dict):
         filled = out_flat[()]
     else:
