@@ -4,7 +4,7 @@
 ``jaxplan/configs/default.py`` builds its ``candidates``, ``env`` and ``reward`` fields for the
 params from it (:func:`section`); :mod:`jaxplan.config` builds their validation rules from it
 (:func:`config_rules`); :func:`jaxplan.sim.validate.check_params` checks params with the same
-rules; and :func:`jaxplan.sim.scenarios.env_from_config` maps a config to ``EnvParams`` by the
+rules; and :func:`jaxplan.sim.distribution.env_from_config` maps a config to ``EnvParams`` by the
 table's keys (:func:`values_from_config`). Nothing maps a config key to a field by hand.
 
 A row of the table::
@@ -52,6 +52,14 @@ NUM_SPEED = 3  # C_s, speed candidates (without the emergency one) [-]
 HORIZON_STEPS = 20  # N_p, planning horizon in planning periods [-]
 PLANNING_PERIOD = 0.1  # T_p [s]
 DECISION_STEPS = 5  # T_d / T_p: the decision period T_d = 5 x 0.1 s = 0.5 s [-]
+SPEED_PROFILE = "start_accel"  # eq. 7's reading: "start_accel" or "paper" (planning.candidates)
+SPEED_GRID = "centred"  # "centred" (odd C_s holds speed) or "paper" (eq. 9) [-]
+EMERGENCY = True  # one more speed candidate, braking at d_m (index 0) [-]
+LANE_ACTIONS = "relative"  # path i = lane offset i - (C_p - 1) / 2, or "absolute" (lane i) [-]
+EPISODE_SECONDS = 50.0  # H_d, episode length before truncation [s]
+EPISODE_DECISIONS = round(EPISODE_SECONDS / (DECISION_STEPS * PLANNING_PERIOD))  # H_d / T_d [-]
+REWARD_SPLIT = "modular"  # per-network rewards: paper, full, lc_full, modular (sim.reward) [-]
+LANE_CHANGE_CHECK = True  # the observation's path mask hides changes without eq. 22's gaps [-]
 ROAD_SAMPLES = 64  # default length of the road-curvature table road_kappa [-]
 RING_LENGTH = 400.0  # default period of the ring road [m]
 
@@ -205,10 +213,6 @@ TABLE: tuple[Param, ...] = (
     _p("jump_weight", 0.0, "-", NONNEG, "reward.jump_weight",
        "lane-keep reward minus this x |a_tau_new(0) - a_tau_old(T_d)| / (a_e - d_e)", 2,
        0.25),
-    _p("lk_comfort_weight", 0.0, "-", NONNEG, "reward.lk_comfort_weight",
-       "lane-keep reward plus this x lambda_c x eq. 25's station part (every split)", 2),
-    _p("lk_comfort_brake", 1.0, "-", PROB, "reward.lk_comfort_brake",
-       "share of that charge a slower candidate pays (1: eq. 25; 0: only speeding up)", 2),
     _p("max_lat_accel", 4.0, "m/s^2", POS, "candidates.max_lat_accel",
        "speed candidates above this |a_n| are masked"),
     # Road curvature table (internal: built from the ring or a road, see the module docstring).

@@ -19,8 +19,8 @@ from jaxplan import config as cfglib
 from jaxplan import params as table
 from jaxplan.io import checkpoint as ckpt
 from jaxplan.planning.candidates import CandidateSpec
+from jaxplan.sim.distribution import env_from_config
 from jaxplan.sim.env import EnvConfig
-from jaxplan.sim.scenarios import env_from_config
 from jaxplan.sim.types import EnvParams
 from jaxplan.sim.validate import check_params
 
@@ -49,8 +49,6 @@ SETTABLE = {
     "env.walker_lane_prob": ("walker_lane_prob", "0.25", 0.25),
     "reward.comfort_lat_accel": ("comfort_lat_accel", "1.5", 1.5),
     "reward.jump_weight": ("jump_weight", "0.25", 0.25),
-    "reward.lk_comfort_weight": ("lk_comfort_weight", "0.5", 0.5),
-    "reward.lk_comfort_brake": ("lk_comfort_brake", "0.25", 0.25),
     "candidates.max_lat_accel": ("max_lat_accel", "3", 3.0),
     "env.road_curvature": ("road_curvature", "false", 0.0),
     "env.hard": ("hard", "true", 1.0),
@@ -90,8 +88,7 @@ DEFAULTS = {
     "reaction_time": 1.0, "max_decel": 5.0, "stop_gap": 0.5, "safety_floor": -3.0,
     "collision_penalty": 10.0, "offroad_margin": 0.0, "comfort_normalise": 1.0,
     "comfort_fixed_scale": 1.0,
-    "comfort_lat_accel": 2.0, "jump_weight": 0.25, "lk_comfort_weight": 0.0,
-    "lk_comfort_brake": 1.0,
+    "comfort_lat_accel": 2.0, "jump_weight": 0.25,
     "max_lat_accel": 4.0, "road_ds": 400.0 / 64,
     "road_curvature": 1.0, "hard": 0.0, "num_active": 12.0, "v_des_lo": 8.0, "v_des_hi": 16.0,
     "idm_a": 1.5, "idm_b": 2.0, "idm_T": 1.2, "idm_s0": 2.0, "idm_b_max": 8.0,
@@ -127,8 +124,6 @@ BAD_CONFIG = {
     "env.walker_lane_prob": ("-0.5", "[0, 1]"),
     "reward.comfort_lat_accel": ("-2", ">= 0 (m/s^2)"),
     "reward.jump_weight": ("-1", ">= 0"),
-    "reward.lk_comfort_weight": ("-0.5", ">= 0"),
-    "reward.lk_comfort_brake": ("1.5", "[0, 1]"),
     "candidates.max_lat_accel": ("0", "> 0 (m/s^2)"),
     "env.road_curvature": ("maybe", "expected bool"),
     "env.hard": ("0.5", "expected bool"),
@@ -183,8 +178,6 @@ BAD_PARAMS = {
     "walker_lane_prob": (-0.1, "a number in [0, 1]"),
     "comfort_lat_accel": (-2.0, "a finite number >= 0"),
     "jump_weight": (-1.0, "a finite number >= 0"),
-    "lk_comfort_weight": (-0.5, "a finite number >= 0"),
-    "lk_comfort_brake": (1.5, "a number in [0, 1]"),
     "max_lat_accel": (0.0, "a finite number > 0"),
     "road_ds": (0.0, "a finite number > 0"),
     "road_curvature": (-1.0, "a number in [0, 1]"),
@@ -422,6 +415,18 @@ def test_decision_period_and_static_defaults_defined_once():
         assert cfg.candidates[leaf] == getattr(spec, leaf), leaf
     assert (cfg.candidates.num_path, cfg.candidates.num_speed, spec.horizon_steps) == (3, 3, 20)
     assert (env_cfg.max_lanes, env_cfg.max_vehicles) == (cfg.env.num_lanes, cfg.env.num_vehicles)
+
+
+def test_env_config_defaults_are_the_default_configs():
+    """``EnvConfig()`` is the static part of the default config's env, field by field (both
+    read jaxplan/params.py): the split, the gap check, the grid's profile and the horizon
+    (50 s / 0.5 s = 100 decisions) included."""
+    from jaxplan.sim.distribution import env_from_config
+
+    env, _ = env_from_config(cfglib.load("default"))
+    assert env.cfg == EnvConfig(), (env.cfg, EnvConfig())
+    assert (EnvConfig().reward_split, EnvConfig().lane_change_check) == ("modular", True)
+    assert EnvConfig().horizon == 100 and CandidateSpec().speed_profile == "start_accel"
 
 
 @pytest.mark.parametrize(

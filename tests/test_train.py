@@ -14,8 +14,8 @@ from jaxplan.agents import rollout as rollout_lib
 from jaxplan.agents import trainer as trainer_lib
 from jaxplan.io import checkpoint as ckpt
 from jaxplan.io.metrics import read
-from jaxplan.sim import scenarios
-from jaxplan.sim.scenarios import sample_styles
+from jaxplan.sim import distribution
+from jaxplan.sim.distribution import sample_styles
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 SMOKE = str(ROOT / "configs" / "smoke.py")
@@ -175,7 +175,7 @@ LEARN = (
 def _mean_reward(cfg, params, mode, phase, key):
     trainer = trainer_lib.make_train(cfg, "lane_keep")
     env, nets = trainer.env, trainer.networks
-    base = scenarios.env_from_config(cfg)[1]
+    base = distribution.env_from_config(cfg)[1]
     env_params = sample_styles(jax.random.PRNGKey(7), base, 128, 0.1, 0.9)
     out = jax.jit(
         lambda p, k: rollout_lib.policy_rollout(env, nets, p, env_params, k, 60, mode, phase)

@@ -18,9 +18,10 @@ from jaxplan.evaluation import planners as pl  # noqa: E402
 from jaxplan.evaluation import rollout as ro  # noqa: E402
 from jaxplan.evaluation import scenarios as sc  # noqa: E402
 from jaxplan.geometry import road as rd  # noqa: E402
-from jaxplan.sim.scenarios import env_from_config  # noqa: E402
+from jaxplan.sim.distribution import env_from_config  # noqa: E402
 from jaxplan.viz import figures as fg  # noqa: E402
 from jaxplan.viz.animate import animate  # noqa: E402
+from jaxplan.viz.traversal import global_pose  # noqa: E402
 
 T = 6  # decisions per test trace
 
@@ -71,7 +72,8 @@ def test_fig9_interaction(runs):
     scen, tr = runs["interaction"]
     times = {"learned": np.full(T, 2e-3), "rule-based": np.full(T, 2e-2)}
     traces = {"learned": tr, "rule-based": tr, "IDM+MOBIL": tr}
-    fig = fg.fig9_interaction(traces, times, scen)
+    inc = {k: np.asarray(mt.action_increment(t.a_tau, t.a_n)) for k, t in traces.items()}
+    fig = fg.fig9_interaction(traces, times, scen, inc)
     assert isinstance(fig, Figure)
     panels = [ax for ax in fig.axes if ax.get_title().startswith("(")]
     assert [ax.get_title()[:3] for ax in panels] == ["(a)", "(b)", "(c)", "(d)", "(e)"]
@@ -92,15 +94,23 @@ def test_fig9_interaction(runs):
 
 def test_unwrap_and_extrapolation():
     assert np.allclose(fg.unwrap_s([9982.0, 5.0], 10_000.0), [-18.0, 5.0])
-    x, y, h = fg.to_global(rd.straight(100.0), np.array([-10.0, 50.0, 110.0]), 2.0)
+    # Beyond the ends of a straight road a point moves on along the road (x = s).
+    x, y, h = global_pose(rd.straight(100.0), np.array([-10.0, 50.0, 110.0]), 2.0)
     assert np.allclose(x, [-10.0, 50.0, 110.0], atol=1e-4) and np.allclose(y, 2.0, atol=1e-4)
+    assert x.dtype == np.float64 and x.shape == (3,)
     road = rd.s_curve()
     s = np.linspace(0.0, float(road.length), 97)
     l = np.linspace(-4.0, 4.0, 97)
-    xs, ys, hs = fg.to_global(road, s, l, 0.1)
+    xs, ys, hs = global_pose(road, s, l, 0.1)
     xj, yj, hj = rd.frenet_to_cartesian(road, s, l, np.full(97, 0.1))
     assert np.allclose(xs, xj, atol=1e-3) and np.allclose(ys, yj, atol=1e-3)
     assert np.allclose(hs, hj, atol=1e-5)
+    # 20 m past the end: the end pose plus 20 m along the end heading.
+    end = float(road.length)
+    xe, ye, he = global_pose(road, np.array([end, end + 20.0]), 0.0)
+    np.testing.assert_allclose(
+        [xe[1], ye[1]], [xe[0] + 20.0 * np.cos(he[0]), ye[0] + 20.0 * np.sin(he[0])], atol=1e-3
+    )
     c = fg.box_corners(0.0, 0.0, np.pi / 2, 4.0, 1.0)
     assert np.allclose(np.sort(c[:, 1]), [-2, -2, 2, 2]) and np.allclose(np.abs(c[:, 0]), 1.0)
 
@@ -189,7 +199,7 @@ def test_action_names_follow_the_grid_and_label_the_histograms():
     """Each action index gets the name of its candidate, worked out from the grid by hand:
     relative paths count lanes to the left of the reference lane from index 0 (the rightmost);
     the centred speed grid of C_s = 5 over d_e = -3, a_e = 2 is -3, -1.5, 0, 1, 2 (after the
-    emergency candidate, before the follow one); the paper grid of C_s = 4 is
+    emergency candidate); the paper grid of C_s = 4 is
     linspace(-3, 2, 4). The learning-curve legend of a C_s = 5 run shows those names."""
     from jaxplan.planning.candidates import CandidateSpec, action_names
     from jaxplan.viz.curves import learning_curves
@@ -198,9 +208,9 @@ def test_action_names_follow_the_grid_and_label_the_histograms():
         "lc": ["right", "keep", "left"],
         "lk": ["emergency", "a=-3.0", "hold", "a=+2.0"],
     }
-    big = action_names(CandidateSpec(num_path=5, num_speed=5, follow=True))
+    big = action_names(CandidateSpec(num_path=5, num_speed=5))
     assert big["lc"] == ["2 right", "right", "keep", "left", "2 left"]
-    assert big["lk"] == ["emergency", "a=-3.0", "a=-1.5", "hold", "a=+1.0", "a=+2.0", "follow"]
+    assert big["lk"] == ["emergency", "a=-3.0", "a=-1.5", "hold", "a=+1.0", "a=+2.0"]
     paper = CandidateSpec(num_speed=4, speed_grid="paper", emergency=False)
     assert action_names(paper, "absolute", max_lanes=3) == {
         "lc": ["lane 0", "lane 1", "lane 2"],
@@ -209,9 +219,9 @@ def test_action_names_follow_the_grid_and_label_the_histograms():
     assert action_names(CandidateSpec(num_path=5), "absolute", max_lanes=3)["lc"][4] == "path 4"
     rows = [
         {"network": "lane_keep", "env_steps": 1000 * (i + 1), "reward": 1.0, "lk_reward": 1.0}
-        | {f"lk_hist_{k}": 1.0 / 7 for k in range(7)}
+        | {f"lk_hist_{k}": 1.0 / 6 for k in range(6)}
         for i in range(3)
     ]
     fig = learning_curves(rows, names=big)
     legend = [t.get_text() for ax in fig.axes if ax.get_legend() for t in ax.get_legend().texts]
-    assert "1: a=-3.0" in legend and "6: follow" in legend
+    assert "1: a=-3.0" in legend and "5: a=+2.0" in legend

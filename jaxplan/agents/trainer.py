@@ -35,8 +35,8 @@ from jaxplan.agents.metrics import chunk_summary
 from jaxplan.agents.networks import Networks
 from jaxplan.agents.rollout import RolloutCarry, phase_reward
 from jaxplan.agents.state import PhaseSpec, Runner
+from jaxplan.sim.distribution import env_from_config, sample_training_params
 from jaxplan.sim.env import TrafficEnv
-from jaxplan.sim.scenarios import env_from_config, sample_training_params
 
 
 @dataclasses.dataclass(frozen=True)

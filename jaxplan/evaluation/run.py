@@ -34,8 +34,8 @@ from jaxplan.evaluation.rollout import Trace, rollout, rollout_batch
 from jaxplan.io.workdir import WorkdirLock, atomic_write, check_dir, check_kind, check_unlocked
 from jaxplan.params import drop_removed, later_defaults
 from jaxplan.runtime import batch_sharding, make_mesh
+from jaxplan.sim.distribution import env_from_config, with_styles
 from jaxplan.sim.env import TrafficEnv
-from jaxplan.sim.scenarios import env_from_config, with_styles
 from jaxplan.sim.types import EnvParams
 
 PLANNERS = ("learned", "rule-based", "IDM+MOBIL")
@@ -717,6 +717,32 @@ def _run_experiments(out_dir, env, base, programs, only, sizes, seed, prog):
     return results, figs
 
 
+def _write_sweep(save, out_dir, sweeps: dict, results: dict) -> None:
+    """The style sweeps' figures: a Pareto plot per planner and ``sweep_speed.png``."""
+    from jaxplan.evaluation import seeds
+    from jaxplan.viz import figures as vf
+
+    # The sweep's figures of an earlier evaluation that this one does not redraw go.
+    fresh = {"sweep_speed.png"} | {_pareto_name(n) for n in sweeps}
+    for name in [f for f in results["files"] if f.startswith(("pareto_styles", "sweep_"))]:
+        if name not in fresh:
+            results["files"].remove(name)
+            (out_dir / name).unlink(missing_ok=True)
+    for name, sw in sweeps.items():
+        fig = vf.pareto(
+            sw["lambda_e"],
+            sw["lambda_c"],
+            sw["efficiency"],
+            sw["comfort"],
+            sw["safety"],
+            sw["collision"],
+            planner=name,
+        )
+        save(fig, _pareto_name(name))
+    lines = {name: seeds.speed_lines(sw) for name, sw in sweeps.items()}
+    save(vf.sweep_speed(lines), "sweep_speed.png")
+
+
 def _write_outputs(out_dir, wd, figs, results, gif, all_figures, gif_frames=None, names=None):
     """Figures and the Markdown table (host only; imports matplotlib lazily)."""
     from jaxplan.io.metrics import read
@@ -748,7 +774,8 @@ def _write_outputs(out_dir, wd, figs, results, gif, all_figures, gif_frames=None
         save(learning_curves(rows, names=names), "fig6_learning_curves.png")
     if "interaction" in figs:
         scen, traces, times = figs["interaction"]
-        save(vf.fig9_interaction(traces, times, scen), "fig9_interaction.png")
+        inc = {k: np.asarray(mt.action_increment(tr.a_tau, tr.a_n)) for k, tr in traces.items()}
+        save(vf.fig9_interaction(traces, times, scen, inc), "fig9_interaction.png")
         if gif:
             from jaxplan.viz.animate import animate
 
@@ -774,23 +801,6 @@ def _write_outputs(out_dir, wd, figs, results, gif, all_figures, gif_frames=None
             )
             results["files"].append("curved_moderate_learned.gif")
     if "sweep" in figs:
-        # The sweep's figures of an earlier evaluation that this one does not redraw go.
-        fresh = {"sweep_speed.png"} | {_pareto_name(n) for n in figs["sweep"]}
-        for name in [f for f in results["files"] if f.startswith(("pareto_styles", "sweep_"))]:
-            if name not in fresh:
-                results["files"].remove(name)
-                (out_dir / name).unlink(missing_ok=True)
-        for name, sw in figs["sweep"].items():
-            fig = vf.pareto(
-                sw["lambda_e"],
-                sw["lambda_c"],
-                sw["efficiency"],
-                sw["comfort"],
-                sw["safety"],
-                sw["collision"],
-                planner=name,
-            )
-            save(fig, _pareto_name(name))
-        save(vf.sweep_speed(figs["sweep"]), "sweep_speed.png")
+        _write_sweep(save, out_dir, figs["sweep"], results)
     results["files"] = sorted(set(results["files"]))
     atomic_write(out_dir / "metrics.json", json.dumps(results, indent=2) + "\n")

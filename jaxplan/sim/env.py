@@ -29,13 +29,12 @@ from jaxplan.planning.candidates import (
     Trajectories,
     action_names,
     couple,
-    min_span,
     path_end_offsets,
     speed_plans,
     station_profile,
 )
 from jaxplan.sim import features, reward
-from jaxplan.sim.collision import ego_collision, off_road
+from jaxplan.sim.collision import collision_kind, ego_collision, off_road
 from jaxplan.sim.fastmath import (
     materialise,
     ring_mod,
@@ -46,9 +45,7 @@ from jaxplan.sim.fastmath import (
     wrap_ds,
 )
 from jaxplan.sim.traffic import (
-    bend_speed,
     crossing_clear,
-    ego_follow_accel,
     pedestrians_step,
     safe_speed,
     traffic_step,
@@ -66,25 +63,27 @@ from jaxplan.sim.types import (
 from jaxplan.sim.validate import MAX_YAW, state_flag
 
 LANE_ACTIONS = ("relative", "absolute")
-# Kinds of the first collision of a decision (info["collision_kind"]); see collision_kind().
-COLLISION_KINDS = ("none", "front", "rear", "side", "pedestrian", "parked", "offroad")
 
 
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
-    """Static settings: they fix array shapes or Python control flow, so they are not traced."""
+    """Static settings: they fix array shapes or Python control flow, so they are not traced.
+
+    The defaults are the default config's (``jaxplan/configs/default.py``): both read them from
+    :mod:`jaxplan.params`.
+    """
 
     spec: CandidateSpec = CandidateSpec()  # candidate grid sizes and T_p
     decision_steps: int = table.DECISION_STEPS  # planning periods per decision, T_d / T_p [-]
-    horizon: int = 100  # decisions per episode, H_d / T_d [-]
+    horizon: int = table.EPISODE_DECISIONS  # decisions per episode, H_d / T_d [-]
     max_lanes: int = table.default("num_lanes")  # lane slots in the observation [-]
     max_vehicles: int = table.default("num_active")  # vehicle slots [-]
     max_pedestrians: int = 2  # pedestrian slots [-]
     spawn_slots: int = 24  # random reset: slots per lane on the ring [-]
     traffic_substeps: int = 1  # updates of the other traffic per decision (divides decision_steps)
-    reward_split: str = "paper"  # per-network rewards, see jaxplan.sim.reward [-]
-    lane_actions: str = "relative"  # path i = lane offset i - (C_p - 1) / 2, or "absolute" [-]
-    lane_change_check: bool = False  # the observation's path mask hides unsafe changes [-]
+    reward_split: str = table.REWARD_SPLIT  # per-network rewards, see jaxplan.sim.reward [-]
+    lane_actions: str = table.LANE_ACTIONS  # path i = lane offset i - (C_p - 1) / 2, or "absolute"
+    lane_change_check: bool = table.LANE_CHANGE_CHECK  # the path mask hides unsafe changes [-]
 
     def __post_init__(self):
         checks = [
@@ -169,7 +168,7 @@ class TrafficEnv:
     # ----------------------------------------------------------------------------- helpers
     @property
     def num_actions(self) -> tuple[int, int]:
-        """(C_p, C_s) with the emergency and follow speed candidates counted."""
+        """(C_p, C_s) with the emergency speed candidate counted."""
         return self.cfg.spec.num_path, self.cfg.spec.num_speed_total
 
     @property
@@ -258,48 +257,14 @@ class TrafficEnv:
         ]
         return jnp.argmin(jnp.abs(self.path_ends(ego, params) - centre)).astype(jnp.int32)
 
-    def follow_accel(
-        self,
-        state: EnvState,
-        params: EnvParams,
-        sur: features.Surroundings | None = None,
-    ) -> jax.Array | None:
-        """The follow candidate's acceleration in this scene [m/s^2]; None without one.
-
-        The ego's IDM (:func:`~jaxplan.sim.traffic.ego_follow_accel`) behind the nearest object
-        ahead in the lanes the ego occupies and its target lane (the object eq. 23's safety
-        reward measures), towards ``v_ref`` capped for the bend ahead at ``max_lat_accel``.
-        ``sur``: the scene's :func:`~jaxplan.sim.features.surroundings` if the caller has
-        them already (:meth:`observe` searches once for both), else computed here.
-        """
-        if not self.cfg.spec.follow:
-            return None
-        ego = state.ego
-        if sur is None:
-            sur = features.surroundings(ego, state.others, state.peds, params, self.cfg.max_lanes)
-        _, own = features.ego_lanes(ego, params, self.cfg.max_lanes)
-        fr = features.front_rear(sur, own, params.ego_length)
-        v_des = bend_speed(ego.s, params.v_ref, params, params.max_lat_accel)
-        return ego_follow_accel(ego.v, v_des, fr.gap_f, fr.v_f, params)
-
-    def speed_plans(
-        self, ego: Ego, params: EnvParams, a_follow: jax.Array | None = None
-    ) -> SpeedPlans:
-        """End conditions of the speed candidates, each (C_s,) (eqs. 7-9).
-
-        ``a_follow``: the follow candidate's acceleration (:meth:`follow_accel`), needed when
-        the spec has one.
-        """
+    def speed_plans(self, ego: Ego, params: EnvParams) -> SpeedPlans:
+        """End conditions of the speed candidates, each (C_s,) (eqs. 7-9)."""
         vs = ego.v * sin_cos(ego.yaw)[1]
-        return speed_plans(
-            vs, params.accel, params.decel, params.max_decel, self.cfg.spec, a_follow
-        )
+        return speed_plans(vs, params.accel, params.decel, params.max_decel, self.cfg.spec)
 
-    def speed_spans(
-        self, ego: Ego, params: EnvParams, a_follow: jax.Array | None = None
-    ) -> jax.Array:
+    def speed_spans(self, ego: Ego, params: EnvParams) -> jax.Array:
         """End-station spans of the speed candidates, (C_s,) [m] (eqs. 8-9)."""
-        return self.speed_plans(ego, params, a_follow).span
+        return self.speed_plans(ego, params).span
 
     def road_kappa(self, params: EnvParams):
         """Station -> road curvature [1/m] of this scenario (for the candidates' a_n)."""
@@ -323,24 +288,21 @@ class TrafficEnv:
     def candidates(self, state: EnvState, params: EnvParams) -> Trajectories:
         """The full ``C_p x C_s`` grid of the ego's coupled trajectories (eq. 11)."""
         ego = state.ego
-        plans = self.speed_plans(ego, params, self.follow_accel(state, params))
+        plans = self.speed_plans(ego, params)
         plans = jax.tree.map(lambda x: x[None, :], plans)
         return self._couple(ego, self.path_ends(ego, params)[:, None], plans, params)
 
-    def action_masks(
-        self, ego: Ego, params: EnvParams, a_follow: jax.Array | None = None
-    ) -> tuple[jax.Array, jax.Array]:
+    def action_masks(self, ego: Ego, params: EnvParams) -> tuple[jax.Array, jax.Array]:
         """(path mask (C_p,), speed mask (C_s,)) bool: True where the action is allowed.
 
         Paths: the lane exists. Speeds (feasibility): on the lane-keeping path the candidate's
         normal acceleration from the road's curvature stays within ``max_lat_accel`` over the
-        decision; the lowest candidate (the hardest braking) is always allowed. ``a_follow``:
-        as for :meth:`speed_plans`.
+        decision; the lowest candidate (the hardest braking) is always allowed.
         """
         _, path_mask = self.path_lanes(ego, params)
         cfg = self.cfg
         d = cfg.decision_steps
-        plans = self.speed_plans(ego, params, a_follow)
+        plans = self.speed_plans(ego, params)
         t_k = jnp.arange(1, d + 1, dtype=jnp.float32) * cfg.spec.dt
         vs = ego.v * sin_cos(ego.yaw)[1]
         q, s_dot, _ = station_profile(vs, plans.span, plans.v_end, plans.t_stop, t_k)
@@ -359,10 +321,8 @@ class TrafficEnv:
         else:
             rows = jnp.arange(cfg.max_lanes, dtype=jnp.int32)
             row_valid = lane_valid(params.num_lanes, cfg.max_lanes)
-        # One neighbour search for the observation and the follow candidate's IDM.
         sur = features.surroundings(ego, state.others, state.peds, params, cfg.max_lanes)
-        a_follow = self.follow_accel(state, params, sur)
-        path_mask, speed_mask = self.action_masks(ego, params, a_follow)
+        path_mask, speed_mask = self.action_masks(ego, params)
         targets = jnp.clip(self.path_lanes(ego, params)[0], 0, params.num_lanes - 1)
         # The lateral quartic of the uniform-motion candidate (eq. 4 with eq. 8's span v T).
         span = ego.v * sin_cos(ego.yaw)[1] * cfg.spec.horizon_steps * cfg.spec.dt
@@ -383,85 +343,6 @@ class TrafficEnv:
             gap_check=cfg.lane_change_check,
             sur=sur,
         )
-
-    def comfort(
-        self,
-        ego: Ego,
-        end_s: jax.Array,
-        end_l: jax.Array,
-        params: EnvParams,
-        a_n_peak: jax.Array | float = 0.0,
-    ):
-        """Eq. 25 of a decided end-point ``(end_s, end_l)`` (any shape) from state ``ego``.
-
-        The reference ``(S_r, L_r)`` is the end-point of uniform motion, ``s + v cos(yaw) T``,
-        while keeping the lane the ego is in: the lane its last decision ended in
-        (``ego.target_lane``). Continuing a lane change therefore costs no comfort; starting,
-        reversing or aborting one does (docs/paper_notes.md, eq. 25). With
-        ``comfort_lat_accel > 0`` the bend's peak normal acceleration over the executed part,
-        ``a_n_peak`` (:meth:`bend_accel`), costs ``max(0, a_n_peak - a_c) / a_c`` on top.
-        """
-        return self.comfort_parts(ego, end_s, end_l, params, a_n_peak)[0]
-
-    def comfort_parts(
-        self,
-        ego: Ego,
-        end_s: jax.Array,
-        end_l: jax.Array,
-        params: EnvParams,
-        a_n_peak: jax.Array | float = 0.0,
-    ) -> tuple[jax.Array, jax.Array, jax.Array]:
-        """(C, C_lat, C_lon): eq. 25 as in :meth:`comfort`; ``C_lat = -|L_t - L_r| / l_scale``,
-        what the path choice costs on its own (``reward.split = "modular"``,
-        :func:`jaxplan.sim.reward.combine`); ``C_lon = -|S_t - S_r| / s_scale``, what the speed
-        choice costs on its own (``reward.lk_comfort_weight``), where an end-point short of
-        ``S_r`` (a slower candidate) counts only ``params.lk_comfort_brake`` of its distance
-        (default 1: eq. 25's station part exactly; 0: only speeding up costs lane keeping)."""
-        ref_s = ego.s + ego.v * sin_cos(ego.yaw)[1] * self.cfg.spec.horizon
-        ref_l = lane_centres(params.num_lanes, params.lane_width, self.cfg.max_lanes)[
-            jnp.clip(ego.target_lane, 0, params.num_lanes - 1).astype(jnp.int32)
-        ]
-        s_scale, l_scale = self.comfort_scales(ego, params)
-        c = reward.comfort(end_s, end_l, ref_s, ref_l, s_scale, l_scale)
-        a_c = params.comfort_lat_accel
-        lateral = jnp.maximum(jnp.abs(a_n_peak) - a_c, 0.0) / jnp.maximum(a_c, 1e-3)
-        c_lat = -jnp.abs(end_l - ref_l) / l_scale
-        ds = end_s - ref_s  # > 0: the candidate speeds up, < 0: it slows down
-        c_lon = -(jnp.maximum(ds, 0.0) + params.lk_comfort_brake * jnp.maximum(-ds, 0.0)) / s_scale
-        return c - jnp.where(a_c > 0.0, lateral, 0.0), c_lat, c_lon
-
-    def bend_accel(self, traj: Trajectories) -> jax.Array:
-        """Peak normal acceleration from the road's curvature over the executed part [m/s^2].
-
-        ``v^2 |kappa_r| / (1 - kappa_r l)``: what driving this speed through the bend costs,
-        without the lane change's own lateral acceleration (eq. 25 charges the lane change).
-        """
-        d = self.cfg.decision_steps + 1
-        k = traj.kappa_road[..., :d]
-        q = jnp.maximum(1.0 - k * traj.l[..., :d], 1e-3)
-        return jnp.max(traj.v[..., :d] ** 2 * jnp.abs(k) / q, axis=-1)
-
-    def comfort_scales(self, ego: Ego, params: EnvParams) -> tuple[jax.Array, jax.Array]:
-        """Station and lateral scales of eq. 25 (1 m each when not normalised).
-
-        The station scale is the spread of the speed candidates' end stations. With
-        ``comfort_fixed_scale`` (default) it is the spread at speed, ``(a_e - d_e) T^2 / 2``, at
-        every speed, so one acceleration costs the same comfort at standstill as at speed;
-        without it, the spread at the ego's speed, which shrinks to ``a_e T^2 / 2`` at
-        standstill (where the braking candidates cannot brake) and so makes moving off 2.5x as
-        uncomfortable as the same acceleration at speed (docs/paper_notes.md, eq. 25).
-        """
-        spec = self.cfg.spec
-        t = spec.horizon
-        vs = ego.v * sin_cos(ego.yaw)[1]
-        s_max = vs * t + 0.5 * params.accel * t**2
-        s_min = min_span(vs, t, params.decel)
-        at_speed = 0.5 * (params.accel - params.decel) * t**2
-        spread = jnp.where(params.comfort_fixed_scale > 0.5, at_speed, s_max - s_min)
-        on = params.comfort_normalise > 0.5
-        s_scale = jnp.where(on, jnp.maximum(spread, 1e-3), 1.0)
-        l_scale = jnp.where(on, params.lane_width, 1.0)
-        return s_scale, l_scale
 
     # ----------------------------------------------------------------------------- reset
     def reset(self, key: jax.Array, params: EnvParams):
@@ -532,7 +413,7 @@ class TrafficEnv:
             a_tau=jnp.zeros((), f32),
             a_n=jnp.zeros((), f32),
             target_lane=ego_lane.astype(jnp.int32),
-            path_idx=self.keep_lane_action_index(ego_lane),
+            path_idx=jnp.zeros((), jnp.int32),  # the keep-lane candidate, set below
             speed_idx=jnp.asarray(cfg.spec.uniform_index or 0, jnp.int32),
         )
         others = Vehicles(
@@ -552,13 +433,8 @@ class TrafficEnv:
         peds = self._spawn_pedestrians(
             (k_ped, k_ped_s, k_ped_side, k_ped_dir, k_ped_cross, k_ped_wait), m, hard, params
         )
-        return EnvState(ego=ego, others=others, peds=peds, t=jnp.zeros((), jnp.int32))
-
-    def keep_lane_action_index(self, lane: jax.Array) -> jax.Array:
-        """The path index that keeps ``lane`` (relative: the middle one; absolute: the lane)."""
-        if self.relative:
-            return jnp.asarray((self.cfg.spec.num_path - 1) // 2, jnp.int32)
-        return jnp.clip(lane, 0, self.cfg.spec.num_path - 1).astype(jnp.int32)
+        state = EnvState(ego=ego, others=others, peds=peds, t=jnp.zeros((), jnp.int32))
+        return state.replace(ego=ego.replace(path_idx=self.keep_lane_action(state, params)))
 
     def _safe_spawn_speeds(self, s, lane, v, active, ego_lane, ego_v, params: EnvParams):
         """Caps each speed so the gap ahead in its lane is eq. 22's safe distance to a standstill.
@@ -726,11 +602,10 @@ class TrafficEnv:
             )
         i = jnp.clip(a[0], 0, spec.num_path - 1).astype(jnp.int32)
         j = jnp.clip(a[1], 0, spec.num_speed_total - 1).astype(jnp.int32)
-        a_follow = self.follow_accel(state, params)
-        path_mask, speed_mask = self.action_masks(ego, params, a_follow)
+        path_mask, speed_mask = self.action_masks(ego, params)
         invalid = (a[0] != i) | (a[1] != j) | ~path_mask[i] | ~speed_mask[j]
         l_end = self.path_ends(ego, params)[i]
-        plans = jax.tree.map(lambda x: x[j], self.speed_plans(ego, params, a_follow))
+        plans = jax.tree.map(lambda x: x[j], self.speed_plans(ego, params))
         # Stored once (fastmath.materialise): the collision checks, the traffic's view of the
         # ego and the reward all read the executed trajectory, and XLA's CPU fusion would
         # otherwise evaluate its quartics again inside each of them, per other vehicle.
@@ -762,11 +637,12 @@ class TrafficEnv:
         fr = features.front_rear(sur, own, params.ego_length)
         f = reward.safety(fr, new_ego.v, params)
         e = reward.efficiency(new_ego.v, params.v_ref)
-        c, c_lat, c_lon = self.comfort_parts(
-            ego, traj.end_s, traj.end_l, params, self.bend_accel(traj)
+        a_n_peak = reward.bend_accel(traj, cfg.decision_steps)
+        c, c_lat = reward.comfort_parts(
+            ego, traj.end_s, traj.end_l, params, spec.horizon, cfg.max_lanes, a_n_peak
         )
         jump = jnp.abs(traj.a_tau[0] - ego.a_tau) / (params.accel - params.decel)
-        terms = reward.combine(f, e, c, crashed, params, cfg.reward_split, c_lat, jump, c_lon)
+        terms = reward.combine(f, e, c, crashed, params, cfg.reward_split, c_lat, jump)
         info = {
             "reward": terms,
             "crashed": crashed,
@@ -831,7 +707,7 @@ class TrafficEnv:
 
         Returns:
             (others, peds, {"crashed", "kind", "ego_fault"}) after the decision; ``kind`` indexes
-            :data:`COLLISION_KINDS` for the first contact.
+            :data:`~jaxplan.sim.collision.COLLISION_KINDS` for the first contact.
         """
         cfg = self.cfg
         spec = cfg.spec
@@ -895,40 +771,3 @@ def _where_rows(mask: jax.Array, a, b):
         return jnp.where(mask.reshape(mask.shape + (1,) * (x.ndim - 1)), x, y)
 
     return jax.tree.map(pick, a, b)
-
-
-def collision_kind(
-    ego: Ego,
-    others: Vehicles,
-    with_v: jax.Array,
-    with_p: jax.Array,
-    out: jax.Array,
-    params: EnvParams,
-) -> tuple[jax.Array, jax.Array]:
-    """Kind of a contact (index into :data:`COLLISION_KINDS`) and whether the ego caused it.
-
-    A pedestrian, then a parked car, then the first moving vehicle touched, then leaving the
-    road. With a moving vehicle the contact is *front* (the ego runs into it: ego at fault) or
-    *rear* (it runs into the ego) when the bodies overlap less along the road than across it
-    (axis-aligned penetration depths), else *side*, caused by whichever moves towards the other
-    faster across the road.
-    """
-    k = jnp.argmax(with_v)
-    ds = wrap_ds(others.s[k] - ego.s, params.ring_length)
-    dl = others.l[k] - ego.l
-    pen_s = 0.5 * (params.ego_length + others.length[k]) - jnp.abs(ds)
-    pen_l = params.ego_half_width + others.half_width[k] - jnp.abs(dl)
-    towards = jnp.where(dl >= 0.0, 1.0, -1.0)
-    ego_lat = ego.v * sin_cos(ego.yaw)[0] * towards
-    other_lat = -others.v[k] * sin_cos(others.yaw[k])[0] * towards
-    longitudinal = pen_s <= pen_l
-    kind_v = jnp.where(longitudinal, jnp.where(ds > 0.0, 1, 2), 3)
-    fault_v = jnp.where(longitudinal, ds > 0.0, ego_lat >= other_lat)
-    any_v = jnp.any(with_v)
-    parked = any_v & others.parked[k]
-    ped = jnp.any(with_p)
-    kind = jnp.where(
-        ped, 4, jnp.where(parked, 5, jnp.where(any_v, kind_v, jnp.where(out, 6, 0)))
-    ).astype(jnp.int32)
-    fault = jnp.where(ped | parked, True, jnp.where(any_v, fault_v, out))
-    return kind, fault

@@ -17,10 +17,8 @@ import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 
-from jaxplan.evaluation.seeds import speed_by_lambda_e, sweep_rise  # noqa: E402
-from jaxplan.geometry import road as rd  # noqa: E402
 from jaxplan.params import STYLES  # noqa: E402
-from jaxplan.viz.traversal import draw_road  # noqa: E402
+from jaxplan.viz.traversal import draw_road, global_pose  # noqa: E402
 
 DECISION_PERIOD = 0.5  # T_d [s]: time between two decisions of a trace
 STYLE_COLORS = {"cautious": "tab:blue", "moderate": "tab:green", "agile": "tab:red"}
@@ -70,36 +68,6 @@ def unwrap_s(s, ring: float) -> np.ndarray:
     return np.where(s > 0.5 * ring, s - ring, s)
 
 
-def to_global(road: rd.Road, s, l, phi=None):
-    """``frenet_to_cartesian`` in numpy (host-side, any shape), extended linearly beyond the ends.
-
-    Mirrors :func:`jaxplan.geometry.road.centreline` (exact arcs between samples) without JAX's
-    per-shape dispatch; beyond an end a point moves along that end's tangent.
-
-    Returns x, y [m] and the global heading [rad] (``psi(s) + phi``), each of ``s``'s shape.
-    """
-    s = np.asarray(s, np.float64)
-    l = np.broadcast_to(np.asarray(l, np.float64), s.shape)
-    rx, ry, rpsi = (np.asarray(a, np.float64) for a in (road.x, road.y, road.psi))
-    ds = float(road.ds)
-    n = rx.shape[-1]
-    sc = np.clip(s, 0.0, ds * (n - 1))
-    u = sc / ds
-    i0 = np.clip(np.floor(u).astype(np.int64), 0, n - 2)
-    f = u - i0
-    psi0 = rpsi[i0]
-    dpsi = (rpsi[i0 + 1] - psi0) * f
-    chord = ds * f * np.sinc(dpsi / (2 * np.pi)) + (s - sc)
-    mean = psi0 + 0.5 * dpsi
-    psi = psi0 + dpsi
-    # Beyond an end f is 0 or 1 and dpsi is the end heading change: extend along psi.
-    extra = s - sc
-    x = rx[i0] + (chord - extra) * np.cos(mean) + extra * np.cos(psi) - l * np.sin(psi)
-    y = ry[i0] + (chord - extra) * np.sin(mean) + extra * np.sin(psi) + l * np.cos(psi)
-    head = psi if phi is None else psi + np.asarray(phi, np.float64)
-    return x, y, head
-
-
 def box_corners(x, y, heading, length, half_width) -> np.ndarray:
     """Corners (..., 4, 2) of rectangles centred at (x, y), rotated by ``heading``."""
     x, y, heading, length, half_width = np.broadcast_arrays(
@@ -121,13 +89,6 @@ def alive_count(trace) -> int:
     return int(np.argmin(alive)) if not alive.all() else int(alive.size)
 
 
-def action_increment(trace) -> np.ndarray:
-    """Fig. 9(d) per decision pair: ``|d mean(a_tau)| + |d mean(a_n)|`` [m/s^2], shape (T-1,)."""
-    a = _np(trace.a_tau).mean(axis=-1)
-    n = _np(trace.a_n).mean(axis=-1)
-    return np.abs(np.diff(a)) + np.abs(np.diff(n))
-
-
 def _lane_lines(ax, num_lanes: int, lane_width: float, s_lo: float, s_hi: float):
     """Lane edges (solid) and dividers (dashed) in the (s, l) plane."""
     half = 0.5 * num_lanes * lane_width
@@ -146,25 +107,13 @@ def _lane_lines(ax, num_lanes: int, lane_width: float, s_lo: float, s_hi: float)
 # ------------------------------------------------------------------------------------ Fig. 7
 
 
-def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
-    """Fig. 7: (a) the styles' ego paths on the S-road in the global frame, (b) their speeds.
-
-    Args:
-        traces: style name ("cautious", "moderate", "agile", ...) -> Trace of
-            ``curved_overtaking`` (only the alive decisions are drawn).
-        scenario: the :class:`~jaxplan.evaluation.scenarios.Scenario` (road, params, state).
-        peds_every: pedestrians are marked every this many seconds [s].
-    """
-    road = scenario.road
-    params = scenario.params
-    lanes, width = int(round(float(params.num_lanes))), float(params.lane_width)
-    ring = float(params.ring_length)
+def _fig7_extent(traces: dict, scenario, n_ref: int) -> float:
+    """The last station panel (a) shows: past every ego, vehicle and pedestrian by 15 m [m]."""
+    ring = float(scenario.params.ring_length)
     ref = next(iter(traces.values()))
-    n_ref = max(alive_count(t) for t in traces.values())
-    s_hi = max(float(np.max(_np(t.s)[: max(alive_count(t), 1)])) for t in traces.values())
     st = scenario.state
+    s_hi = max(float(np.max(_np(t.s)[: max(alive_count(t), 1)])) for t in traces.values())
     o_act = _np(st.others.active).astype(bool)
-    o_park = _np(st.others.parked).astype(bool)
     o_s = unwrap_s(_np(ref.others_s)[:n_ref], ring)
     p_act = _np(st.peds.active).astype(bool)
     p_s = _np(ref.peds_s)[:n_ref]
@@ -173,12 +122,15 @@ def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
         s_objects.append(float(o_s[:, o_act].max()))
     if p_act.any():
         s_objects.append(float(p_s[:, p_act].max()))
-    s_max = min(max(s_objects) + 15.0, float(road.length))
+    return min(max(s_objects) + 15.0, float(scenario.road.length))
 
-    # Size panel (a) to the road's extent so that the equal-aspect S-road fills it.
+
+def _fig7_axes(road, lanes: int, width: float, s_max: float):
+    """The figure, sized so that the equal-aspect road fills panel (a): ``(fig, ax, axv,
+    x_lim, y_lim)``, the road drawn in ``ax``."""
     s_grid = np.linspace(0.0, s_max, 200)
     half = 0.5 * lanes * width
-    ex, ey, _ = to_global(
+    ex, ey, _ = global_pose(
         road,
         np.concatenate([s_grid, s_grid]),
         np.concatenate([np.full(200, half), np.full(200, -half)]),
@@ -193,16 +145,22 @@ def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
     ax = fig.add_subplot(gs[0])
     axv = fig.add_subplot(gs[1])
     draw_road(ax, road, lanes, width, s_max=s_max)
+    return fig, ax, axv, x_lim, y_lim
 
-    # Parked cars (rectangles at their first position) and moving vehicles (tracks).
+
+def _draw_others(ax, road, ref, state, n_ref: int, ring: float) -> None:
+    """Parked cars (rectangles at their first position) and moving vehicles (tracks)."""
+    o_act = _np(state.others.active).astype(bool)
+    o_park = _np(state.others.parked).astype(bool)
+    o_s = unwrap_s(_np(ref.others_s)[:n_ref], ring)
     o_l = _np(ref.others_l)[:n_ref]
     o_yaw = _np(ref.others_yaw)[:n_ref]
-    length = _np(st.others.length)
-    half_w = _np(st.others.half_width)
+    length = _np(state.others.length)
+    half_w = _np(state.others.half_width)
     first_park, first_move = True, True
     for k in np.flatnonzero(o_act):
         if o_park[k]:
-            x, y, h = to_global(road, o_s[0, k], o_l[0, k], o_yaw[0, k])
+            x, y, h = global_pose(road, o_s[0, k], o_l[0, k], o_yaw[0, k])
             ax.add_patch(
                 Polygon(
                     box_corners(x, y, h, length[k], half_w[k]),
@@ -216,19 +174,22 @@ def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
             )
             first_park = False
         else:
-            x, y, _ = to_global(road, o_s[:, k], o_l[:, k])
+            x, y, _ = global_pose(road, o_s[:, k], o_l[:, k])
             ax.plot(
                 x, y, color="0.5", lw=1.0, zorder=2, label="other vehicle" if first_move else None
             )
             first_move = False
 
-    # Pedestrians: track (thin) and positions every ``peds_every`` seconds (numbered by time).
+
+def _draw_pedestrians(ax, road, ref, state, n_ref: int, step: int, peds_every: float) -> None:
+    """Pedestrians: track (thin) and positions every ``step`` decisions."""
+    p_act = _np(state.peds.active).astype(bool)
+    p_s = _np(ref.peds_s)[:n_ref]
     p_l = _np(ref.peds_l)[:n_ref]
-    step = max(int(round(peds_every / DECISION_PERIOD)), 1)
     t_marks = np.arange(0, n_ref, step)
     first = True
     for m in np.flatnonzero(p_act):
-        x, y, _ = to_global(road, p_s[:, m], p_l[:, m])
+        x, y, _ = global_pose(road, p_s[:, m], p_l[:, m])
         ax.plot(x, y, color="darkorange", lw=0.8, alpha=0.7, zorder=2)
         ax.scatter(
             x[t_marks],
@@ -242,10 +203,13 @@ def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
         )
         first = False
 
-    # Ego paths, with a marker every ``peds_every`` seconds (same times as the pedestrians).
+
+def _draw_ego_paths(ax, road, traces: dict, step: int) -> None:
+    """Each style's ego path, a marker every ``step`` decisions, an X where it crashed, and the
+    ego's start."""
     for k, (name, tr) in enumerate(traces.items()):
         n = max(alive_count(tr), 1)
-        x, y, _ = to_global(road, _np(tr.s)[:n], _np(tr.l)[:n])
+        x, y, _ = global_pose(road, _np(tr.s)[:n], _np(tr.l)[:n])
         col = _color(name, k, STYLE_COLORS)
         crashed = bool(np.any(_np(tr.crashed)[:n]))
         ax.plot(
@@ -261,19 +225,13 @@ def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
         ax.scatter(x[marks], y[marks], s=14, color=col, zorder=5 + k)
         if crashed:
             ax.scatter(x[-1:], y[-1:], marker="X", s=80, color=col, ec="k", zorder=9)
-    x0, y0, _ = to_global(road, _np(ref.s)[0], _np(ref.l)[0])
+    ref = next(iter(traces.values()))
+    x0, y0, _ = global_pose(road, _np(ref.s)[0], _np(ref.l)[0])
     ax.scatter([x0], [y0], marker="s", s=40, color="crimson", ec="k", zorder=10, label="ego start")
-    ax.set_xlim(*x_lim)
-    ax.set_ylim(*y_lim)
-    ax.set_aspect("equal", adjustable="box")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_title(
-        f"(a) decided trajectories of the styles (global frame; dots every {peds_every:g} s)"
-    )
-    ax.grid(alpha=0.25)
-    ax.legend(loc="best", fontsize=9, framealpha=0.9)
 
+
+def _draw_style_speeds(axv, traces: dict, v_ref: float) -> None:
+    """Panel (b): each style's speed over time and the reference speed."""
     for k, (name, tr) in enumerate(traces.items()):
         n = max(alive_count(tr), 1)
         t = np.arange(n) * DECISION_PERIOD
@@ -285,7 +243,6 @@ def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
             ls=LINESTYLES[k % 4],
             label=name,
         )
-    v_ref = float(params.v_ref)
     axv.axhline(v_ref, color="0.4", lw=0.9, ls=":", label=f"reference speed {v_ref:g} m/s")
     axv.set_xlabel("time [s]")
     axv.set_ylabel("speed [m/s]")
@@ -296,6 +253,40 @@ def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
     axv.set_ylim(-0.03 * v_top, 1.35 * v_top)  # headroom for the legend above the curves
     axv.grid(alpha=0.3)
     axv.legend(loc="upper center", fontsize=9, ncol=len(traces) + 1)
+
+
+def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
+    """Fig. 7: (a) the styles' ego paths on the S-road in the global frame, (b) their speeds.
+
+    Args:
+        traces: style name ("cautious", "moderate", "agile", ...) -> Trace of
+            ``curved_overtaking`` (only the alive decisions are drawn).
+        scenario: the :class:`~jaxplan.evaluation.scenarios.Scenario` (road, params, state).
+        peds_every: pedestrians (and the egos) are marked every this many seconds [s].
+    """
+    road = scenario.road
+    params = scenario.params
+    lanes, width = int(round(float(params.num_lanes))), float(params.lane_width)
+    ring = float(params.ring_length)
+    ref = next(iter(traces.values()))
+    n_ref = max(alive_count(t) for t in traces.values())
+    s_max = _fig7_extent(traces, scenario, n_ref)
+    fig, ax, axv, x_lim, y_lim = _fig7_axes(road, lanes, width, s_max)
+    _draw_others(ax, road, ref, scenario.state, n_ref, ring)
+    step = max(int(round(peds_every / DECISION_PERIOD)), 1)
+    _draw_pedestrians(ax, road, ref, scenario.state, n_ref, step, peds_every)
+    _draw_ego_paths(ax, road, traces, step)
+    ax.set_xlim(*x_lim)
+    ax.set_ylim(*y_lim)
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(
+        f"(a) decided trajectories of the styles (global frame; dots every {peds_every:g} s)"
+    )
+    ax.grid(alpha=0.25)
+    ax.legend(loc="best", fontsize=9, framealpha=0.9)
+    _draw_style_speeds(axv, traces, float(params.v_ref))
     fig.tight_layout()
     return fig
 
@@ -303,25 +294,9 @@ def fig7_styles(traces: dict, scenario, peds_every: float = 5.0):
 # ------------------------------------------------------------------------------------ Fig. 9
 
 
-def fig9_interaction(traces: dict, times: dict, scenario, human: int = 0):
-    """Fig. 9: the interaction with the human driver, per planner.
-
-    Panels: (a) the human driver's (``others_*[:, human]``, the paper's vehicle No. 2) speed and
-    lateral offset; (b) the ego path (s, l) with the lane lines; (c) the ego speed; (d) the action
-    increment per decision (as ``metrics.action_increment``); (e) the decision computing time.
-
-    Args:
-        traces: planner name ("learned", "rule-based", "IDM+MOBIL", ...) -> Trace.
-        times: planner name -> (T,) seconds per decision; planners missing here are skipped in
-            (e).
-        scenario: the interaction :class:`~jaxplan.evaluation.scenarios.Scenario`.
-    """
-    params = scenario.params
-    lanes, width = int(round(float(params.num_lanes))), float(params.lane_width)
-    ring = float(params.ring_length)
-    fig, axes = plt.subplots(3, 2, figsize=(11, 10.5))
-    ax_h, ax_p, ax_v, ax_i, ax_t, ax_leg = axes.ravel()
-    ax_hl = ax_h.twinx()
+def _fig9_planners(axes, traces: dict, increments: dict, human: int):
+    """Panels (a)-(d), one line per planner: ``(legend handles, s_lo, s_hi, t_max)``."""
+    ax_h, ax_hl, ax_p, ax_v, ax_i = axes
     handles = []
     s_lo, s_hi = np.inf, -np.inf
     t_max = 0.0
@@ -338,13 +313,17 @@ def fig9_interaction(traces: dict, times: dict, scenario, human: int = 0):
         ax_p.plot(s, _np(tr.l)[:n], color=col, lw=1.8, marker=".", ms=4)
         s_lo, s_hi = min(s_lo, float(s.min())), max(s_hi, float(s.max()))
         ax_v.plot(t, _np(tr.v)[:n], color=col, lw=1.8, marker=".", ms=4)
-        inc = action_increment(tr)[: n - 1]
+        inc = np.asarray(increments[name])[: n - 1]
         ax_i.plot(t[1:], inc, color=col, lw=1.5, marker=".", ms=5)
         crashed = bool(np.any(_np(tr.crashed)[:n]))
         handles.append(
             Line2D([], [], color=col, lw=2.0, label=name + (" (collision)" if crashed else ""))
         )
-    # Human driver's path in (b) for context (first planner's trace).
+    return handles, s_lo, s_hi, t_max
+
+
+def _fig9_human_path(ax_p, traces: dict, human: int, ring: float, s_lo, s_hi, handles):
+    """The human driver's path in (b) for context (first planner's trace): ``(s_lo, s_hi)``."""
     if traces:
         tr = next(iter(traces.values()))
         n = max(alive_count(tr), 1)
@@ -361,7 +340,12 @@ def fig9_interaction(traces: dict, times: dict, scenario, human: int = 0):
                 label=f"human driver No. 2 path (with {next(iter(traces))})",
             )
         )
+    return s_lo, s_hi
 
+
+def _fig9_label(axes, lanes: int, width: float, s_lo, s_hi, v_ref: float) -> None:
+    """Titles, labels, lane lines and grids of panels (a)-(d)."""
+    ax_h, ax_hl, ax_p, ax_v, ax_i = axes
     ax_h.set_title("(a) human driver (No. 2): speed (solid), lateral offset (dashed)", fontsize=10)
     ax_h.set_xlabel("time [s]")
     ax_h.set_ylabel("speed [m/s]")
@@ -389,7 +373,7 @@ def fig9_interaction(traces: dict, times: dict, scenario, human: int = 0):
     ax_v.set_title("(c) ego speed", fontsize=10)
     ax_v.set_xlabel("time [s]")
     ax_v.set_ylabel("speed [m/s]")
-    ax_v.axhline(float(params.v_ref), color="0.4", lw=0.9, ls=":")
+    ax_v.axhline(v_ref, color="0.4", lw=0.9, ls=":")
     ax_v.grid(alpha=0.3)
 
     ax_i.set_title(r"(d) action increment $|\Delta \bar a_\tau| + |\Delta \bar a_n|$", fontsize=10)
@@ -397,6 +381,9 @@ def fig9_interaction(traces: dict, times: dict, scenario, human: int = 0):
     ax_i.set_ylabel("action increment [m/s$^2$]")
     ax_i.grid(alpha=0.3)
 
+
+def _fig9_times(ax_t, traces: dict, times: dict) -> None:
+    """Panel (e): the decision computing time of each planner ``times`` has [ms]."""
     ax_t.set_title("(e) decision computing time", fontsize=10)
     ax_t.set_xlabel("time [s]")
     ax_t.set_ylabel("computing time [ms]")
@@ -427,6 +414,34 @@ def fig9_interaction(traces: dict, times: dict, scenario, human: int = 0):
             transform=ax_t.transAxes,
             color="0.4",
         )
+
+
+def fig9_interaction(traces: dict, times: dict, scenario, increments: dict, human: int = 0):
+    """Fig. 9: the interaction with the human driver, per planner.
+
+    Panels: (a) the human driver's (``others_*[:, human]``, the paper's vehicle No. 2) speed and
+    lateral offset; (b) the ego path (s, l) with the lane lines; (c) the ego speed; (d) the action
+    increment per decision (``increments``); (e) the decision computing time.
+
+    Args:
+        traces: planner name ("learned", "rule-based", "IDM+MOBIL", ...) -> Trace.
+        times: planner name -> (T,) seconds per decision; planners missing here are skipped in
+            (e).
+        scenario: the interaction :class:`~jaxplan.evaluation.scenarios.Scenario`.
+        increments: planner name -> (T - 1,) action increment per decision pair [m/s^2]
+            (``jaxplan.evaluation.metrics.action_increment``).
+    """
+    params = scenario.params
+    lanes, width = int(round(float(params.num_lanes))), float(params.lane_width)
+    ring = float(params.ring_length)
+    fig, axes = plt.subplots(3, 2, figsize=(11, 10.5))
+    ax_h, ax_p, ax_v, ax_i, ax_t, ax_leg = axes.ravel()
+    ax_hl = ax_h.twinx()
+    panels = (ax_h, ax_hl, ax_p, ax_v, ax_i)
+    handles, s_lo, s_hi, t_max = _fig9_planners(panels, traces, increments, human)
+    s_lo, s_hi = _fig9_human_path(ax_p, traces, human, ring, s_lo, s_hi, handles)
+    _fig9_label(panels, lanes, width, s_lo, s_hi, float(params.v_ref))
+    _fig9_times(ax_t, traces, times)
     for a in (ax_h, ax_v, ax_i, ax_t):
         a.set_xlim(0.0, max(t_max, DECISION_PERIOD))
     top = max(ax_i.get_ylim()[1], 0.1)
@@ -460,6 +475,86 @@ def pareto_front(x, y) -> np.ndarray:
             keep.append(i)
     keep = np.asarray(keep, int)
     return keep[np.argsort(x[keep], kind="stable")]
+
+
+def _annotate_styles(ax, lam_e, lam_c, eff, com, tol: float) -> None:
+    """The paper's styles at the nearest grid point within ``tol`` in (lambda_e, lambda_c)."""
+    for name, (we, wc) in STYLE_WEIGHTS.items():
+        if lam_e.size == 0:
+            break
+        d = np.hypot(lam_e - we, lam_c - wc)
+        i = int(np.argmin(d))
+        if d[i] > tol or not (np.isfinite(eff[i]) and np.isfinite(com[i])):
+            continue
+        ax.annotate(
+            f"{name}\n({lam_e[i]:.2g}/{lam_c[i]:.2g})",
+            (eff[i], com[i]),
+            xytext=(12, 12),
+            textcoords="offset points",
+            fontsize=9,
+            color=STYLE_COLORS[name],
+            fontweight="bold",
+            bbox=dict(boxstyle="round,pad=0.2", fc="white", ec=STYLE_COLORS[name], alpha=0.85),
+            arrowprops=dict(arrowstyle="-", color=STYLE_COLORS[name], lw=1.2),
+            zorder=6,
+        )
+        ax.scatter(
+            eff[i : i + 1],
+            com[i : i + 1],
+            marker="*",
+            s=120,
+            color=STYLE_COLORS[name],
+            ec="k",
+            lw=0.6,
+            zorder=5,
+        )
+
+
+def _pareto_legend(lo: float, hi: float, col: np.ndarray) -> list:
+    """Legend handles: the front, the smallest and largest safety marker, the collision edge."""
+    return [
+        Line2D(
+            [],
+            [],
+            color="k",
+            ls="--",
+            marker="o",
+            mfc="none",
+            ms=10,
+            label="Pareto front (max. both)",
+        ),
+        Line2D(
+            [],
+            [],
+            ls="",
+            marker="o",
+            color="0.6",
+            mec="0.2",
+            ms=5,
+            label=f"safety F = {lo:.3g} (small)",
+        ),
+        Line2D(
+            [],
+            [],
+            ls="",
+            marker="o",
+            color="0.6",
+            mec="0.2",
+            ms=12,
+            label=f"safety F = {hi:.3g} (large)",
+        ),
+        Line2D(
+            [],
+            [],
+            ls="",
+            marker="o",
+            color="0.6",
+            mec=(0.85, 0.1, 0.1),
+            mew=2.5,
+            ms=9,
+            label=f"collisions (max rate {np.nanmax(col) if col.size else 0:.2g})",
+        ),
+    ]
 
 
 def pareto(
@@ -514,78 +609,8 @@ def pareto(
             linewidths=1.4,
             zorder=4,
         )
-    for name, (we, wc) in STYLE_WEIGHTS.items():
-        if lam_e.size == 0:
-            break
-        d = np.hypot(lam_e - we, lam_c - wc)
-        i = int(np.argmin(d))
-        if d[i] > tol or not (np.isfinite(eff[i]) and np.isfinite(com[i])):
-            continue
-        ax.annotate(
-            f"{name}\n({lam_e[i]:.2g}/{lam_c[i]:.2g})",
-            (eff[i], com[i]),
-            xytext=(12, 12),
-            textcoords="offset points",
-            fontsize=9,
-            color=STYLE_COLORS[name],
-            fontweight="bold",
-            bbox=dict(boxstyle="round,pad=0.2", fc="white", ec=STYLE_COLORS[name], alpha=0.85),
-            arrowprops=dict(arrowstyle="-", color=STYLE_COLORS[name], lw=1.2),
-            zorder=6,
-        )
-        ax.scatter(
-            eff[i : i + 1],
-            com[i : i + 1],
-            marker="*",
-            s=120,
-            color=STYLE_COLORS[name],
-            ec="k",
-            lw=0.6,
-            zorder=5,
-        )
-    handles = [
-        Line2D(
-            [],
-            [],
-            color="k",
-            ls="--",
-            marker="o",
-            mfc="none",
-            ms=10,
-            label="Pareto front (max. both)",
-        ),
-        Line2D(
-            [],
-            [],
-            ls="",
-            marker="o",
-            color="0.6",
-            mec="0.2",
-            ms=5,
-            label=f"safety F = {lo:.3g} (small)",
-        ),
-        Line2D(
-            [],
-            [],
-            ls="",
-            marker="o",
-            color="0.6",
-            mec="0.2",
-            ms=12,
-            label=f"safety F = {hi:.3g} (large)",
-        ),
-        Line2D(
-            [],
-            [],
-            ls="",
-            marker="o",
-            color="0.6",
-            mec=(0.85, 0.1, 0.1),
-            mew=2.5,
-            ms=9,
-            label=f"collisions (max rate {np.nanmax(col) if col.size else 0:.2g})",
-        ),
-    ]
+    _annotate_styles(ax, lam_e, lam_c, eff, com, tol)
+    handles = _pareto_legend(lo, hi, col)
     ax.legend(handles=handles, loc="best", fontsize=8, framealpha=0.9)
     ax.set_xlabel("efficiency E (mean per decision) [-]")
     ax.set_ylabel("comfort C (mean per decision) [-]")
@@ -597,18 +622,17 @@ def pareto(
     return fig
 
 
-def sweep_speed(sweeps: dict) -> plt.Figure:
+def sweep_speed(lines: dict) -> plt.Figure:
     """Mean speed against lambda_e, one line per planner: the style sweep's target quantity.
 
-    ``sweeps`` maps a planner's name to its sweep (1-D ``lambda_e``, ``lambda_c`` and
-    ``mean_speed`` over the grid points, means over scenes). Each line is the mean over the
-    grid's lambda_c values at each lambda_e; the band spans their smallest to largest; the
-    legend gives the rise from the smallest to the largest lambda_e.
+    ``lines`` maps a planner's name to ``(grid, per, mean, rise)``
+    (``jaxplan.evaluation.seeds.speed_lines`` of its sweep): the lambda_e values, for each the
+    mean speeds over the grid's lambda_c values [m/s], their mean, and the rise of the mean from
+    the smallest to the largest lambda_e [-]. Each line is the mean; the band spans the smallest
+    to the largest; the legend gives the rise.
     """
     fig, ax = plt.subplots(figsize=(7.0, 4.4))
-    for k, (name, sw) in enumerate(sweeps.items()):
-        grid, per = speed_by_lambda_e(sw)
-        mean, _, rise = sweep_rise(sw)
+    for k, (name, (grid, per, mean, rise)) in enumerate(lines.items()):
         colour = _color(name, k, PLANNER_COLORS)
         label = f"{name} ({100.0 * rise:+.1f}%)"
         ax.plot(grid, mean, "o-", color=colour, lw=1.6, ms=4, label=label)
