@@ -198,8 +198,17 @@ class TrafficEnv:
         return EnvParams()
 
     def ref_lane(self, ego: Ego, params: EnvParams) -> jax.Array:
-        """The lane relative actions count from: the one the ego keeps or changes into."""
-        return jnp.clip(ego.target_lane, 0, params.num_lanes - 1).astype(jnp.int32)
+        """The lane relative actions count from: the one the ego keeps or changes into.
+
+        Held within one lane of the lane nearest to the ego, so that a path always leads back
+        to the lane the ego is in (which the gap check always passes). Changes chosen one after
+        another while standing (the lateral motion follows the station, so a stopped ego does
+        not move sideways) can leave the target two lanes away; counted from it, no path led
+        to the ego's lane and every one could be masked (issue 38).
+        """
+        near = nearest_lane(ego.l, params.num_lanes, params.lane_width)
+        ref = jnp.clip(ego.target_lane, near - 1, near + 1)
+        return jnp.clip(ref, 0, params.num_lanes - 1).astype(jnp.int32)
 
     def path_lanes(self, ego: Ego, params: EnvParams) -> tuple[jax.Array, jax.Array]:
         """Lane each path candidate leads to and whether it exists, ``(C_p,)`` int32 / bool.
