@@ -42,6 +42,28 @@ import ml_collections
 
 from jaxplan import params as table
 
+__all__ = [
+    "CROSS_RULES",
+    "DEFAULT_CONFIG",
+    "PACKAGED_CONFIGS",
+    "RULES",
+    "apply_overrides",
+    "comments",
+    "ConfigError",
+    "describe",
+    "from_json",
+    "load",
+    "load_base",
+    "main",
+    "packaged_configs",
+    "parse_args",
+    "read_json",
+    "resolve",
+    "suggest_key",
+    "to_json",
+    "validate",
+]
+
 PACKAGED_CONFIGS = pathlib.Path(__file__).resolve().parent / "configs"  # jaxplan/configs/
 DEFAULT_CONFIG = PACKAGED_CONFIGS / "default.py"
 
@@ -283,7 +305,11 @@ def load(path: str | pathlib.Path | None = None) -> ml_collections.ConfigDict:
         raise ConfigError(f"--config={path}: failed to import: {e}") from e
     if not hasattr(module, "get_config"):
         raise ConfigError(f"--config={path}: the file defines no get_config()")
-    cfg = module.get_config()
+    try:
+        cfg = module.get_config()
+    except Exception as e:  # noqa: BLE001 - a wrong-type field is a TypeError in there: one line
+        reason = f"{type(e).__name__}: {e}".replace("\n", " ")
+        raise ConfigError(f"--config={path}: get_config() failed: {reason}") from e
     if not isinstance(cfg, ml_collections.ConfigDict):
         raise ConfigError(f"--config={path}: get_config() must return an ml_collections.ConfigDict")
     return cfg
@@ -430,7 +456,12 @@ def parse_args(
             rest[name] = value if eq else "true"
     cfg = load(config_path)
     apply_overrides(cfg, overrides)
-    validate(cfg)
+    try:
+        validate(cfg)
+    except ConfigError as e:  # a bad value the file set (not one of the overrides): name the file
+        if config_path is None or any(k in str(e) for k in overrides):
+            raise
+        raise ConfigError(f"--config={resolve(config_path)}: {e}") from None
     cfg.lock()
     return cfg, workdir, rest
 
@@ -469,6 +500,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     Prints every key of the (overridden, validated) config with its value and comment; a bad
     input is a one-line error and exit code 2.
     """
+    import os
     import sys
 
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -481,7 +513,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    print(describe(cfg))
+    try:
+        print(describe(cfg), flush=True)
+    except BrokenPipeError:  # `python -m jaxplan.config | head`: the reader has what it wanted
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no error at exit
     return 0
 
 

@@ -27,6 +27,8 @@ kept short.
 
 import sys
 
+__all__ = ["INTS", "OPTIONS", "USAGE", "main"]
+
 USAGE = (
     "usage: python eval.py --workdir=DIR [--only=curved,interaction,random,sweep,figures] "
     "[--num_scenes=N] [--sweep_scenes=N] [--no_gif] [--gif_frames=N] [--no_progress] "

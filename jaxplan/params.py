@@ -37,6 +37,40 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
+__all__ = [
+    "ANY",
+    "BY_KEY",
+    "BY_NAME",
+    "DECISION_STEPS",
+    "FIT_FIELDS",
+    "HORIZON_STEPS",
+    "LATER_KEYS",
+    "NONNEG",
+    "NUM_PATH",
+    "NUM_SPEED",
+    "ORDERED",
+    "PLANNING_PERIOD",
+    "POS",
+    "PROB",
+    "RING_LENGTH",
+    "ROAD_SAMPLES",
+    "SECTIONS",
+    "STYLES",
+    "SWITCH",
+    "TABLE",
+    "config_cross_rules",
+    "config_rules",
+    "default",
+    "describe",
+    "hash_view",
+    "later_defaults",
+    "Param",
+    "ring_needed",
+    "Rule",
+    "section",
+    "values_from_config",
+]
+
 # Table 2 of the paper: the driving styles as (lambda_e, lambda_c). The only definition; the
 # evaluation scenarios and the figures use it.
 STYLES: dict[str, tuple[float, float]] = {
@@ -281,6 +315,34 @@ ORDERED: tuple[tuple[str, str], ...] = (
 )
 
 
+# The vehicles fit on the ring: ``num_lanes x ring_length >= (num_active + 1) x (ego_length +
+# idm_s0)``: every car and the ego, bumper to bumper with IDM's standstill gap between them,
+# spread over the lanes. A scene that breaks it cannot hold its cars (ring_length = 10 m with 6
+# cars crashed in 85% of the steps, issue 38).
+FIT_FIELDS = ("ring_length", "num_lanes", "num_active", "ego_length", "idm_s0")
+
+
+def ring_needed(num_lanes, num_active, ego_length, idm_s0):
+    """The shortest ring [m] that holds ``num_active`` cars and the ego on ``num_lanes`` lanes,
+    each ``ego_length`` long with ``idm_s0`` between them (floats or numpy arrays)."""
+    return (num_active + 1.0) * (ego_length + idm_s0) / num_lanes
+
+
+def _fit_check(cfg) -> bool:
+    lanes = _lookup(cfg, "env.num_lanes")
+    try:  # training scenes draw down to env.min_lanes lanes
+        lanes = min(lanes, cfg.env.min_lanes)
+    except (AttributeError, KeyError, TypeError):
+        pass
+    need = ring_needed(
+        lanes,
+        _lookup(cfg, "env.num_vehicles"),
+        _lookup(cfg, "env.vehicle_length"),
+        _lookup(cfg, "env.idm_s0"),
+    )
+    return _lookup(cfg, "env.ring_length") >= need
+
+
 def default(name: str) -> Any:
     """The default of field ``name`` as ``EnvParams`` holds it (a switch as 1.0 / 0.0)."""
     value = BY_NAME[name].default
@@ -307,6 +369,14 @@ def config_cross_rules() -> list[tuple[Any, str]]:
     for lo, hi in ORDERED:
         klo, khi = BY_NAME[lo].key, BY_NAME[hi].key
         out.append((_ordered_check(klo, khi), f"{klo} must be <= {khi}"))
+    out.append(
+        (
+            _fit_check,
+            "env.ring_length is too short for its cars: env.ring_length x lanes (env.min_lanes, "
+            "the fewest training draws) must hold env.num_vehicles + 1 cars (the ego too) of "
+            "env.vehicle_length with env.idm_s0 between them",
+        )
+    )
     return out
 
 

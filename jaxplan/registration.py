@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import importlib.util
 
+__all__ = ["ENV_ID", "register"]
+
 ENV_ID = "jaxplan/Traffic-v0"
 
 

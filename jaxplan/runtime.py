@@ -37,6 +37,24 @@ from __future__ import annotations
 import os
 import sys
 
+__all__ = [
+    "CACHE_VAR",
+    "COORDINATOR_VAR",
+    "DEFAULT_CACHE_DIR",
+    "DEFAULT_JOIN_TIMEOUT_S",
+    "DEFAULT_MIN_COMPILE_S",
+    "DEVICES_VAR",
+    "MIN_COMPILE_VAR",
+    "NUM_PROCESSES_VAR",
+    "PROCESS_ID_VAR",
+    "backends_initialised",
+    "cache_dir",
+    "min_compile_seconds",
+    "use_compilation_cache",
+    "use_distributed",
+    "use_host_devices",
+]
+
 DEVICES_VAR = "JAXPLAN_HOST_DEVICES"
 COORDINATOR_VAR = "JAX_COORDINATOR_ADDRESS"  # read by jax.distributed itself too
 NUM_PROCESSES_VAR = "JAX_NUM_PROCESSES"
@@ -45,6 +63,7 @@ CACHE_VAR = "JAXPLAN_CACHE_DIR"
 DEFAULT_CACHE_DIR = os.path.join("~", ".cache", "jaxplan", "xla")
 _FLAG = "--xla_force_host_platform_device_count"
 _OFF = ("0", "off", "false", "no", "none")
+DEFAULT_JOIN_TIMEOUT_S = 300  # how long use_distributed waits for every process [s]
 
 
 def backends_initialised() -> bool:
@@ -116,7 +135,7 @@ def use_distributed(
     coordinator: str | None = None,
     num_processes: int | str | None = None,
     process_id: int | str | None = None,
-    timeout_s: int = 300,
+    timeout_s: int | str = DEFAULT_JOIN_TIMEOUT_S,
 ) -> tuple[int, int]:
     """Joins a multi-process run through ``jax.distributed.initialize``; returns (id, count).
 
@@ -124,11 +143,17 @@ def use_distributed(
     ``JAX_NUM_PROCESSES``, ``JAX_PROCESS_ID``). Without a coordinator (or with one process) this
     is a single-process run and nothing is initialised.
 
+    The join says on stderr at once that it waits, for how many processes, where and how long.
+    When they have not all joined within ``timeout_s`` the process prints a one-line
+    ``error: ...`` and exits with code 2 (``os._exit``: JAX's coordination client would
+    otherwise abort the process with a C++ stack trace, which Python cannot catch).
+
     Args:
         coordinator: ``host:port`` of process 0's coordinator service (e.g. ``127.0.0.1:9876``).
         num_processes: processes in the run (>= 1).
         process_id: this process's id in ``[0, num_processes)``.
-        timeout_s: how long to wait for every process to join [s].
+        timeout_s: how long to wait for every process to join [s], an integer >= 1
+            (``train.py --distributed_timeout``).
 
     Returns:
         ``(process_id, num_processes)`` in effect (``(0, 1)``: a single-process run).
@@ -137,6 +162,7 @@ def use_distributed(
         ValueError: a missing or invalid value (named in the message).
         RuntimeError: JAX's backends are already initialised.
     """
+    timeout = _int_of("distributed_timeout", timeout_s, 1)
     coordinator = coordinator or os.environ.get(COORDINATOR_VAR, "").strip() or None
     if num_processes is None:
         num_processes = os.environ.get(NUM_PROCESSES_VAR)
@@ -167,9 +193,35 @@ def use_distributed(
             "use_distributed() must run before JAX initialises its backends (before the first "
             "jax.devices(), array or jit); call it at the top of the entry point"
         )
+    import threading
+
     import jax
 
-    jax.distributed.initialize(coordinator, n, i, initialization_timeout=int(timeout_s))
+    who = f"process {i} of {n}"
+    print(
+        f"{who}: waiting up to {timeout} s for the other {n - 1} process(es) at coordinator "
+        f"{coordinator} (--distributed_timeout=SECONDS)",
+        file=sys.stderr,
+        flush=True,
+    )
+
+    def give_up() -> None:
+        print(
+            f"error: {who}: the run's {n} processes did not all join at coordinator "
+            f"{coordinator} within {timeout} s: start every --process_id in [0, {n}) with the "
+            "same --coordinator and --num_processes, or raise --distributed_timeout",
+            file=sys.stderr,
+            flush=True,
+        )
+        os._exit(2)
+
+    watchdog = threading.Timer(timeout, give_up)
+    watchdog.daemon = True
+    watchdog.start()
+    try:  # JAX's own deadline later than the watchdog's, so that the watchdog speaks first
+        jax.distributed.initialize(coordinator, n, i, initialization_timeout=timeout + 60)
+    finally:
+        watchdog.cancel()
     return i, n
 
 

@@ -13,7 +13,8 @@ asks for N), the persistent compilation cache, and for a run of several processe
 ``--coordinator=HOST:PORT --num_processes=N --process_id=I`` (or ``JAX_COORDINATOR_ADDRESS`` /
 ``JAX_NUM_PROCESSES`` / ``JAX_PROCESS_ID``): start one process per id with the same config and
 workdir; the scenario batch is sharded over every process's devices and only process 0 writes
-the workdir.
+the workdir. ``--distributed_timeout=SECONDS`` (default 300): how long each process waits for
+the others to join before it gives up with a one-line error.
 """
 
 import pathlib
@@ -21,6 +22,8 @@ import sys
 
 from jaxplan import config as cfglib
 from jaxplan import runtime
+
+__all__ = ["main"]
 
 
 def _kill_after(n: int):
@@ -35,7 +38,7 @@ def _kill_after(n: int):
     return on_chunk
 
 
-_PROCESS_FLAGS = ("coordinator", "num_processes", "process_id")
+_PROCESS_FLAGS = ("coordinator", "num_processes", "process_id", "distributed_timeout")
 
 
 def _setup_process(argv: list[str]) -> None:
@@ -44,11 +47,12 @@ def _setup_process(argv: list[str]) -> None:
     for a in argv:
         name, eq, value = a[2:].partition("=")
         if a.startswith("--") and eq and name in _PROCESS_FLAGS:
-            flags[name] = value
+            flags["timeout_s" if name == "distributed_timeout" else name] = value
     if runtime.backends_initialised():  # an in-process caller: its devices are fixed already
         if flags:
             raise cfglib.ConfigError(
-                "--coordinator/--num_processes/--process_id must be given before JAX starts "
+                "--coordinator/--num_processes/--process_id/--distributed_timeout must be given "
+                "before JAX starts "
                 "(run train.py as its own process)"
             )
         return
@@ -77,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
             raise cfglib.ConfigError(
                 f"unknown option --{sorted(unknown)[0]}; train.py takes --config=, "
                 "--config.KEY=VALUE, --workdir=, --no_progress, --coordinator=, "
-                "--num_processes=, --process_id="
+                "--num_processes=, --process_id=, --distributed_timeout="
             )
         from jaxplan import experiment
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import pathlib
 import warnings
 
 import jax
@@ -15,13 +17,19 @@ from gymnasium.utils.env_checker import check_env  # noqa: E402
 
 from jaxplan import config as cfglib  # noqa: E402
 from jaxplan.sim import features  # noqa: E402
-from jaxplan.sim.gym_env import ENV_ID, GymTrafficEnv, VectorTrafficEnv  # noqa: E402
+from jaxplan.sim.gym_env import (  # noqa: E402
+    ENV_ID,
+    GymTrafficEnv,
+    SB3VecEnv,
+    VectorTrafficEnv,
+)
 from jaxplan.sim.types import EnvParams  # noqa: E402
 
 # One small config for the whole file (the jitted functions are cached per config): 2 s
 # episodes (4 decisions of 0.5 s), so that episodes end within a few steps.
 CFG = cfglib.parse_args(["--config=smoke", "--config.env.horizon=2.0"])[0]
 HORIZON = 4
+ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 
 @pytest.fixture(scope="module")
@@ -74,7 +82,7 @@ def test_random_rollout_and_masks(env):
         obs, rew, terminated, truncated, info = env.step(valid_action(rng, masks))
         steps += 1
         assert obs in env.observation_space
-        assert type(rew) is float and np.isfinite(rew)
+        assert type(rew) is np.float32 and np.isfinite(rew)
         assert not (terminated and truncated)
         # eq. 21: F <= 1, E <= 1, C <= 0 and the reward is F + lambda_e E + lambda_c C.
         assert rew <= 1.0 + env.params.lambda_e + 1e-5
@@ -155,7 +163,16 @@ def test_invalid_actions_are_errors_naming_the_action():
             one_lane.step(action)
         assert "\n" not in str(e.value)
     assert int(one_lane._state.t) == 0  # nothing was stepped
-    _, _, _, _, info = one_lane.step(np.array([1.0, 1.0]))  # integral floats are integers
+    # Not in action_space (MultiDiscrete.contains: no float dtype), so not an action either,
+    # even with whole values (accepted on d9ea749).
+    for floats in (np.array([1.0, 1.0], np.float32), np.array([1.0, 1.0]), [1.0, 1.0]):
+        assert not one_lane.action_space.contains(floats)
+        with pytest.raises(ValueError, match=r"action \[1.0, 1.0\] is not a pair of integers"):
+            one_lane.step(floats)
+    assert int(one_lane._state.t) == 0
+    for ints in (np.array([1, 1], np.int32), [1, 1], np.array([1, 1], np.uint8)):
+        assert one_lane.action_space.contains(ints)
+    _, _, _, _, info = one_lane.step(np.array([1, 1], np.int32))
     assert info["invalid_action"] is False
     # With invalid_actions="flag" the masked action runs, flagged, as in the functional env.
     flagging = GymTrafficEnv(CFG, params=EnvParams(num_lanes=1), invalid_actions="flag")
@@ -208,7 +225,8 @@ def test_vector_env_is_the_vmapped_env_step_for_step():
         np.testing.assert_array_equal(obs["lc"], w_obs.lc)
         np.testing.assert_array_equal(obs["lk"], w_obs.lk)
         np.testing.assert_array_equal(obs["path_mask"], w_obs.path_mask)
-        np.testing.assert_array_equal(obs["target_lane"], w_state.ego.target_lane)
+        ref_lane = jax.vmap(env.ref_lane)(w_state.ego, venv.params)
+        np.testing.assert_array_equal(obs["target_lane"], ref_lane)
         np.testing.assert_array_equal(rew, w_rew)
         np.testing.assert_array_equal(term, w_term)
         np.testing.assert_array_equal(trunc, w_trunc)
@@ -250,3 +268,141 @@ def test_vector_env_params_masks_and_invalid_actions():
     with pytest.raises(ValueError, match=r"action of shape \(2,\) is invalid: expected \(3, 2\)"):
         venv.step(np.array([1, 1]))
     venv.step(good)
+
+
+def test_rewards_are_float32_and_observations_writable_in_every_form():
+    """On d9ea749 the single env returned a Python float and read-only numpy views."""
+    single = GymTrafficEnv(CFG, invalid_actions="flag")
+    obs, _ = single.reset(seed=0)
+    obs2, rew, *_ = single.step(np.array([1, 1]))
+    assert type(rew) is np.float32
+    venv = VectorTrafficEnv(2, CFG, invalid_actions="flag")
+    vobs, _ = venv.reset(seed=0)
+    vobs2, vrew, *_ = venv.step(np.array([[1, 1], [1, 1]]))
+    assert vrew.dtype == np.float32
+    sb3 = SB3VecEnv(2, CFG)
+    sobs = sb3.reset()
+    sobs2, srew, *_ = sb3.step(np.array([[1, 1], [1, 1]]))
+    assert srew.dtype == np.float32
+    for o in (obs, obs2, vobs, vobs2, sobs, sobs2):
+        for k, v in o.items():
+            if k in ("lane", "target_lane") and o is obs or o is obs2:
+                if np.ndim(v) == 0:  # one scene's Discrete entries: np.int64 scalars
+                    assert isinstance(v, np.int64), k
+                    continue
+            assert isinstance(v, np.ndarray) and v.flags.writeable, k
+            v[...] = v  # and writing works
+
+
+def test_vector_env_params_with_mismatched_scene_axes_name_the_field():
+    """On d9ea749: JAX's raw `vmap got inconsistent sizes`."""
+    venv = VectorTrafficEnv(3, CFG)
+    three, four = np.full(3, 0.5, np.float32), np.full(4, 10.0, np.float32)
+    with pytest.raises(ValueError) as e:
+        venv.reset(seed=0, options={"params": EnvParams(lambda_e=three, v_ref=four)})
+    assert str(e.value) == (
+        "options['params']: EnvParams.v_ref has leading shape (4,) but EnvParams.lambda_e has "
+        "(3,): each field's scene axis must be () (shared by every scene) or (3,)"
+    )
+    four_scenes = jax.tree.map(lambda x: np.stack([x] * 4), EnvParams())
+    with pytest.raises(ValueError, match=r"lambda_e has leading shape \(4,\): each field's"):
+        venv.reset(seed=0, options={"params": four_scenes})
+    with pytest.raises(ValueError, match=r"^params: EnvParams.v_ref has leading shape \(4,\)"):
+        GymTrafficEnv(CFG, params=EnvParams(v_ref=four))
+    # Fields without the scene axis are shared by every scene.
+    venv.reset(seed=0, options={"params": EnvParams(lambda_e=three, v_ref=10.0)})
+    assert np.shape(venv.params.v_ref) == (3,) and np.shape(venv.params.road_kappa)[0] == 3
+    np.testing.assert_array_equal(venv.params.lambda_e, three)
+    # (N, ...) params at construction: one row per scene, kept through the resets.
+    rows = jax.tree.map(lambda x: np.stack([x] * 3), EnvParams())
+    rows = rows.replace(v_ref=np.array([8.0, 9.0, 10.0], np.float32))
+    batched = VectorTrafficEnv(3, CFG, params=rows)
+    for seed in (0, 1):
+        batched.reset(seed=seed)
+        np.testing.assert_array_equal(batched.params.v_ref, [8.0, 9.0, 10.0])
+
+
+def test_sb3_vec_env_is_the_vector_env_in_sb3_conventions():
+    """SB3's VecEnv interface, checked without stable-baselines3: the same scenes as the
+    vector env for the same seed and actions, SB3's done / terminal_observation /
+    TimeLimit.truncated conventions, per-scene masks through env_method."""
+    n = 3
+    sb3 = SB3VecEnv(n, CFG, invalid_actions="raise")
+    for name in (
+        "reset",
+        "step_async",
+        "step_wait",
+        "close",
+        "get_attr",
+        "set_attr",
+        "env_method",
+        "env_is_wrapped",
+        "seed",
+    ):
+        assert callable(getattr(sb3, name)), name
+    assert sb3.num_envs == n
+    assert sb3.observation_space == VectorTrafficEnv(n, CFG).single_observation_space
+    assert sb3.action_space == gym.spaces.MultiDiscrete([3, 4])
+    venv = VectorTrafficEnv(n, CFG, invalid_actions="raise")
+    assert sb3.seed(11) == [11, 12, 13]
+    obs = sb3.reset()
+    want, _ = venv.reset(seed=11)
+    for k in want:
+        np.testing.assert_array_equal(obs[k], want[k])
+    rng = np.random.default_rng(0)
+    ended = 0
+    for _ in range(HORIZON + 1):
+        masks = np.stack(sb3.env_method("action_masks"))
+        np.testing.assert_array_equal(masks, venv.action_masks())
+        assert sb3.env_method("action_masks", indices=[2])[0].tolist() == masks[2].tolist()
+        actions = np.stack([valid_action(rng, m) for m in masks])
+        sb3.step_async(actions)
+        obs, rew, dones, infos = sb3.step_wait()
+        w_obs, w_rew, w_term, w_trunc, w_info = venv.step(actions)
+        np.testing.assert_array_equal(rew, w_rew)
+        np.testing.assert_array_equal(dones, w_term | w_trunc)
+        np.testing.assert_array_equal(obs["lc"], w_obs["lc"])
+        assert isinstance(infos, list) and len(infos) == n
+        for e in range(n):
+            assert infos[e]["crashed"] == w_info["crashed"][e]
+            if dones[e]:
+                ended += 1
+                np.testing.assert_array_equal(
+                    infos[e]["terminal_observation"]["lc"], w_info["final_obs"][e]["lc"]
+                )
+                assert infos[e]["TimeLimit.truncated"] == bool(w_trunc[e] and not w_term[e])
+            else:
+                assert "terminal_observation" not in infos[e]
+    assert ended >= n  # the 4-decision horizon ended every scene once
+    assert sb3.get_attr("num_envs") == [n] * n and sb3.get_attr("num_envs", [0]) == [n]
+    assert sb3.env_is_wrapped(gym.Wrapper) == [False] * n
+    sb3.set_attr("invalid_actions", "flag")
+    assert sb3.venv.invalid_actions == "flag"
+    with pytest.raises(ValueError, match="set it for all"):
+        sb3.set_attr("invalid_actions", "raise", indices=[0])
+    with pytest.raises(ValueError, match=r"indices=\[5\] is invalid: scenes are \[0, 3\)"):
+        sb3.get_attr("num_envs", [5])
+    with pytest.raises(RuntimeError, match="without step_async"):
+        sb3.step_wait()
+    sb3.close()
+
+
+def test_gym_envs_use_the_persistent_compilation_cache(tmp_path):
+    """As train.py does (jaxplan.runtime); on d9ea749 every process compiled again."""
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_COMPILATION_CACHE")}
+    env["JAXPLAN_CACHE_DIR"] = str(tmp_path / "cache")
+    code = (
+        "import jax\n"
+        "from jaxplan.sim.gym_env import GymTrafficEnv\n"
+        "assert not jax.config.jax_compilation_cache_dir\n"
+        "GymTrafficEnv('smoke')\n"
+        "print(jax.config.jax_compilation_cache_dir)\n"
+    )
+    res = subprocess.run(
+        [sys.executable, "-c", code], env=env, cwd=ROOT, capture_output=True, text=True, timeout=300
+    )
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip().splitlines()[-1] == str(tmp_path / "cache")

@@ -14,6 +14,8 @@ import ml_collections
 
 from jaxplan import params
 
+__all__ = ["get_config"]
+
 
 def get_config() -> ml_collections.ConfigDict:
     c = ml_collections.ConfigDict()

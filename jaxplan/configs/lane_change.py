@@ -6,6 +6,8 @@ both phases but spends most of the budget on the lane-change network.
 
 from jaxplan.config import load_base
 
+__all__ = ["get_config"]
+
 
 def get_config():
     c = load_base("default")

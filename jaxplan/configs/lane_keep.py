@@ -2,6 +2,8 @@
 
 from jaxplan.config import load_base
 
+__all__ = ["get_config"]
+
 
 def get_config():
     c = load_base("default")

@@ -19,6 +19,8 @@ the defaults'.
 
 from jaxplan.config import load_base
 
+__all__ = ["get_config"]
+
 
 def get_config():
     c = load_base("default")

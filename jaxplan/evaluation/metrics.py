@@ -40,7 +40,9 @@ import numpy as np
 
 from jaxplan.evaluation.rollout import Trace
 from jaxplan.sim.env import COLLISION_KINDS
-from jaxplan.sim.types import lane_centres, nearest_lane
+from jaxplan.sim.types import EnvParams, lane_centres, nearest_lane
+
+__all__ = ["GAP_CAP", "TTC_CAP", "phases", "scene_metrics"]
 
 TTC_CAP = 60.0  # [s]
 GAP_CAP = 100.0  # [m]
@@ -53,8 +55,28 @@ def _mean(x, w):
     return jnp.sum(x * w) / jnp.maximum(jnp.sum(w), 1.0)
 
 
-def scene_metrics(trace: Trace, dt: float, num_lanes, lane_width) -> dict[str, jax.Array]:
-    """Metrics of one scenario's trace (see module docstring). ``dt`` is T_p [s]."""
+def scene_metrics(
+    trace: Trace, params: EnvParams | float, dt: float | None = None, lane_width=None
+) -> dict[str, jax.Array]:
+    """Metrics of one scenario's trace (see module docstring), each a float32 scalar.
+
+    Args:
+        trace: one scene's :class:`~jaxplan.evaluation.rollout.Trace` (``(T, ...)`` fields).
+        params: the scene's ``EnvParams`` (its ``num_lanes`` and ``lane_width`` are read).
+        dt: T_p, the planning period [s] (``env.cfg.spec.dt``; static).
+
+    The older form ``scene_metrics(trace, dt, num_lanes, lane_width)`` still works.
+    """
+    if isinstance(params, EnvParams):
+        if dt is None or lane_width is not None:
+            raise TypeError("scene_metrics(trace, params, dt): give dt (T_p [s]) and no more")
+        num_lanes, lane_width = params.num_lanes, params.lane_width
+    else:  # the older form (trace, dt, num_lanes, lane_width)
+        if dt is None or lane_width is None:
+            raise TypeError(
+                "scene_metrics(trace, params, dt) or the older (trace, dt, num_lanes, lane_width)"
+            )
+        dt, num_lanes = params, dt
     alive = trace.alive
     pair = alive[1:] & alive[:-1]
     a_mean = jnp.mean(trace.a_tau, axis=-1)

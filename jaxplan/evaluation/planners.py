@@ -37,6 +37,17 @@ from jaxplan.sim.traffic import (
 )
 from jaxplan.sim.types import Ego, EnvParams, lane_centres, lateral_velocity, nearest_lane
 
+__all__ = [
+    "COLLIDES",
+    "RAW_FLOOR",
+    "candidate_scores",
+    "idm_mobil_planner",
+    "keep_lane_planner",
+    "learned_planner",
+    "predict_others",
+    "rule_based_planner",
+]
+
 Planner = Callable[[jax.Array, Observation, EnvState, EnvParams], jax.Array]
 
 

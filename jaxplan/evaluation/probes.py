@@ -62,6 +62,33 @@ from jaxplan.sim.env import EnvState, TrafficEnv
 from jaxplan.sim.traffic import safe_distance
 from jaxplan.sim.types import Ego, EnvParams, Pedestrians, Vehicles, lane_centres, nearest_lane
 
+__all__ = [
+    "ALL_PROBES",
+    "CHANGE_WITHIN",
+    "CROSS_AHEAD",
+    "CROSS_TURN",
+    "DURATION",
+    "EGO_S",
+    "EXTRA_PROBES",
+    "GAP_TOL",
+    "LEADER_AHEAD",
+    "PROBES",
+    "SLOTS",
+    "SMALL",
+    "SPEED_BAND",
+    "STOP_AHEAD",
+    "VREF_TOL",
+    "WINDOW",
+    "build_scene",
+    "describe",
+    "judge",
+    "probe_env",
+    "run_probes",
+    "small_variants",
+    "Variant",
+    "variants",
+]
+
 PROBES = ("stopped_car", "occupied_lane", "slower_leader", "free_road")
 EXTRA_PROBES = ("crossing_walker",)  # run only when asked for (run_probes(probes=...))
 ALL_PROBES = PROBES + EXTRA_PROBES

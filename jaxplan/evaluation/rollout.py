@@ -15,6 +15,8 @@ from jaxplan.sim import features
 from jaxplan.sim.env import EnvState, TrafficEnv
 from jaxplan.sim.types import EnvParams
 
+__all__ = ["rollout", "rollout_batch", "Trace"]
+
 
 @struct.dataclass
 class Trace:

@@ -31,11 +31,32 @@ from jaxplan.evaluation import metrics as mt
 from jaxplan.evaluation import planners as pl
 from jaxplan.evaluation import scenarios as sc
 from jaxplan.evaluation.rollout import Trace, rollout, rollout_batch
+from jaxplan.io.checkpoint import check_networks
 from jaxplan.io.workdir import WorkdirLock, atomic_write, check_dir, check_kind, check_unlocked
 from jaxplan.params import later_defaults
 from jaxplan.sim.env import TrafficEnv
 from jaxplan.sim.scenarios import env_from_config, with_styles
 from jaxplan.sim.types import EnvParams
+
+__all__ = [
+    "EVAL_PARKED_PROB",
+    "EXPERIMENTS",
+    "PLANNERS",
+    "RUN_ORDER",
+    "batched_decision_times",
+    "BoundProgram",
+    "decision_times",
+    "evaluate",
+    "load_workdir",
+    "make_planners",
+    "Programs",
+    "Progress",
+    "random_scene_params",
+    "random_scenes",
+    "run_scenario",
+    "style_sweep",
+    "workdir_config",
+]
 
 PLANNERS = ("learned", "rule-based", "IDM+MOBIL")
 EXPERIMENTS = ("curved", "interaction", "random", "sweep", "figures")
@@ -81,6 +102,7 @@ def load_workdir(workdir: str | pathlib.Path, overrides: dict[str, str] | None =
     nets = Networks(env, cfg.train.hidden)
     template = jax.jit(nets.init)(jax.random.PRNGKey(0))  # jitted: one program, not dozens
     params = experiment.load_params(wd / "params.msgpack", template)
+    params = check_networks(wd / "params.msgpack", params, template)  # no NaN, no int32 cast
     return cfg, env, base, nets, params
 
 
@@ -236,9 +258,7 @@ class Programs:
             k = jax.vmap(jax.random.split)(keys)
             states = jax.vmap(env.reset_env)(k[:, 0], p)
             tr = rollout_batch(env, plan, states, p, k[:, 1], num_decisions, record_fan=False)
-            return jax.vmap(mt.scene_metrics, in_axes=(0, None, 0, 0))(
-                tr, dt, p.num_lanes, p.lane_width
-            )
+            return jax.vmap(lambda t, q: mt.scene_metrics(t, q, dt))(tr, p)
 
         return scenes
 
@@ -324,7 +344,7 @@ _scene_metrics = jax.jit(mt.scene_metrics, static_argnames="dt")
 
 
 def _metrics(trace: Trace, params: EnvParams, dt: float) -> dict[str, float]:
-    m = _scene_metrics(trace, dt=dt, num_lanes=params.num_lanes, lane_width=params.lane_width)
+    m = _scene_metrics(trace, params, dt=dt)
     return {k: float(v) for k, v in m.items()}
 
 

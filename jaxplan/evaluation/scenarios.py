@@ -27,6 +27,18 @@ from jaxplan.sim.env import EnvState, TrafficEnv
 from jaxplan.sim.types import Ego, EnvParams, Pedestrians, Vehicles, nearest_lane
 from jaxplan.sim.validate import check_params, check_state
 
+__all__ = [
+    "CURVED_DURATION",
+    "LANE_WIDTH",
+    "NO_WRAP",
+    "PED_SPEED",
+    "TABLE3",
+    "curved_overtaking",
+    "interaction",
+    "road_table",
+    "Scenario",
+]
+
 LANE_WIDTH = table.default("lane_width")  # the paper's L, which Table 3's positions assume [m]
 PED_SPEED = table.default("ped_speed")  # walking speed of section 4.1's pedestrians [m/s]
 NO_WRAP = 10_000.0  # ring period of the open-road scenarios: nothing wraps within them [m]

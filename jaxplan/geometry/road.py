@@ -17,6 +17,17 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+__all__ = [
+    "cartesian_to_frenet",
+    "centreline",
+    "frenet_to_cartesian",
+    "from_curvature",
+    "Road",
+    "s_curve",
+    "straight",
+    "turn",
+]
+
 
 @struct.dataclass
 class Road:

@@ -30,6 +30,7 @@ so the layout the kill-and-resume and damaged-checkpoint tests check (``meta.jso
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import operator
@@ -51,7 +52,9 @@ from jaxplan import params as table
 __all__ = [
     "FORMAT",
     "CheckpointError",
+    "check_networks",
     "config_hash",
+    "write_error",
     "all_steps",
     "latest_step",
     "read_meta",
@@ -116,11 +119,27 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def _write_file(path: Path, data: bytes) -> None:
-    with open(path, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
+def write_error(path: str | os.PathLike, err: OSError) -> OSError:
+    """``err`` of a failed write as a one-line ``OSError`` that names ``path`` (same errno).
+
+    A failing ``write()`` / ``fsync()`` names no file (``[Errno 27] File too large``); the
+    caller knows which file it was writing, and says so: ``[Errno 27] cannot write PATH: File
+    too large (a file-size limit: ulimit -f?)``.
+    """
+    hints = {errno.ENOSPC: " (the disk is full)", errno.EFBIG: " (a file-size limit: ulimit -f?)"}
+    reason = (err.strerror or str(err)).replace("\n", " ")
+    return OSError(err.errno, f"cannot write {path}: {reason}{hints.get(err.errno, '')}")
+
+
+def _write_file(path: Path, data: bytes, name: Path | None = None) -> None:
+    """Writes and fsyncs ``path``; an ``OSError`` names ``name`` (default ``path``)."""
+    try:
+        with open(path, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+    except OSError as e:
+        raise write_error(name or path, e) from None
 
 
 def _is_prng_key(x: Any) -> bool:
@@ -241,8 +260,8 @@ def save(
     tmp = root / f"{_TMP_PREFIX}{final.name}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
     tmp.mkdir()
     try:
-        _write_file(tmp / STATE_FILE, data)
-        _write_file(tmp / META_FILE, meta_bytes)
+        _write_file(tmp / STATE_FILE, data, final / STATE_FILE)
+        _write_file(tmp / META_FILE, meta_bytes, final / META_FILE)
         _fsync_dir(tmp)
         if final.exists():
             # rename() cannot replace a non-empty directory: move the old one aside first.
@@ -445,3 +464,42 @@ def restore(
     if target is None:
         return state, meta
     return _check_and_fill(path, target, state), meta
+
+
+def check_networks(path: str | os.PathLike, params: Any, template: Any) -> Any:
+    """Checks restored network params against ``template``'s dtypes and for finite values.
+
+    A file cast to another dtype (``int32`` weights) or holding NaN / inf (a diverged run, a
+    damaged write) would load and drive (at 0.26 m/s, issue 38): refused instead.
+
+    Args:
+        path: the file ``params`` were read from (named in the error).
+        params: the restored pytree (the structure of ``template``, e.g. from
+            ``flax.serialization.from_state_dict``).
+        template: freshly initialised params of the same networks.
+
+    Returns:
+        ``params``.
+
+    Raises:
+        CheckpointError: ``PATH: LEAF has dtype int32, these networks need float32`` or
+            ``PATH: LEAF holds N non-finite values (NaN or inf) of M``, for the first bad leaf.
+    """
+    want = traverse_util.flatten_dict(serialization.to_state_dict(template), sep="/")
+    got = traverse_util.flatten_dict(serialization.to_state_dict(params), sep="/")
+    for name, w in want.items():
+        x = np.asarray(got[name])
+        dtype = np.asarray(w).dtype
+        if x.dtype != dtype:
+            raise CheckpointError(
+                f"{path}: {name} has dtype {x.dtype}, these networks need {dtype} "
+                "(a file cast or written by another tool?)"
+            )
+        if x.dtype.kind in "fc":
+            bad = int(np.size(x) - np.count_nonzero(np.isfinite(x)))
+            if bad:
+                raise CheckpointError(
+                    f"{path}: {name} holds {bad} non-finite values (NaN or inf) of {x.size}: "
+                    "the networks are unusable (a diverged run or a damaged file)"
+                )
+    return params

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from jaxplan.io.checkpoint import write_error
 from jaxplan.io.workdir import atomic_write
 
 __all__ = ["MetricsLog", "read", "rewrite", "to_jsonable", "truncate_after"]
@@ -115,10 +116,22 @@ class MetricsLog:
             row: mapping of metric name to value (see :func:`to_jsonable` for accepted values).
         """
         line = json.dumps(to_jsonable(dict(row)), allow_nan=False, separators=(",", ":"))
-        with open(self.path, "a", encoding="utf-8") as f:
-            f.write(line + "\n")
-            f.flush()
-            os.fsync(f.fileno())
+        data = memoryview((line + "\n").encode())
+        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        try:
+            start = os.lseek(fd, 0, os.SEEK_END)
+            try:
+                while data:
+                    data = data[os.write(fd, data) :]
+                os.fsync(fd)
+            except OSError as e:  # a full disk or a file-size limit: no partial line is kept
+                try:
+                    os.ftruncate(fd, start)
+                except OSError:
+                    pass  # _repair_tail cuts it off at the next open
+                raise write_error(self.path, e) from None
+        finally:
+            os.close(fd)
 
     @staticmethod
     def read(path: str | os.PathLike) -> list[dict[str, Any]]:

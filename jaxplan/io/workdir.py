@@ -17,7 +17,7 @@ import os
 import uuid
 from pathlib import Path
 
-from jaxplan.io.checkpoint import _fsync_dir
+from jaxplan.io.checkpoint import _fsync_dir, write_error
 
 __all__ = [
     "LOCK_FILE",
@@ -76,7 +76,12 @@ def check_dir(path: Path, what: str) -> None:
 
 
 def atomic_write(path: Path, data: str | bytes) -> None:
-    """Writes ``path`` so that it is either the old or the new content: tmp + fsync + replace."""
+    """Writes ``path`` so that it is either the old or the new content: tmp + fsync + replace.
+
+    Raises:
+        OSError: naming ``path`` (a full disk, a file-size limit, ...); nothing is left of the
+            new content and the old one is untouched.
+    """
     path = Path(path)
     raw = data.encode() if isinstance(data, str) else data
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
@@ -86,6 +91,9 @@ def atomic_write(path: Path, data: str | bytes) -> None:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise write_error(path, e) from None
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise

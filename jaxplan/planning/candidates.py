@@ -57,6 +57,25 @@ from flax import struct
 from jaxplan import params as table
 from jaxplan.planning import quartic
 
+__all__ = [
+    "SPEED_GRIDS",
+    "SPEED_PROFILES",
+    "action_names",
+    "candidate_grid",
+    "CandidateSpec",
+    "couple",
+    "frenet_curvature",
+    "min_span",
+    "path_end_offsets",
+    "select",
+    "speed_accels",
+    "speed_end_spans",
+    "speed_plans",
+    "SpeedPlans",
+    "station_profile",
+    "Trajectories",
+]
+
 SPEED_PROFILES = ("paper", "start_accel")
 SPEED_GRIDS = ("paper", "centred")
 

@@ -21,6 +21,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+__all__ = ["coeffs", "end_coeffs", "evaluate"]
+
 
 def end_coeffs(a: jax.Array, b: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
     """(c2, c3, c4) of the normalised quartic from ``A`` and ``B`` (see module docstring)."""

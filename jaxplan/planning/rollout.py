@@ -18,6 +18,8 @@ import jax.numpy as jnp
 from jaxplan.geometry.road import Road, frenet_to_cartesian
 from jaxplan.planning.candidates import Trajectories
 
+__all__ = ["control_sequence", "kinematic_rollout", "to_global"]
+
 
 def control_sequence(traj: Trajectories, dt: float) -> tuple[jax.Array, jax.Array]:
     """The acceleration sequence ``A_ij(t)`` of eqs. 2 and 11 that reproduces ``traj`` under eq. 1.

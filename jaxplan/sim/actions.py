@@ -8,6 +8,8 @@ itself takes the pair. Works on Python ints, numpy and JAX arrays of any shape.
 
 from __future__ import annotations
 
+__all__ = ["from_joint", "to_joint"]
+
 
 def to_joint(i, j, num_speed_total: int):
     """The joint index ``k = i * num_speed_total + j`` of path ``i`` and speed ``j``."""

@@ -63,7 +63,7 @@ from jaxplan.sim.types import (
     nearest_lane,
     road_curvature,
 )
-from jaxplan.sim.validate import MAX_YAW, state_flag
+from jaxplan.sim.validate import checked_state, state_flag
 
 LANE_ACTIONS = ("relative", "absolute")
 # Kinds of the first collision of a decision (info["collision_kind"]); see collision_kind().
@@ -794,27 +794,19 @@ class TrafficEnv:
     def checked_step(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
         """:meth:`step` with checks, for callers who want them: ``(err, outputs)``.
 
-        ``jax.experimental.checkify`` of the step with checks on the inputs: the ego's speed is
-        finite and >= 0, its yaw within ``validate.MAX_YAW`` of the road, the action in range,
-        the style weights and ``v_ref`` finite. ``err.throw()`` raises a ``JaxRuntimeError``
-        naming the failed check; ``err.get()`` is None when everything held. Jit it like
-        ``step`` (``jax.jit(env.checked_step)``); training uses ``step``, which has no checks.
+        ``jax.experimental.checkify`` of the step with checks on the inputs: the state by
+        ``validate.check_state``'s rules (``validate.checked_state``: the same list, so the two
+        agree), the action in range, the style weights and ``v_ref`` finite. ``err.throw()``
+        raises a ``JaxRuntimeError`` naming the failed check; ``err.get()`` is None when
+        everything held. Jit it like ``step`` (``jax.jit(env.checked_step)``); training uses
+        ``step``, which has no checks.
         """
         return checkify.checkify(self._step_with_checks)(key, state, action, params)
 
     def _step_with_checks(self, key, state, action, params):
-        ego, (cp, cs) = state.ego, self.num_actions
+        cp, cs = self.num_actions
         a = jnp.asarray(action)
-        checkify.check(
-            jnp.isfinite(ego.v) & (ego.v >= 0.0),
-            "ego.v={v} is invalid: must be a finite speed >= 0 m/s",
-            v=ego.v,
-        )
-        checkify.check(
-            jnp.isfinite(ego.yaw) & (jnp.abs(ego.yaw) <= MAX_YAW),
-            f"ego.yaw={{yaw}} is invalid: must be finite with |yaw| <= {MAX_YAW} rad",
-            yaw=ego.yaw,
-        )
+        checked_state(state)  # validate.check_state's rules, every field (the same list)
         checkify.check(
             (a[0] >= 0) & (a[0] < cp) & (a[1] >= 0) & (a[1] < cs),
             f"action=({{i}}, {{j}}) is invalid: path i in [0, {cp}), speed j in [0, {cs})",

@@ -34,6 +34,23 @@ import numpy as np
 
 from jaxplan.sim import types
 
+__all__ = [
+    "ENV_VAR",
+    "TRICKS",
+    "active",
+    "atan",
+    "atan2",
+    "configure",
+    "enabled",
+    "materialise",
+    "ring_mod",
+    "rng_randint",
+    "rng_split",
+    "rng_uniform",
+    "sin_cos",
+    "wrap_ds",
+]
+
 TRICKS = ("ring", "trig", "rng", "barrier")
 ENV_VAR = "JAXPLAN_FASTMATH"
 _configured: str | None = None

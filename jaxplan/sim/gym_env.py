@@ -21,9 +21,11 @@ gives :class:`VectorTrafficEnv`, which steps all N scenes in one call of the jit
   the lane-keep input for each path candidate, ``"lk"`` being the lane-keeping one's; a
   client that decides the path first picks its row), ``"path_mask"`` and ``"speed_mask"``
   (``MultiBinary``, 1 where allowed), ``"lane"`` (the lane the ego is nearest to, 0 = leftmost)
-  and ``"target_lane"`` (the lane its last decision heads for; relative lane actions count from
-  it);
-* reward: eq. 21 (what ``TrafficEnv.step`` returns); info: the per-network rewards
+  and ``"target_lane"`` (the lane relative lane actions count from, ``TrafficEnv.ref_lane``: the
+  one its last decision heads for, held within one lane of ``"lane"``);
+* reward: eq. 21 (what ``TrafficEnv.step`` returns) as ``np.float32`` from every form (the
+  single env, the vector env, :class:`SB3VecEnv`; gymnasium's own ``SyncVectorEnv`` around the
+  single env stores float64); observations are writable numpy arrays; info: the per-network rewards
   (``reward_lane_keep``, ``reward_lane_change``), the terms of eqs. 23-25, ``crashed``,
   ``collision_kind`` (an index into ``COLLISION_KINDS``), the masks and the decision count.
 
@@ -33,6 +35,10 @@ Scene parameters: by default every reset draws them from the training distributi
 them; ``style=(lambda_e, lambda_c)`` fixes the style weights of either. The vector env draws
 one scene's params per slot at ``reset()`` and keeps them through its auto-resets, as training
 does.
+
+:class:`SB3VecEnv` is the vector env as a Stable-Baselines3 ``VecEnv``. The first environment
+of a process turns on the persistent compilation cache (:func:`use_compilation_cache`), so a
+second process loads the compiled programs instead of compiling them again.
 
 Gymnasium is an optional dependency (``pip install 'jaxplan[gym]'``).
 """
@@ -65,7 +71,17 @@ try:
 except ImportError as err:  # pragma: no cover - exercised only without the extra
     raise ImportError("jaxplan.sim.gym_env needs gymnasium: pip install 'jaxplan[gym]'") from err
 
-__all__ = ["ENV_ID", "GymTrafficEnv", "VectorTrafficEnv", "check_actions", "as_arrays"]
+__all__ = [
+    "ENV_ID",
+    "GymTrafficEnv",
+    "SB3VecEnv",
+    "VectorTrafficEnv",
+    "as_arrays",
+    "broadcast_scenes",
+    "check_actions",
+    "scene_axis",
+    "use_compilation_cache",
+]
 # Info keys of a step, all scalars per scene.
 INFO_KEYS = (
     "reward_lane_keep",
@@ -92,6 +108,66 @@ def as_arrays(params: EnvParams) -> EnvParams:
         **{
             f.name: jnp.asarray(getattr(params, f.name), jnp.float32)
             for f in dataclasses.fields(params)
+        }
+    )
+
+
+def _leading(params: EnvParams, what: str) -> dict[str, tuple[int, ...]]:
+    """Each field's leading (scene) shape: its shape without its own (``road_kappa``: (K,))."""
+    lead = {}
+    for f in dataclasses.fields(params):
+        shape = np.shape(getattr(params, f.name))
+        own = 1 if f.name == "road_kappa" else 0
+        if len(shape) < own:
+            raise ValueError(f"{what}: EnvParams.{f.name} has shape {shape}: must be (K,) samples")
+        lead[f.name] = shape[: len(shape) - own]
+    return lead
+
+
+def scene_axis(params: EnvParams, n: int | None, what: str = "params") -> tuple[int, ...]:
+    """The scene axis of ``params``: ``()`` (one scene) or ``(n,)`` (one row per scene).
+
+    A field's own shape is ``()`` (``road_kappa``: ``(K,)``); a batch of scenes puts a leading
+    axis in front of a field, and fields without one are shared by every scene (see
+    :func:`broadcast_scenes`). Checked before anything is vmapped, so that a mismatch is a
+    one-line error naming the fields and their shapes (not JAX's ``vmap got inconsistent
+    sizes``).
+
+    Args:
+        params: the user's params (floats or arrays).
+        n: the scenes expected (None: one scene only).
+        what: how the message names the params.
+
+    Raises:
+        ValueError: two fields with different leading shapes, or one that is not ``(n,)``.
+    """
+    allowed = "() (one scene)" if n is None else f"() (shared by every scene) or ({n},)"
+    lead = {k: v for k, v in _leading(params, what).items() if v != ()}
+    if not lead:
+        return ()
+    (first, shape), *rest = lead.items()
+    for name, other in rest:
+        if other != shape:
+            raise ValueError(
+                f"{what}: EnvParams.{name} has leading shape {other} but EnvParams.{first} has "
+                f"{shape}: each field's scene axis must be {allowed}"
+            )
+    if n is None or shape != (n,):
+        raise ValueError(
+            f"{what}: EnvParams.{first} has leading shape {shape}: each field's scene axis must "
+            f"be {allowed}"
+        )
+    return shape
+
+
+def broadcast_scenes(params: EnvParams, n: int) -> EnvParams:
+    """``params`` with every field given one leading axis of ``n`` scenes (shared fields
+    repeated; fields that have it already kept). Check with :func:`scene_axis` first."""
+    lead = _leading(params, "params")
+    return params.replace(
+        **{
+            k: jnp.broadcast_to(v, (n,) + jnp.shape(v)) if lead[k] == () else v
+            for k, v in dataclasses.asdict(params).items()
         }
     )
 
@@ -148,8 +224,11 @@ def _gym_obs(env: TrafficEnv, obs: features.Observation, state, params: EnvParam
 
 
 def _host(obs: dict) -> dict[str, np.ndarray]:
-    """Numpy copies of a gym observation, lane indices as int64 (what ``Discrete`` holds)."""
-    out = {k: np.asarray(v) for k, v in obs.items()}
+    """Numpy copies of a gym observation, lane indices as int64 (what ``Discrete`` holds).
+
+    Copies, so that they are writable (``jax.device_get`` gives read-only views of the device
+    buffers, and torch warns on those)."""
+    out = {k: np.array(v) for k, v in obs.items()}
     for k in ("lane", "target_lane"):
         out[k] = out[k].astype(np.int64)[()]  # one scene: an np.int64 scalar
     return out
@@ -180,9 +259,30 @@ def _bounds(env: TrafficEnv) -> tuple[np.ndarray, ...]:
     )
 
 
+@functools.lru_cache(maxsize=1)
+def use_compilation_cache() -> str | None:
+    """Turns on JAX's persistent compilation cache for the gym path, as ``train.py`` does.
+
+    ``jaxplan.runtime.use_compilation_cache`` (``$JAXPLAN_CACHE_DIR``, default
+    ``~/.cache/jaxplan/xla``; ``JAXPLAN_CACHE_DIR=off`` disables it), once per process, when
+    the first environment is made, so that a second process loads the env's programs instead
+    of compiling them again. A cache directory the caller set already (``jax.config``) is kept.
+
+    Returns:
+        The cache directory in use (None: disabled).
+    """
+    from jaxplan import runtime
+
+    current = jax.config.jax_compilation_cache_dir
+    if current:
+        return current
+    return runtime.use_compilation_cache()
+
+
 @functools.lru_cache(maxsize=8)
 def _compiled(config_json: str) -> _Compiled:
     """The jitted functions of one config (shared by every instance with that config)."""
+    use_compilation_cache()
     cfg = cfglib.from_json(config_json)
     env, base = env_from_config(cfg)
 
@@ -263,14 +363,14 @@ def check_actions(
             f"action of shape {a.shape} is invalid: expected {lead + (2,)}, "
             f"(path i, speed j) pairs with {allowed}"
         )
-    if a.dtype.kind not in "iu":
-        bad = ~np.isfinite(a) | (np.round(a) != a) if a.dtype.kind == "f" else np.ones(a.shape)
-        if np.any(bad):
-            k = tuple(np.argwhere(bad)[0][:-1])
-            raise ValueError(
-                where.format(k[0] if len(k) == 1 else k)
-                + f"action {a[k].tolist()} is not a pair of integers: must be {allowed}"
-            )
+    if a.dtype == object or not np.can_cast(a.dtype, np.int64):
+        # The action space's own rule (MultiDiscrete.contains: np.can_cast to its int64): a
+        # float array is no action, even with whole values.
+        what = f"action {a.tolist()}" if not lead else f"actions of dtype {a.dtype}"
+        raise ValueError(
+            f"{what} is not a pair of integers ({a.dtype} is not in action_space): must be an "
+            f"integer array with {allowed}"
+        )
     a = a.astype(np.int64)
     if invalid_actions == "flag":
         return np.clip(a, np.iinfo(np.int32).min, np.iinfo(np.int32).max).astype(np.int32)
@@ -307,6 +407,8 @@ class _ParamSource:
 
     def __init__(self, compiled: _Compiled, params, style):
         self.compiled = compiled
+        if params is not None:
+            scene_axis(params, None, "params")
         self.fixed = None if params is None else as_arrays(params)
         self.style = _style(style)
 
@@ -368,6 +470,7 @@ class GymTrafficEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         if options and options.get("params") is not None:
+            scene_axis(options["params"], None, "options['params']")
             self._source.fixed = as_arrays(options["params"])
         # The JAX key is drawn from the Gymnasium generator, so seeding is Gymnasium's.
         key = jax.random.key(int(self.np_random.integers(0, 2**31 - 1)))
@@ -410,7 +513,7 @@ class GymTrafficEnv(gym.Env):
         self._obs = _host(obs)
         out = self._masks_info(int(t))
         out.update({k: v.item() for k, v in info.items()})
-        return self._obs, float(rew), bool(terminated), bool(truncated), out
+        return self._obs, np.float32(rew), bool(terminated), bool(truncated), out
 
 
 class VectorTrafficEnv(VectorEnv):
@@ -447,6 +550,9 @@ class VectorTrafficEnv(VectorEnv):
         self.config = _config(config)
         self._fn = _compiled(cfglib.to_json(self.config))
         self.env = self._fn.env
+        self._batched = None  # (N, ...) params given at construction, one row per scene
+        if params is not None and scene_axis(params, num_envs, "params") == (num_envs,):
+            self._batched, params = broadcast_scenes(as_arrays(params), num_envs), None
         self._source = _ParamSource(self._fn, params, style)
         self.single_action_space, self.single_observation_space = _spaces(self.env)
         self.action_space = batch_space(self.single_action_space, num_envs)
@@ -466,18 +572,14 @@ class VectorTrafficEnv(VectorEnv):
         key = jax.random.key(int(self._rng.integers(0, 2**31 - 1)))
         self._key, k_params, k_reset = jax.random.split(key, 3)
         given = (options or {}).get("params")
-        if given is not None:
-            given = as_arrays(given)
-            if given.lambda_e.ndim == 0:
-                self._source.fixed = given
-            else:
-                if given.lambda_e.shape != (n,):
-                    raise ValueError(
-                        f"options['params'] has {given.lambda_e.shape} scenes: expected one "
-                        f"scene or ({n},)"
-                    )
-                self.params = given
-        if given is None or given.lambda_e.ndim == 0:
+        if given is not None and scene_axis(given, n, "options['params']") == (n,):
+            self.params = broadcast_scenes(as_arrays(given), n)  # this reset's scenes
+        elif given is not None:
+            self._source.fixed, self._batched = as_arrays(given), None  # from now on
+            self.params = self._source.draw(k_params, n)
+        elif self._batched is not None:
+            self.params = self._batched
+        else:
             self.params = self._source.draw(k_params, n)
         obs, self.state = self._fn.reset(jax.random.split(k_reset, n), self.params)
         self._obs = _host(obs)
@@ -531,6 +633,143 @@ class VectorTrafficEnv(VectorEnv):
             final_info.update({"_" + k: done for k in info})
             infos["final_info"], infos["_final_info"] = final_info, done
         return obs, rew.astype(np.float32), terminated, truncated, infos
+
+
+try:  # Stable-Baselines3 is optional: with it the adapter is one of its VecEnvs
+    from stable_baselines3.common.vec_env import VecEnv as _SB3Base
+except ImportError:  # pragma: no cover - depends on the environment
+    _SB3Base = object
+
+
+class SB3VecEnv(_SB3Base):
+    """The JAX vector env as a Stable-Baselines3 ``VecEnv`` (all N scenes in one jitted call).
+
+    SB3's interface (``reset``, ``step_async`` / ``step_wait``, ``close``, ``get_attr``,
+    ``set_attr``, ``env_method``, ``env_is_wrapped``, ``seed``, ``num_envs``,
+    ``observation_space``, ``action_space``), duck-typed when stable-baselines3 is not
+    installed and a subclass of its ``VecEnv`` when it is. Through it SB3's PPO stepped ~1,440
+    decisions/s where ``DummyVecEnv`` over N single envs stepped 234 (issue 38).
+
+    SB3 conventions: ``step_wait`` returns ``(obs, rewards float32 (N,), dones (N,), infos)``
+    with ``dones = terminated | truncated``, the episode already reset where done and
+    ``infos[e]["terminal_observation"]`` / ``infos[e]["TimeLimit.truncated"]`` there;
+    ``seed(s)`` applies at the next ``reset()``. sb3-contrib's MaskablePPO reads the masks
+    through ``env_method("action_masks")``: one ``(C_p + C_s_total,)`` bool row per scene.
+
+    Args:
+        num_envs, config, params, style: as :class:`VectorTrafficEnv`.
+        invalid_actions: ``"flag"`` (default here: a plain PPO samples masked actions, which run
+            clipped and flagged in ``info["invalid_action"]``) or ``"raise"``.
+    """
+
+    def __init__(
+        self,
+        num_envs: int = 8,
+        config: str | ml_collections.ConfigDict | None = None,
+        params: EnvParams | None = None,
+        style: tuple[float, float] | None = None,
+        invalid_actions: str = "flag",
+    ):
+        self.venv = VectorTrafficEnv(num_envs, config, params, style, invalid_actions)
+        obs_space, act_space = self.venv.single_observation_space, self.venv.single_action_space
+        if _SB3Base is object:
+            self.num_envs = num_envs
+            self.observation_space, self.action_space = obs_space, act_space
+            self.render_mode = None
+            self.metadata = {"render_modes": []}
+            self.reset_infos = [{} for _ in range(num_envs)]
+        else:  # pragma: no cover - with stable-baselines3 installed
+            super().__init__(num_envs, obs_space, act_space)
+        self._seed: int | None = None
+        self._actions = None
+
+    # -- the VecEnv interface ------------------------------------------------------------
+    def reset(self) -> dict[str, np.ndarray]:
+        """Resets every scene (with the seed of the last :meth:`seed`, then forgets it)."""
+        obs, _ = self.venv.reset(seed=self._seed)
+        self._seed = None
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        return obs
+
+    def step_async(self, actions) -> None:
+        """Keeps ``(N, 2)`` (or ``(N, 2)``-shaped) actions for :meth:`step_wait`."""
+        self._actions = actions
+
+    def step_wait(self):
+        """``(obs, rewards (N,) float32, dones (N,) bool, infos: list of N dicts)``."""
+        if self._actions is None:
+            raise RuntimeError("SB3VecEnv.step_wait() called without step_async(actions)")
+        actions, self._actions = self._actions, None
+        obs, rew, terminated, truncated, info = self.venv.step(np.asarray(actions))
+        dones = terminated | truncated
+        keys = [k for k in info if not k.startswith("_") and k not in ("final_obs", "final_info")]
+        infos = [{k: info[k][e] for k in keys} for e in range(self.num_envs)]
+        for e in np.flatnonzero(dones):
+            infos[e]["terminal_observation"] = info["final_obs"][e]
+            infos[e]["TimeLimit.truncated"] = bool(truncated[e] and not terminated[e])
+        return obs, rew.astype(np.float32), dones, infos
+
+    def step(self, actions):
+        """:meth:`step_async` then :meth:`step_wait` (what SB3's ``VecEnv.step`` does)."""
+        self.step_async(actions)
+        return self.step_wait()
+
+    def close(self) -> None:
+        """Nothing to release (the compiled programs are shared per config)."""
+        self.venv.close()
+
+    def seed(self, seed: int | None = None) -> list[int | None]:
+        """Seeds the next :meth:`reset`; returns each scene's seed (``seed + e``) as SB3 does."""
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
+            raise ValueError(f"seed={seed!r} is invalid: must be one integer (or None)")
+        self._seed = None if seed is None else int(seed)
+        return [None if seed is None else int(seed) + e for e in range(self.num_envs)]
+
+    def _indices(self, indices) -> list[int]:
+        if indices is None:
+            return list(range(self.num_envs))
+        idx = [indices] if isinstance(indices, (int, np.integer)) else list(indices)
+        bad = [i for i in idx if not 0 <= int(i) < self.num_envs]
+        if bad:
+            raise ValueError(f"indices={indices!r} is invalid: scenes are [0, {self.num_envs})")
+        return [int(i) for i in idx]
+
+    def get_attr(self, attr_name: str, indices=None) -> list:
+        """The vector env's attribute ``attr_name``, once per scene asked for (one env holds
+        every scene: its attributes are shared)."""
+        value = getattr(self.venv, attr_name)
+        return [value for _ in self._indices(indices)]
+
+    def set_attr(self, attr_name: str, value, indices=None) -> None:
+        """Sets the shared attribute; only for all scenes at once (one env holds them all)."""
+        if len(set(self._indices(indices))) != self.num_envs:
+            raise ValueError(
+                f"set_attr({attr_name!r}) for some scenes only: the {self.num_envs} scenes share "
+                "one JAX vector env, set it for all (indices=None)"
+            )
+        setattr(self.venv, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list:
+        """``action_masks``: each scene's row (sb3-contrib's MaskablePPO); another method runs
+        once on the vector env and its result is given for every scene asked for."""
+        idx = self._indices(indices)
+        if method_name == "action_masks":
+            masks = self.venv.action_masks()
+            return [masks[i] for i in idx]
+        result = getattr(self.venv, method_name)(*method_args, **method_kwargs)
+        return [result for _ in idx]
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        """False for every scene: no Gymnasium wrapper sits inside the JAX vector env."""
+        return [False for _ in self._indices(indices)]
+
+    def action_masks(self) -> np.ndarray:
+        """``(N, C_p + C_s_total)`` bool, as :meth:`VectorTrafficEnv.action_masks`."""
+        return self.venv.action_masks()
+
+    def get_images(self) -> list:
+        """No rendering: an empty list (SB3's ``render`` then does nothing)."""
+        return []
 
 
 register()  # import jaxplan did it already; kept for a direct import of this module

@@ -18,6 +18,17 @@ from jaxplan.sim.env import EnvConfig, TrafficEnv
 from jaxplan.sim.types import ROAD_SAMPLES, EnvParams
 from jaxplan.sim.validate import check_params
 
+__all__ = [
+    "env_from_config",
+    "sample_density",
+    "sample_lanes",
+    "sample_roads",
+    "sample_styles",
+    "sample_training_params",
+    "sample_v_ref",
+    "with_styles",
+]
+
 
 def env_from_config(cfg: ml_collections.ConfigDict) -> tuple[TrafficEnv, EnvParams]:
     """The training environment (static part) and its default parameters from a config.

@@ -23,6 +23,19 @@ from flax import struct
 from jaxplan import params as table
 from jaxplan.params import ROAD_SAMPLES
 
+__all__ = [
+    "Ego",
+    "EnvParams",
+    "lane_centres",
+    "lane_valid",
+    "lateral_velocity",
+    "nearest_lane",
+    "Pedestrians",
+    "road_curvature",
+    "Vehicles",
+    "wrap_ds",
+]
+
 
 @struct.dataclass
 class Vehicles:

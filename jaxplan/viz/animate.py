@@ -13,6 +13,8 @@ import pathlib
 
 import matplotlib
 
+__all__ = ["LOOK_AHEAD", "WINDOW", "animate"]
+
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402

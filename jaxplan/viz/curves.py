@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import matplotlib
 
+__all__ = ["ACTION_NAMES", "OWN_PHASE", "TITLES", "learning_curves"]
+
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402

@@ -11,6 +11,27 @@ import math
 
 import matplotlib
 
+__all__ = [
+    "DECISION_PERIOD",
+    "FALLBACK_COLORS",
+    "LINESTYLES",
+    "METRIC_UNITS",
+    "PLANNER_COLORS",
+    "STYLE_COLORS",
+    "STYLE_WEIGHTS",
+    "action_increment",
+    "alive_count",
+    "box_corners",
+    "fig7_styles",
+    "fig9_interaction",
+    "metrics_table",
+    "pareto",
+    "pareto_front",
+    "sweep_speed",
+    "to_global",
+    "unwrap_s",
+]
+
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402

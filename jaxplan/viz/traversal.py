@@ -12,6 +12,8 @@ import sys
 
 import matplotlib
 
+__all__ = ["draw_road", "main", "traversal_figure"]
+
 matplotlib.use("Agg")
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
