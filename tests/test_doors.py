@@ -323,3 +323,114 @@ def test_eval_lane_count_override_reaches_the_scenes(fake_workdir):
         lanes = np.asarray(states.others.lane)[np.asarray(states.others.active)]
         seen[n] = set(lanes.tolist())
     assert seen[2] == {0, 1} and seen[4] == {0, 1, 2, 3}
+
+
+# 3. The client surface ------------------------------------------------------------------------
+def _hand_trace(l, num=4):
+    """``num`` decisions at these lateral offsets, everything else still (metrics' inputs)."""
+    from jaxplan.evaluation.rollout import Trace
+
+    z = np.zeros(num, np.float32)
+    fields = {f: z for f in Trace.__dataclass_fields__}
+    fields.update(
+        l=np.asarray(l, np.float32),
+        v=np.full(num, 10.0, np.float32),
+        action=np.ones((num, 2), np.int32),
+        a_tau=np.zeros((num, 5), np.float32),
+        a_n=np.zeros((num, 5), np.float32),
+        crashed=np.zeros(num, bool),
+        collision_kind=np.zeros(num, np.int32),
+        ego_at_fault=np.zeros(num, bool),
+        alive=np.ones(num, bool),
+        gap_front=np.full(num, 50.0, np.float32),
+        ttc=np.full(num, np.inf, np.float32),
+    )
+    for k in ("others_s", "others_l", "others_yaw", "others_v", "peds_s", "peds_l"):
+        fields[k] = z[:, None]
+    return Trace(**fields)
+
+
+def test_scene_metrics_take_the_params():
+    """scene_metrics(trace, params, dt) reads num_lanes and lane_width from the params (the
+    older (trace, dt, num_lanes, lane_width) still works). l: 3.5 -> 0 -> 0 -> -3.5 is lanes
+    0, 1, 1, 2 on a 3-lane road of 3.5 m lanes (centres 3.5, 0, -3.5): two lane changes; none
+    on a 1-lane road, none on 3 lanes of 10 m (centres 10, 0, -10: all nearest the middle)."""
+    from jaxplan.evaluation import metrics as mt
+    from jaxplan.sim.types import EnvParams
+
+    tr = _hand_trace([3.5, 0.0, 0.0, -3.5])
+    three = EnvParams(num_lanes=3.0, lane_width=3.5)
+    new = mt.scene_metrics(tr, three, 0.1)
+    old = mt.scene_metrics(tr, 0.1, 3, 3.5)
+    assert set(new) == set(old) and all(float(new[k]) == float(old[k]) for k in new)
+    assert float(new["lane_changes"]) == 2.0
+    assert float(mt.scene_metrics(tr, EnvParams(num_lanes=1.0), 0.1)["lane_changes"]) == 0.0
+    assert float(mt.scene_metrics(tr, three.replace(lane_width=10.0), 0.1)["lane_changes"]) == 0.0
+    assert all(v.dtype == jnp.float32 for v in new.values())
+    with pytest.raises(TypeError, match="give dt"):
+        mt.scene_metrics(tr, three)
+
+
+# Modules whose __all__ their authors chose narrower than everything they define.
+CURATED = {"jaxplan.experiment", "jaxplan.sim.features"}
+
+
+def test_version_and_public_modules_say_what_they_export():
+    """``jaxplan.__version__``; ``__all__`` in every public module outside those being rewritten
+    (agents/, sim/env.py, sim/traffic.py, sim/reward.py, sim/collision.py), naming names that
+    exist and every public function and class the module defines."""
+    import importlib
+    import inspect
+    import pkgutil
+
+    import jaxplan
+
+    assert isinstance(jaxplan.__version__, str) and jaxplan.__version__.count(".") >= 2
+    skip = {"jaxplan.sim.env", "jaxplan.sim.traffic", "jaxplan.sim.reward", "jaxplan.sim.collision"}
+    checked = 0
+    for info in pkgutil.walk_packages(jaxplan.__path__, "jaxplan."):
+        name = info.name
+        if name in skip or name.startswith("jaxplan.agents") or info.ispkg:
+            continue
+        if name.startswith("jaxplan.play"):  # another helper's new module
+            continue
+        module = importlib.import_module(name)
+        assert hasattr(module, "__all__"), f"{name} has no __all__"
+        missing = [n for n in module.__all__ if not hasattr(module, n)]
+        assert not missing, f"{name}.__all__ names {missing}, which it lacks"
+        own = [
+            n
+            for n, v in vars(module).items()
+            if not n.startswith("_")
+            and (inspect.isfunction(v) or inspect.isclass(v))
+            and getattr(v, "__module__", None) == name
+        ]
+        if name not in CURATED:
+            assert set(own) <= set(module.__all__), (name, sorted(set(own) - set(module.__all__)))
+        checked += 1
+    assert checked >= 30
+
+
+def test_the_wheel_ships_py_typed(tmp_path):
+    """PEP 561: a type checker reads the package's hints only with py.typed in the wheel."""
+    import shutil
+    import zipfile
+
+    src = tmp_path / "src"
+    keep = ("jaxplan", "pyproject.toml", "README.md")
+    src.mkdir()
+    for name in keep:
+        if (ROOT / name).is_dir():
+            shutil.copytree(ROOT / name, src / name, ignore=shutil.ignore_patterns("__pycache__"))
+        else:
+            shutil.copy(ROOT / name, src / name)
+    res = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(tmp_path), "."],
+        cwd=src,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert res.returncode == 0, res.stderr
+    (wheel,) = tmp_path.glob("jaxplan-*.whl")
+    assert "jaxplan/py.typed" in zipfile.ZipFile(wheel).namelist()

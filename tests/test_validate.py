@@ -147,3 +147,72 @@ def test_checkify_step_raises_on_nan_speed_and_out_of_range_action(state):
     err, _ = CHECKED(key, state, jnp.asarray([1, 2], jnp.int32), style)
     with pytest.raises(Exception, match=r"style weights"):
         err.throw()
+
+
+def _edit(state, part, **fields):
+    """``state`` with the first element of ``part``'s ``fields`` (ego: the field) replaced."""
+    node = getattr(state, part)
+    new = {}
+    for name, value in fields.items():
+        x = getattr(node, name)
+        new[name] = jnp.float32(value) if x.ndim == 0 else x.at[0].set(value)
+    return state.replace(**{part: node.replace(**new)})
+
+
+AGREE_CASES = [
+    ("yaw at the float32 bound", "ego", {"yaw": 1.2}, None),
+    ("yaw at minus the bound", "ego", {"yaw": -1.2}, None),
+    (
+        "yaw one float32 step over",
+        "ego",
+        {"yaw": float(np.nextafter(np.float32(1.2), 2))},
+        "ego.yaw",
+    ),
+    ("ego l nan", "ego", {"l": float("nan")}, "ego.l=nan"),
+    ("ego s inf", "ego", {"s": float("inf")}, "ego.s=inf"),
+    ("ego a_tau nan", "ego", {"a_tau": float("nan")}, "ego.a_tau=nan"),
+    ("ego a_n inf", "ego", {"a_n": float("-inf")}, "ego.a_n=-inf"),
+    ("others v < 0", "others", {"v": -1.0}, "others.v=-1.0"),
+    ("others s nan", "others", {"s": float("nan")}, "others.s=nan"),
+    ("others l nan", "others", {"l": float("nan")}, "others.l=nan"),
+    ("others yaw inf", "others", {"yaw": float("inf")}, "others.yaw=inf"),
+]
+
+
+@pytest.mark.parametrize("case, part, fields, words", AGREE_CASES, ids=[c[0] for c in AGREE_CASES])
+def test_checkify_and_host_checks_agree_on_every_field(state, case, part, fields, words):
+    """yaw = 1.2 (float32 1.2000000477) passed jax.jit(checked_step) and failed check_state,
+    and ego.l = NaN passed checked_step, on d9ea749. Now both take their rules from one list
+    (validate.STATE_RULES) and compare in float32: both accept the same states, and both
+    refuse the same ones naming the field."""
+    s = _edit(state, part, **fields)
+    err, _ = CHECKED(jax.random.key(1), s, jnp.asarray([1, 2], jnp.int32), P)
+    if words is None:
+        check_state(s, P)
+        assert err.get() is None
+        return
+    with pytest.raises(ValueError) as host:
+        check_state(s, P)
+    assert words in str(host.value) and "\n" not in str(host.value)
+    assert err.get() is not None and words in err.get(), err.get()
+
+
+def test_checkify_refuses_a_walker_outside_its_turn_around_points(state):
+    """The walker rule of check_state, inside jit as well (missing on d9ea749)."""
+    m = state.peds.s.shape[0]
+    one = jnp.arange(m) == 0
+    p = state.peds
+    bad = state.replace(
+        peds=p.replace(
+            l=jnp.where(one, -5.5, p.l),
+            vl=jnp.where(one, 1.2, p.vl),
+            l_lo=jnp.where(one, -4.5, p.l_lo),
+            l_hi=jnp.where(one, 4.5, p.l_hi),
+            active=p.active | one,
+            crossing=jnp.where(one, False, p.crossing),
+        )
+    )
+    with pytest.raises(ValueError, match=r"peds.l=-5.5 is invalid"):
+        check_state(bad, P)
+    err, _ = CHECKED(jax.random.key(1), bad, jnp.asarray([1, 2], jnp.int32), P)
+    assert "peds.l=-5.5 is invalid" in err.get() and "[-4.5, 4.5]" in err.get()
