@@ -17,6 +17,8 @@ import jax.numpy as jnp
 
 from jaxplan.planning.candidates import Trajectories
 
+__all__ = ["control_sequence", "kinematic_rollout"]
+
 
 def control_sequence(traj: Trajectories, dt: float) -> tuple[jax.Array, jax.Array]:
     """The acceleration sequence ``A_ij(t)`` of eqs. 2 and 11 that reproduces ``traj`` under eq. 1.

@@ -60,7 +60,7 @@ from jaxplan.sim.types import (
     nearest_lane,
     road_curvature,
 )
-from jaxplan.sim.validate import MAX_YAW, state_flag
+from jaxplan.sim.validate import checked_state, state_flag
 
 LANE_ACTIONS = ("relative", "absolute")
 
@@ -197,8 +197,17 @@ class TrafficEnv:
         return EnvParams()
 
     def ref_lane(self, ego: Ego, params: EnvParams) -> jax.Array:
-        """The lane relative actions count from: the one the ego keeps or changes into."""
-        return jnp.clip(ego.target_lane, 0, params.num_lanes - 1).astype(jnp.int32)
+        """The lane relative actions count from: the one the ego keeps or changes into.
+
+        Held within one lane of the lane nearest to the ego, so that a path always leads back
+        to the lane the ego is in (which the gap check always passes). Changes chosen one after
+        another while standing (the lateral motion follows the station, so a stopped ego does
+        not move sideways) can leave the target two lanes away; counted from it, no path led
+        to the ego's lane and every one could be masked (issue 38).
+        """
+        near = nearest_lane(ego.l, params.num_lanes, params.lane_width)
+        ref = jnp.clip(ego.target_lane, near - 1, near + 1)
+        return jnp.clip(ref, 0, params.num_lanes - 1).astype(jnp.int32)
 
     def path_lanes(self, ego: Ego, params: EnvParams) -> tuple[jax.Array, jax.Array]:
         """Lane each path candidate leads to and whether it exists, ``(C_p,)`` int32 / bool.
@@ -661,27 +670,19 @@ class TrafficEnv:
     def checked_step(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
         """:meth:`step` with checks, for callers who want them: ``(err, outputs)``.
 
-        ``jax.experimental.checkify`` of the step with checks on the inputs: the ego's speed is
-        finite and >= 0, its yaw within ``validate.MAX_YAW`` of the road, the action in range,
-        the style weights and ``v_ref`` finite. ``err.throw()`` raises a ``JaxRuntimeError``
-        naming the failed check; ``err.get()`` is None when everything held. Jit it like
-        ``step`` (``jax.jit(env.checked_step)``); training uses ``step``, which has no checks.
+        ``jax.experimental.checkify`` of the step with checks on the inputs: the state by
+        ``validate.check_state``'s rules (``validate.checked_state``: the same list, so the two
+        agree), the action in range, the style weights and ``v_ref`` finite. ``err.throw()``
+        raises a ``JaxRuntimeError`` naming the failed check; ``err.get()`` is None when
+        everything held. Jit it like ``step`` (``jax.jit(env.checked_step)``); training uses
+        ``step``, which has no checks.
         """
         return checkify.checkify(self._step_with_checks)(key, state, action, params)
 
     def _step_with_checks(self, key, state, action, params):
-        ego, (cp, cs) = state.ego, self.num_actions
+        cp, cs = self.num_actions
         a = jnp.asarray(action)
-        checkify.check(
-            jnp.isfinite(ego.v) & (ego.v >= 0.0),
-            "ego.v={v} is invalid: must be a finite speed >= 0 m/s",
-            v=ego.v,
-        )
-        checkify.check(
-            jnp.isfinite(ego.yaw) & (jnp.abs(ego.yaw) <= MAX_YAW),
-            f"ego.yaw={{yaw}} is invalid: must be finite with |yaw| <= {MAX_YAW} rad",
-            yaw=ego.yaw,
-        )
+        checked_state(state)  # validate.check_state's rules, every field (the same list)
         checkify.check(
             (a[0] >= 0) & (a[0] < cp) & (a[1] >= 0) & (a[1] < cs),
             f"action=({{i}}, {{j}}) is invalid: path i in [0, {cp}), speed j in [0, {cs})",
