@@ -101,7 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     from jaxplan import runtime
 
     # Two host devices on a CPU-only machine: the random scenes and the sweep are sharded over
-    # them (JAXPLAN_HOST_DEVICES=N asks for N; BENCHMARKS.md, "eval.py on two host devices").
+    # them (JAXPLAN_HOST_DEVICES=N asks for N; docs/experiments/perf_history.md, "Two host devices
+    # gain little").
     runtime.use_host_devices(2)
     runtime.use_compilation_cache()  # persistent XLA cache, as for train.py (jaxplan.runtime)
     from jaxplan.evaluation import run

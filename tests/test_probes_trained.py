@@ -6,7 +6,7 @@ lane-change probes. A policy whose path does not depend on its input cannot pass
 stopped car asks for a change and the occupied lane, the same scene with a car beside, for
 none. Measured with this training (seed 0, 2026-12-16): stopped car 0.87 (26 of 30 variants),
 occupied lane 1.00, slower leader 0.17, free road 0.89; the full default training gives 1.00
-and 1.00 on the first two in every seed (RESULTS.md, "The fifth round"). The training takes
+and 1.00 on the first two in every seed (docs/experiments/lc_gamma.md). The training takes
 68 s in the suite with a warm cache (90-100 s alone with a partly cold one). The lane-keep
 probes are not asserted: the default's lane-keep network fails the slower-leader probe in every
 seed (RESULTS.md says why).

@@ -679,7 +679,8 @@ def test_idm_mobil_survives_the_training_distribution():
     distribution (2-3 lanes, bends, parked cars, obstacle scenes, crossing and footway
     pedestrians): at most 0.1% end in a collision. Walkers stay on the footway here: with half
     of them inside the outer lane (the default's env.walker_lane_prob) IDM+MOBIL collided in
-    0.30-0.40% of 2000 random evaluation scenes that had them (RESULTS.md, the fourth round), a
+    0.30-0.40% of 2000 random evaluation scenes that had them
+    (docs/experiments/gap_check_walkers.md), a
     property of those scenes that this test does not pin."""
     cfg = cfglib.parse_args(["--config.env.walker_lane_prob=0.0"])[0]
     env, base = env_from_config(cfg)

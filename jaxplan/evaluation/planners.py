@@ -159,7 +159,8 @@ def _safety_along(env: TrafficEnv, state: EnvState, params: EnvParams, grid) -> 
     lanes = jax.vmap(jax.vmap(lanes_of))(end.l, grid.end_l)  # (Cp, Cs, max_lanes)
     # Computed once and stored (fastmath.materialise): left to XLA's CPU fusion, the prediction
     # and the candidates' samples are recomputed inside the loop over every candidate sample and
-    # body below (BENCHMARKS.md, "the rule-based planner's scoring": 2.2x).
+    # body below (docs/experiments/perf_history.md, "Issue 10, 2026-12-17 morning": 2.9-3.0x per
+    # chunk).
     # The sines and cosines of the headings too: the prediction keeps every vehicle's yaw.
     samples = materialise((grid.s, grid.l, grid.v, grid.yaw, lanes, sin_cos(grid.yaw)))
     others_trig = materialise(sin_cos(state.others.yaw))
@@ -170,7 +171,8 @@ def _safety_along(env: TrafficEnv, state: EnvState, params: EnvParams, grid) -> 
         rear_counts = t <= params.reaction_time + 1e-6
         # What the surroundings hold apart from the station differences (the lanes each
         # vehicle occupies, the speeds and sizes) does not depend on the candidate: computed
-        # once per sample time, not in every candidate's search (BENCHMARKS.md, "the lanes of
+        # once per sample time, not in every candidate's search (docs/experiments/perf_history.md,
+        # "the lanes of
         # the bodies"). The pedestrians' lanes do (a free walker's claim is the ego's:
         # traffic.claim_horizon), so one() replaces them with each candidate's own.
         sur_t = materialise(features.surroundings(ego, others, peds, params, cfg.max_lanes))

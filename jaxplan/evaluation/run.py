@@ -211,7 +211,8 @@ class Programs:
         The learned planner's networks' parameters are an argument of the program, not
         constants in it: the compiled program is then the same for every workdir of one config,
         so the persistent compilation cache serves a freshly trained workdir as well (with the
-        weights as constants each workdir compiled its own: BENCHMARKS.md, "2026-12-20 late").
+        weights as constants each workdir compiled its own: docs/experiments/perf_history.md,
+        "2026-12-20 late").
         """
         if name != "learned":
             plan = self.planners(env)[name]
@@ -234,7 +235,8 @@ class Programs:
 
         The one program that closes over the learned planner's weights: it times one decision
         at a time (Fig. 9(e)), and passing the weights as an argument would add their transfer
-        to every timed call (0.43-0.51 ms against 0.22-0.39 ms per decision, BENCHMARKS.md).
+        to every timed call (0.43-0.51 ms against 0.22-0.39 ms per decision,
+        docs/experiments/perf_history.md).
         """
 
         def build():
@@ -344,7 +346,7 @@ def _host(tree):
 
 
 # One program per trace length: eagerly, each of scene_metrics' jnp operations would compile one
-# of its own (BENCHMARKS.md, "eager work in eval.py").
+# of its own (docs/experiments/perf_history.md, "the eager work of eval.py").
 _scene_metrics = jax.jit(mt.scene_metrics, static_argnames="dt")
 
 

@@ -45,7 +45,8 @@ NO_WRAP = 10_000.0  # ring period of the open-road scenarios: nothing wraps with
 # Simulated time of the curved scenario (the paper gives none). The S-road is 410 m long: at
 # its 7 m/s reference speed that is 59 s, and 80 s leaves a planner 21 s of waiting for the
 # crossing pedestrian and the parked cars. 40 s ended every run near the crossing (180-204 m)
-# and hid a collision with the crossing pedestrian after 40 s (RESULTS.md).
+# and hid a collision with the crossing pedestrian after 40 s
+# (docs/experiments/walker_turning_back.md).
 CURVED_DURATION = 80.0  # [s]
 
 

@@ -142,7 +142,8 @@ def traced_once(fn):
     tests). Tracing one of them costs seconds, and the persistent compilation cache skips XLA's
     compile, never Python's trace. As a nested ``jit`` (the env static: envs compare by type
     and config) its trace, taken per scene under ``vmap``, is kept by JAX and reused by every
-    later program, whatever its batch size (BENCHMARKS.md, "2026-12-21: each env function
+    later program, whatever its batch size (docs/experiments/perf_history.md, "2026-12-21: each env
+    function
     traced once per process"). XLA inlines the nested call when it compiles, so the compiled
     programs do the same work. ``jax.jit`` keeps ``fn``'s name and docstring.
     """
@@ -725,7 +726,7 @@ class TrafficEnv:
             peds_end = pedestrians_step(peds, dt_traffic, clear, params)
             ds = wrap_ds(moved.s - others.s, ring)
             # The headings hold within an update: their sines and cosines, stored once, serve
-            # every check (computed inside each pair otherwise: BENCHMARKS.md).
+            # every check (computed inside each pair otherwise: docs/experiments/perf_history.md).
             others_trig = materialise(sin_cos(moved.yaw))
             for q in range(1, per + 1):
                 f = q / per

@@ -204,7 +204,8 @@ def claim_horizon(peds: Pedestrians, ego: Ego, params: EnvParams) -> jax.Array:
     speed, has passed the disc by ``CLEAR_MARGIN_S`` within ``t_clear``. For it the claim
     reaches only ``t_clear + CLEAR_MARGIN_T`` ahead: the lanes the walker reaches after the ego
     has gone by are not in its way. Braking for them is what stops a committed ego inside the
-    crossing, where the walker (who does not yield) walks into its side (RESULTS.md, "the
+    crossing, where the walker (who does not yield) walks into its side
+    (docs/experiments/crossing_claim.md, "the
     crossing"). An ego that can still stop sees the whole claim and yields; one that cannot
     clear in time sees it too and brakes (the least bad choice left).
 
@@ -762,7 +763,7 @@ def traffic_step(
     target = mobil_step(key, others, ego, near, bodies, occ, params, dt)
     # Stored once: every field of the result depends on the target lane or the acceleration,
     # and XLA's CPU fusion would otherwise evaluate the IDM and MOBIL chains behind them once
-    # per field (BENCHMARKS.md, "the environment step after the fusion fix").
+    # per field (docs/experiments/perf_history.md, "Issue 10, 2026-12-17 morning").
     target, accel = materialise((target, accel))
     return integrate(others, accel, target, params, dt)
 

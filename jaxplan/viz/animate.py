@@ -173,7 +173,7 @@ def animate(
 
     # One draw per frame, read straight from the canvas: FuncAnimation + PillowWriter drew every
     # frame twice (its draw_idle, then savefig's own draw), half of the GIF's time
-    # (BENCHMARKS.md, "the GIFs").
+    # (docs/experiments/perf_history.md, "The GIFs").
     images = []
     for t in range(n):
         _draw_frame(ax, a, g, tr, t, alive)

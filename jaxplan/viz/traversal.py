@@ -24,7 +24,8 @@ from jaxplan.geometry import road as rd  # noqa: E402
 from jaxplan.planning.candidates import CandidateSpec, candidate_grid  # noqa: E402
 
 # Jitted as a whole: eagerly, each of their few dozen jnp operations compiles a program of its
-# own, which made the figures of eval.py take seconds (BENCHMARKS.md, "eager work in eval.py").
+# own, which made the figures of eval.py take seconds (docs/experiments/perf_history.md, "the eager
+# work of eval.py").
 _frenet_to_cartesian = jax.jit(rd.frenet_to_cartesian)
 
 
