@@ -69,9 +69,8 @@ def get_config() -> ml_collections.ConfigDict:
     c.train.critic_lr = 1e-3  # beta, critic learning rate (Adam) [-]
     c.train.lr_schedule = "constant"  # constant, or linear decay to 0 over the phase [-]
     c.train.gamma = 0.9  # discount factor [-]
-    c.train.lc_gamma = (
-        0.97  # the lane-change head's discount (-1: train.gamma; docs/experiments/lc_gamma.md) [-]
-    )
+    # docs/experiments/lc_gamma.md: why the lane-change head looks further ahead.
+    c.train.lc_gamma = 0.97  # the lane-change head's discount (-1: train.gamma) [-]
     c.train.gae_lambda = 0.95  # GAE lambda (ppo) [-]
     c.train.clip_eps = 0.2  # PPO clip range of the probability ratio [-]
     c.train.num_epochs = 4  # PPO epochs over each rollout [-]
