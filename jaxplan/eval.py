@@ -21,7 +21,9 @@ to DIR/NAME/ instead of DIR/eval/. The
 persistent compilation cache is on (``jaxplan.runtime``), so a second evaluation of the same
 workdir compiles little. On a CPU-only machine it runs on two host devices, the random scenes
 and the style sweep sharded over them (``JAXPLAN_HOST_DEVICES=N`` asks for N, ``1`` for one).
-``python -m jaxplan.eval`` and ``python eval.py`` run the same main. This file is intentionally
+``--human=FILE`` replays a drive recorded by ``python -m jaxplan.play`` to every planner instead
+(``jaxplan.evaluation.human.evaluate_drive``). ``python -m jaxplan.eval`` and ``python eval.py``
+run the same main. This file is intentionally
 kept short.
 """
 
@@ -32,7 +34,7 @@ USAGE = (
     "[--num_scenes=N] [--sweep_scenes=N] [--no_gif] [--gif_frames=N] [--no_progress] "
     "[--random_decisions=N] [--sweep_grid=N] [--sweep_decisions=N] [--curved_decisions=N] "
     "[--sweep_planners=learned,rule-based,IDM+MOBIL] [--seed=N] [--out=NAME] "
-    "[--config.KEY=VALUE ...]"
+    "[--config.KEY=VALUE ...] | --workdir=DIR --human=FILE [--out=NAME]"
 )
 
 
@@ -51,6 +53,7 @@ OPTIONS = (
     "curved_decisions",
     "sweep_planners",
     "out",
+    "human",
 )
 # Integer options: (smallest, largest) allowed value and how the message says it.
 INTS = {
@@ -102,6 +105,16 @@ def main(argv: list[str] | None = None) -> int:
     # them (JAXPLAN_HOST_DEVICES=N asks for N; BENCHMARKS.md, "eval.py on two host devices").
     runtime.use_host_devices(2)
     runtime.use_compilation_cache()  # persistent XLA cache, as for train.py (jaxplan.runtime)
+    if "human" in opts:  # a recorded drive (jaxplan.play) replayed to every planner
+        from jaxplan.evaluation import human
+
+        try:
+            res = human.evaluate_drive(opts["workdir"], opts["human"], out=opts.get("out", "eval"))
+        except (ValueError, OSError) as e:
+            print(f"error: {e}".replace("\n", " "), file=sys.stderr)
+            return 2
+        print(f"wrote {res['dir']}/: {', '.join(res['files'])}")
+        return 0
     from jaxplan.evaluation import run
 
     only = tuple(opts["only"].split(",")) if "only" in opts else run.EXPERIMENTS

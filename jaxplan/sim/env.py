@@ -56,6 +56,7 @@ from jaxplan.sim.traffic import (
 from jaxplan.sim.types import (
     Ego,
     EnvParams,
+    HumanInput,
     Pedestrians,
     Vehicles,
     lane_centres,
@@ -131,6 +132,8 @@ class EnvState:
     others: Vehicles  # (N,)
     peds: Pedestrians  # (M,)
     t: jax.Array  # int32 decisions taken in this episode
+    # Human in the loop (jaxplan.play): off by default, a traced switch (types.HumanInput).
+    human: HumanInput = struct.field(default_factory=HumanInput.off)
 
 
 def traced_once(fn):
@@ -753,7 +756,9 @@ class TrafficEnv:
         others, peds, crash = self._simulate(key, state, pose, params)
         new_ego = pose(cfg.decision_steps)
         new_ego = new_ego.replace(s=ring_mod(new_ego.s, params.ring_length))
-        new_state = EnvState(ego=new_ego, others=others, peds=peds, t=state.t + 1)
+        new_state = EnvState(
+            ego=new_ego, others=others, peds=peds, t=state.t + 1, human=state.human
+        )
 
         # Reward (eqs. 21-25) on the scene after the decision, for the decided end-point.
         crashed = crash["crashed"]
@@ -843,7 +848,7 @@ class TrafficEnv:
             others, peds, crashed, kind, fault, key = carry
             key, sub = rng_split(key)
             start = pose(u * per)
-            moved = traffic_step(sub, others, start, params, dt_traffic, peds)
+            moved = traffic_step(sub, others, start, params, dt_traffic, peds, state.human)
             clear = crossing_clear(peds, others, start, params)
             peds_end = pedestrians_step(peds, dt_traffic, clear, params)
             ds = wrap_ds(moved.s - others.s, ring)

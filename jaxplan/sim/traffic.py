@@ -44,6 +44,7 @@ from jaxplan.sim.fastmath import atan2, materialise, ring_mod, rng_uniform, wrap
 from jaxplan.sim.types import (
     Ego,
     EnvParams,
+    HumanInput,
     Pedestrians,
     Vehicles,
     lateral_velocity,
@@ -488,6 +489,7 @@ def traffic_step(
     params: EnvParams,
     dt: float,
     peds: Pedestrians | None = None,
+    human: HumanInput | None = None,
 ) -> Vehicles:
     """Advances the other vehicles by ``dt`` seconds (IDM + MOBIL + cooperative yielding).
 
@@ -523,6 +525,7 @@ def traffic_step(
         params: scenario parameters.
         dt: time step [s].
         peds: pedestrians (obstacles in the lanes they claim, :func:`ped_lane_range`).
+        human: a person driving one vehicle (:func:`human_override`); None or off: nobody.
 
     Returns:
         The vehicles after ``dt``.
@@ -665,6 +668,10 @@ def traffic_step(
     # and XLA's CPU fusion would otherwise evaluate the IDM and MOBIL chains behind them once
     # per field (BENCHMARKS.md, "the environment step after the fusion fix").
     target, accel = materialise((target.astype(jnp.int32), accel))
+    # --- human in the loop (jaxplan.play, issue 37): the human car's input replaces its IDM
+    # acceleration and MOBIL decision; lateral motion and integration below are everyone's.
+    if human is not None:
+        accel, target = human_override(accel, target, human, params)
 
     # Lateral motion towards the target centre.
     c_tgt = _lane_centre(target, params)
@@ -701,6 +708,25 @@ def traffic_step(
         ).astype(jnp.int32),
         target_lane=jnp.where(moves, target, others.target_lane).astype(jnp.int32),
     )
+
+
+def human_override(
+    accel: jax.Array, target: jax.Array, human: HumanInput, params: EnvParams
+) -> tuple[jax.Array, jax.Array]:
+    """``(accel, target_lane)`` with the human car's replaced by the person's input.
+
+    Args:
+        accel: the others' accelerations from IDM and yielding, ``(N,)`` [m/s^2].
+        target: their target lanes after MOBIL, ``(N,)`` int32.
+        human: the person's input (``human.on`` False: both returned unchanged, bit for bit).
+        params: ``num_lanes`` (the commanded lane is clipped to the road).
+
+    Returns:
+        ``(accel, target)``, shapes ``(N,)``.
+    """
+    me = human.on & (jnp.arange(accel.shape[0]) == human.index)
+    lane = jnp.clip(human.target_lane, 0, params.num_lanes - 1).astype(jnp.int32)
+    return jnp.where(me, human.accel, accel), jnp.where(me, lane, target)
 
 
 def pedestrians_step(

@@ -100,6 +100,34 @@ class Ego:
     speed_idx: jax.Array  # int32 last chosen speed candidate j
 
 
+# --- human in the loop (jaxplan.play, issue 37) ------------------------------------------------
+@struct.dataclass
+class HumanInput:
+    """A person driving one of the other vehicles (:mod:`jaxplan.play`). Scalars (shape ``()``).
+
+    A traced switch: with ``on`` False (:meth:`off`, every state's default) the step is the
+    step without a person, bit for bit; with ``on`` True vehicle ``index`` takes ``accel`` and
+    ``target_lane`` instead of its IDM acceleration and MOBIL decision
+    (:func:`jaxplan.sim.traffic.human_override`); its lateral motion and integration are the
+    others' (the cosine lane change, no rolling backwards). Planners never read it.
+    """
+
+    on: jax.Array  # bool: a person drives vehicle ``index``
+    index: jax.Array  # int32 slot in ``Vehicles`` of the human car
+    accel: jax.Array  # commanded acceleration over the next traffic update [m/s^2]
+    target_lane: jax.Array  # int32 lane the person steers to (== its lane when keeping)
+
+    @classmethod
+    def off(cls) -> HumanInput:
+        """No person: every vehicle on IDM + MOBIL."""
+        return cls(
+            on=jnp.zeros((), bool),
+            index=jnp.zeros((), jnp.int32),
+            accel=jnp.zeros((), jnp.float32),
+            target_lane=jnp.zeros((), jnp.int32),
+        )
+
+
 def lateral_velocity(peds: Pedestrians) -> jax.Array:
     """Lateral velocity of each pedestrian now (0 while a crossing pedestrian waits) [m/s]."""
     return jnp.where(peds.walking, peds.vl, 0.0)
