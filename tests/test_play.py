@@ -101,6 +101,27 @@ def test_control_ramps_smoothly():
         ScriptedKeys([["up"], ["jump"]])
 
 
+def test_human_gaps_by_hand():
+    """Eq. 20 lanes (3.5 m wide, 3 lanes, cars 4.5 x 1.9 m): a car centred in the next lane
+    shares none with the ego; one straddling the divider shares the ego's; gap = |ds| - 4.5."""
+    from types import SimpleNamespace
+
+    from jaxplan.sim.types import EnvParams
+
+    p = EnvParams(num_lanes=jnp.float32(3), ring_length=jnp.float32(10_000.0))
+    tr = SimpleNamespace(
+        alive=np.array([True, True, True, False]),
+        s=np.zeros(4),
+        l=np.full(4, -3.5),  # the ego in the right lane
+        others_s=np.array([[10.0], [20.0], [-30.0], [1.0]]),
+        others_l=np.array([[0.0], [-1.75], [-3.5], [-3.5]]),  # next lane, straddling, same
+    )
+    g = hm.human_gaps(tr, 0, p, 0.5)
+    assert g["min_gap_shared_lane"] == pytest.approx(20.0 - 4.5)  # the last row is not alive
+    assert g["min_distance"] == pytest.approx(np.hypot(10.0, 3.5))
+    assert g["human_ahead_s"] == pytest.approx(0.5)  # only the straddling row is ahead
+
+
 # A 20 s drive: speed up, change to the left lane, brake, change back, speed up again.
 DRIVE_20S = [
     (0.0, 3.0, "up"),

@@ -32,6 +32,7 @@ from jaxplan.evaluation import metrics as mt
 from jaxplan.evaluation import scenarios as sc
 from jaxplan.evaluation.rollout import Trace, _decision
 from jaxplan.sim.env import COLLISION_KINDS, EnvState, TrafficEnv
+from jaxplan.sim.traffic import occupied_lane_range
 from jaxplan.sim.types import EnvParams, HumanInput, Vehicles, wrap_ds
 
 DRIVE_FORMAT = "jaxplan-drive/1"
@@ -330,26 +331,31 @@ def human_deviation(trace: Trace, drive: Drive, ring: float) -> float:
     return worst
 
 
-def human_gaps(trace: Trace, idx: int, params: EnvParams) -> dict[str, float]:
+def human_gaps(
+    trace: Trace, idx: int, params: EnvParams, decision_period: float
+) -> dict[str, float]:
     """Gaps between the ego and the human car over the decisions the trace ran.
 
     ``min_distance`` [m]: the smallest centre distance (Frenet, ``hypot(ds, dl)``);
-    ``min_gap_shared_lane`` [m]: the smallest bumper gap along the road while their bodies
-    share a lane (``|dl| < L / 2 + 2 b``, eq. 20's straddling rule for two equal cars), or
-    :data:`metrics.GAP_CAP` when they never do; ``human_ahead_s`` [s]: time the human car was
-    ahead of the ego in a shared lane.
+    ``min_gap_shared_lane`` [m]: the smallest bumper gap along the road while both bodies
+    occupy a common lane (eq. 20, ``traffic.occupied_lane_range``), or :data:`metrics.GAP_CAP`
+    when they never do; ``human_ahead_s`` [s]: time the human car was ahead of the ego in a
+    shared lane. The human car has the ego's size in every scene (``scenarios._vehicles``).
     """
     n = max(int(np.sum(np.asarray(trace.alive))), 1)
     ring = float(params.ring_length)
     ds = np.asarray(trace.others_s)[:n, idx] - np.asarray(trace.s)[:n]
     ds = np.mod(ds + 0.5 * ring, ring) - 0.5 * ring
-    dl = np.asarray(trace.others_l)[:n, idx] - np.asarray(trace.l)[:n]
-    shared = np.abs(dl) < 0.5 * float(params.lane_width) + 2.0 * float(params.ego_half_width)
+    l_h, l_e = np.asarray(trace.others_l)[:n, idx], np.asarray(trace.l)[:n]
+    dl = l_h - l_e
+    h_lo, h_hi = (np.asarray(x) for x in occupied_lane_range(l_h, params.ego_half_width, params))
+    e_lo, e_hi = (np.asarray(x) for x in occupied_lane_range(l_e, params.ego_half_width, params))
+    shared = (np.maximum(h_lo, e_lo) <= np.minimum(h_hi, e_hi)) & (h_lo <= h_hi)
     gap = np.abs(ds) - float(params.ego_length)
     return {
         "min_distance": float(np.min(np.hypot(ds, dl))),
         "min_gap_shared_lane": float(np.min(np.where(shared, gap, mt.GAP_CAP))),
-        "human_ahead_s": float(np.sum(shared & (ds > 0.0)) * 0.5),
+        "human_ahead_s": float(np.sum(shared & (ds > 0.0)) * decision_period),
     }
 
 
@@ -371,7 +377,7 @@ def compare(
         m = mt.scene_metrics(tr, dt, p.num_lanes, p.lane_width)
         row = {k: float(v) for k, v in m.items()}
         row["collision_kind"] = COLLISION_KINDS[int(row["collision_kind"])]
-        row.update(human_gaps(tr, idx, p))
+        row.update(human_gaps(tr, idx, p, scen.env.cfg.decision_period))
         row["human_deviation"] = human_deviation(tr, drive, float(p.ring_length))
         row["decisions"] = float(np.sum(np.asarray(tr.alive)))
         traces[name], report[name] = tr, row

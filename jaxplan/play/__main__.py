@@ -183,7 +183,7 @@ def save_gif(frames, path, period: float) -> None:
     for f in frames:
         img = Image.fromarray(f)
         h = int(round(img.height * GIF_WIDTH / img.width))
-        imgs.append(img.resize((GIF_WIDTH, h), Image.LANCZOS).quantize(32))
+        imgs.append(img.resize((GIF_WIDTH, h), Image.NEAREST).quantize(48))
     imgs[0].save(path, save_all=True, append_images=imgs[1:], duration=int(1000 * period), loop=0)
 
 
