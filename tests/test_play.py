@@ -239,6 +239,21 @@ def test_screenshot_shows_road_cars_and_fan(loaded, tmp_path):
     hx, hy, _, _ = centroid(render.HUMAN)
     assert abs(hx - (x0 + s * ds)) < 1.5 and abs(hy - (y0 - s * dl)) < 1.5
 
+    # Pause holds the time (a held key is one press); restart ends the episode and records it.
+    session.tick({"pause"})
+    session.tick({"pause"})
+    assert session.view().status == "paused" and session.view().t == pytest.approx(0.3)
+    session.tick(set())
+    session.tick({"pause"})
+    assert not session.paused
+    for _ in range(4):
+        session.tick(set())
+    assert (session.k, session.q) == (1, 3)  # 0.3 + 0.5 s
+    session.tick({"restart"})
+    assert (session.k, session.q, session.end) == (0, 0, "")
+    (rec,) = session.drives
+    assert rec.end == "restart" and rec.num_decisions == 1 and len(rec.human["s"]) == 2
+
 
 def test_cli_headless_writes_drive_gif_and_screenshot(workdir, tmp_path):
     keys = tmp_path / "keys.json"
