@@ -37,6 +37,7 @@ LONGEST_FIRST = (
     "test_eval.py",  # 130
     "test_trainer.py",  # 130
     "test_probes_trained.py",  # 100 (alone)
+    "test_play.py",  # ~180 warm (issue 37's scripted drives)
     "test_workdir_errors.py",  # 71
     "test_distributed.py",  # 67
     "test_scenes.py",  # 55
