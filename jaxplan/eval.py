@@ -1,7 +1,8 @@
 """Evaluate a trained workdir on the paper's experiments (section 4) and write DIR/eval/.
 
-    jaxplan-eval --workdir=DIR [--only=curved,interaction,random,sweep,figures]
-                 [--num_scenes=10000] [--sweep_scenes=1000] [--no_gif] [--gif_frames=N]
+    jaxplan-eval --workdir=DIR [--only=curved,interaction,random,sweep,figures,stress]
+                 [--num_scenes=10000] [--sweep_scenes=1000] [--stress_scenes=10000]
+                 [--stress_decisions=N] [--no_gif] [--gif_frames=N]
                  [--no_progress] [--random_decisions=N] [--sweep_grid=10] [--sweep_decisions=40]
                  [--curved_decisions=N] [--sweep_planners=learned[,rule-based,IDM+MOBIL]]
                  [--seed=0] [--out=eval] [--config.KEY=VALUE ...]
@@ -15,6 +16,9 @@ sweep and curved experiments for quick checks;
 the learned one; ``learned,rule-based`` adds the greedy eq. 21 planner as a reference, and
 ``sweep_speed.png`` plots each one's mean speed against lambda_e);
 ``--gif_frames=N`` keeps each GIF's first N frames (default: every decision of the scene).
+``--only=stress`` runs the stress stage (jaxplan.evaluation.stress: nine traffic variants beyond
+the training distribution, ``--stress_scenes`` each, ``--stress_decisions`` long, default 50 s),
+which the default run leaves out; ``stress.png`` and a table in metrics.md show it.
 ``--config.KEY=VALUE`` evaluates the trained networks under a changed config (scenes, reward,
 ``env.lane_change_check``; not the networks' shapes), best with ``--out=NAME`` so the results go
 to DIR/NAME/ instead of DIR/eval/. The
@@ -28,8 +32,9 @@ kept short.
 import sys
 
 USAGE = (
-    "usage: python eval.py --workdir=DIR [--only=curved,interaction,random,sweep,figures] "
-    "[--num_scenes=N] [--sweep_scenes=N] [--no_gif] [--gif_frames=N] [--no_progress] "
+    "usage: python eval.py --workdir=DIR [--only=curved,interaction,random,sweep,figures,stress] "
+    "[--num_scenes=N] [--sweep_scenes=N] [--stress_scenes=N] [--stress_decisions=N] "
+    "[--no_gif] [--gif_frames=N] [--no_progress] "
     "[--random_decisions=N] [--sweep_grid=N] [--sweep_decisions=N] [--curved_decisions=N] "
     "[--sweep_planners=learned,rule-based,IDM+MOBIL] [--seed=N] [--out=NAME] "
     "[--config.KEY=VALUE ...]"
@@ -51,6 +56,8 @@ OPTIONS = (
     "curved_decisions",
     "sweep_planners",
     "out",
+    "stress_scenes",
+    "stress_decisions",
 )
 # Integer options: (smallest, largest) allowed value and how the message says it.
 INTS = {
@@ -62,6 +69,8 @@ INTS = {
     "sweep_decisions": (1, None, "an integer >= 1"),
     "curved_decisions": (1, None, "an integer >= 1"),
     "gif_frames": (1, None, "an integer >= 1"),
+    "stress_scenes": (1, None, "an integer >= 1"),
+    "stress_decisions": (1, None, "an integer >= 1"),
 }
 
 

@@ -5,8 +5,11 @@ All are computed over the decisions where the scene was running (``trace.alive``
 * ``collision``: 1 if the scene ended in a collision (or off the road);
 * ``collision_kind``: its kind, an index into ``sim.env.COLLISION_KINDS`` (0: none), and
   ``ego_at_fault``: 1 if the ego caused it;
-* ``min_ttc`` [s], ``min_gap`` [m]: to the front object in the ego's lanes, capped at
-  ``TTC_CAP`` = 60 s and ``GAP_CAP`` = 100 m (no threat / nobody ahead);
+* ``min_ttc`` [s]: the least time to collision with the leader in the ego's lanes
+  (``rollout.time_to_collision``: gap over closing speed, only for a leader ahead of the front
+  bumper; 0 at a collision), in ``[0, TTC_CAP]``, ``TTC_CAP`` = 60 s when nothing closes in;
+* ``min_gap`` [m]: the least bumper gap to the front object in the ego's lanes (the nearest
+  by centre distance: negative for a body alongside), capped at ``GAP_CAP`` = 100 m;
 * ``mean_speed`` [m/s], ``efficiency``, ``comfort``, ``safety``, ``reward``: means of eq. 24,
   eq. 25, eq. 23 and eq. 21 per decision;
 * ``final_s`` [m]: the ego's station at the last running decision (how far along an open road
@@ -83,7 +86,7 @@ def scene_metrics(trace: Trace, dt: float, num_lanes, lane_width) -> dict[str, j
         "collision": jnp.any(trace.crashed).astype(jnp.float32),
         "collision_kind": jnp.max(trace.collision_kind).astype(jnp.float32),
         "ego_at_fault": jnp.any(trace.ego_at_fault).astype(jnp.float32),
-        "min_ttc": jnp.min(jnp.where(alive, jnp.minimum(trace.ttc, TTC_CAP), TTC_CAP)),
+        "min_ttc": jnp.min(jnp.where(alive, jnp.clip(trace.ttc, 0.0, TTC_CAP), TTC_CAP)),
         "min_gap": jnp.min(jnp.where(alive, jnp.minimum(trace.gap_front, GAP_CAP), GAP_CAP)),
         "mean_speed": _mean(trace.v, alive),
         "final_s": trace.s[jnp.maximum(jnp.sum(alive) - 1, 0)],

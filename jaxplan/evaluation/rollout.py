@@ -38,7 +38,7 @@ class Trace:
     efficiency: jax.Array  # (T,) E
     comfort: jax.Array  # (T,) C
     gap_front: jax.Array  # (T,) bumper gap to the front object in the ego's lanes [m]
-    ttc: jax.Array  # (T,) time to collision with it (inf when not closing) [s]
+    ttc: jax.Array  # (T,) time to collision with the leader (time_to_collision), >= 0 [s]
     crashed: jax.Array  # (T,) bool: this decision ended in a collision
     collision_kind: jax.Array  # (T,) int32 index into sim.env.COLLISION_KINDS (0: none)
     ego_at_fault: jax.Array  # (T,) bool: the ego caused this decision's collision
@@ -49,6 +49,40 @@ class Trace:
     others_v: jax.Array  # (T, N) [m/s]
     peds_s: jax.Array  # (T, M) [m]
     peds_l: jax.Array  # (T, M) [m]
+
+
+def time_to_collision(
+    sur: features.Surroundings,
+    lanes: jax.Array,
+    ego_v: jax.Array,
+    ego_len: jax.Array,
+    crashed: jax.Array,
+) -> jax.Array:
+    """Time to collision with the leader [s]: ``gap / (v_ego - v_leader)``, >= 0.
+
+    The leader is the nearest object in ``lanes`` (the ego's lanes, its target lane included)
+    whose rear is ahead of the ego's front bumper (bumper gap >= 0). A body that overlaps the
+    ego along the road without touching it is beside it, not ahead: it has no time to
+    collision, and it does not hide the leader behind it. (The trace's ``gap_front``, the
+    nearest object by centre distance, can be such a body: a car alongside in the lane the ego
+    is changing into has a gap of -4.5 to 0 m, and its gap over a closing speed of 0.03-0.6
+    m/s was the rule-based planner's negative ``min_ttc``: issue 35.)
+
+    Args:
+        sur: the objects around the ego (``features.surroundings``), ``(K,)`` each.
+        lanes: (max_lanes,) bool, the lanes searched.
+        ego_v: the ego's speed [m/s]; ego_len: its length [m].
+        crashed: bool, a collision (or leaving the road) this decision: the TTC is 0.
+
+    Returns:
+        () TTC [s]: 0 at a collision, inf with no leader or one that is not closing in.
+    """
+    gap = sur.ds - 0.5 * ego_len - sur.half_len  # (K,) bumper gap [m]
+    ahead = sur.present & jnp.any(sur.occ & lanes, axis=-1) & (sur.ds > 0) & (gap >= 0)
+    i = jnp.argmin(jnp.where(ahead, gap, jnp.inf))
+    closing = ego_v - sur.v[i]
+    ttc = jnp.where(jnp.any(ahead) & (closing > 0), gap[i] / jnp.maximum(closing, 1e-6), jnp.inf)
+    return jnp.where(crashed, 0.0, ttc)
 
 
 def rollout(
@@ -110,8 +144,7 @@ def _decision(env: TrafficEnv, plan: Planner, params: EnvParams, record_fan: boo
         sur = features.surroundings(nxt.ego, nxt.others, nxt.peds, params, cfg.max_lanes)
         _, own = features.ego_lanes(nxt.ego, params, cfg.max_lanes)
         fr = features.front_rear(sur, own, params.ego_length)
-        closing = nxt.ego.v - fr.v_f
-        ttc = jnp.where(fr.has_f & (closing > 1e-3), fr.gap_f / jnp.maximum(closing, 1e-3), jnp.inf)
+        ttc = time_to_collision(sur, own, nxt.ego.v, params.ego_length, crashed)
         terms = info["reward"]
         ego = st.ego
         zero_fan = jnp.zeros((1, 1, 1))

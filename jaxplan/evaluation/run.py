@@ -39,8 +39,9 @@ from jaxplan.sim.scenarios import env_from_config, with_styles
 from jaxplan.sim.types import EnvParams
 
 PLANNERS = ("learned", "rule-based", "IDM+MOBIL")
-EXPERIMENTS = ("curved", "interaction", "random", "sweep", "figures")
-RUN_ORDER = ("interaction", "curved", "random", "sweep")  # as _run_experiments runs them
+EXPERIMENTS = ("curved", "interaction", "random", "sweep", "figures")  # the default run
+OPTIONAL = ("stress",)  # run only when --only names them (evaluation.stress: issue 35)
+RUN_ORDER = ("interaction", "curved", "random", "sweep", "stress")  # as _run_experiments runs
 
 
 def workdir_config(
@@ -315,6 +316,10 @@ class Progress:
             dynamic_ncols=True,
         )
 
+    def note(self, msg: str) -> None:
+        """One line on stderr (a stage's progress between its start and end lines)."""
+        self._print(msg)
+
     def done(self) -> None:
         self._print(f"eval: finished in {time.perf_counter() - self.t0:.1f} s")
 
@@ -536,6 +541,8 @@ def evaluate(
     overrides: dict[str, str] | None = None,
     out: str = "eval",
     sweep_planners: tuple[str, ...] = ("learned",),
+    stress_scenes: int = 10_000,
+    stress_decisions: int | None = None,
 ) -> dict[str, Any]:
     """Runs the selected experiments and writes ``workdir/eval/`` (see module docstring).
 
@@ -561,10 +568,13 @@ def evaluate(
             ``pareto_styles.png``, a baseline's to ``["sweep_baselines"][name]`` and
             ``pareto_styles_<name>.png``; ``sweep_speed.png`` plots them all. A sweep replaces
             every sweep result of an earlier evaluation in the same folder.
+        stress_scenes: scenes per variant of the stress stage (``only`` with ``"stress"``).
+        stress_decisions: decisions per stress scene (None: ``stress.STRESS_SECONDS``).
     """
-    bad = [o for o in only if o not in EXPERIMENTS]
+    bad = [o for o in only if o not in EXPERIMENTS + OPTIONAL]
     if bad:
-        raise ValueError(f"unknown experiment {bad[0]!r}: choose from {', '.join(EXPERIMENTS)}")
+        allowed = ", ".join(EXPERIMENTS + OPTIONAL)
+        raise ValueError(f"unknown experiment {bad[0]!r}: choose from {allowed}")
     sweep_planners = tuple(sweep_planners)
     bad = [p for p in sweep_planners if p not in PLANNERS]
     if bad or not sweep_planners or len(set(sweep_planners)) != len(sweep_planners):
@@ -587,6 +597,8 @@ def evaluate(
         "sweep_grid": sweep_grid,
         "sweep_decisions": sweep_decisions,
         "sweep_planners": sweep_planners,
+        "stress_scenes": stress_scenes,
+        "stress_decisions": stress_decisions,
         "curved_seconds": (
             sc.CURVED_DURATION
             if curved_decisions is None
@@ -598,7 +610,7 @@ def evaluate(
     with WorkdirLock(wd):
         out_dir.mkdir(exist_ok=True)
         results, figs = _run_experiments(
-            out_dir, env, base, Programs(nets, params), only, sizes, seed, prog
+            out_dir, env, base, Programs(nets, params), only, sizes, seed, prog, cfg
         )
         results["config_overrides"] = dict(overrides or {})
         what = "figures, tables" + (" and GIFs" if gif else "")
@@ -634,7 +646,7 @@ def _load_results(mpath: pathlib.Path) -> dict[str, Any]:
     return old
 
 
-def _run_experiments(out_dir, env, base, programs, only, sizes, seed, prog):
+def _run_experiments(out_dir, env, base, programs, only, sizes, seed, prog, cfg=None):
     """Runs the selected experiments and writes metrics.json; returns (results, figures' data)."""
     key = jax.random.PRNGKey(seed)
     mpath = out_dir / "metrics.json"
@@ -712,9 +724,44 @@ def _run_experiments(out_dir, env, base, programs, only, sizes, seed, prog):
                 else:
                     results.setdefault("sweep_baselines", {})[name] = row
                 figs["sweep"][name] = sw
+    if "stress" in only:
+        from jaxplan.evaluation import stress
+
+        n, variants = sizes["stress_scenes"], tuple(stress.VARIANTS)
+        with prog.stage("stress", f"{len(variants)} variants x {n} scenes x 3 planners"):
+            results["stress"] = stress.run_stress(
+                cfg, programs, key, n, sizes["stress_decisions"], note=prog.note
+            )
+            figs["stress"] = results["stress"]
 
     atomic_write(mpath, json.dumps(results, indent=2) + "\n")
     return results, figs
+
+
+def _more_tables(results) -> str:
+    """Section 4.2's phases (one row per planner) and the stress stage's table, if run."""
+    from jaxplan.viz import figures as vf
+
+    text = ""
+    if "interaction_phases" in results:
+        text += "\n" + vf.metrics_table({"interaction phases": results["interaction_phases"]})
+    if "stress" in results:
+        from jaxplan.evaluation.stress import stress_table
+
+        text += "\n" + stress_table(results["stress"])
+    return text
+
+
+def _stress_figure(figs, save) -> None:
+    """``stress.png`` (collision rate per variant and planner) when the stress stage ran."""
+    if "stress" not in figs:
+        return
+    from jaxplan.evaluation.stress import figure_numbers
+    from jaxplan.viz.stress import collision_bars
+
+    variants, rates, fault = figure_numbers(figs["stress"])
+    title = f"Stress: {figs['stress']['num_scenes']} scenes per variant"
+    save(collision_bars(variants, rates, fault, title), "stress.png")
 
 
 def _write_outputs(out_dir, wd, figs, results, gif, all_figures, gif_frames=None, names=None):
@@ -736,9 +783,7 @@ def _write_outputs(out_dir, wd, figs, results, gif, all_figures, gif_frames=None
     table = {}
     for scen_name, per in results["metrics"].items():
         table[scen_name] = per
-    text = vf.metrics_table(table)
-    if "interaction_phases" in results:  # section 4.2's phases, one row per planner
-        text += "\n" + vf.metrics_table({"interaction phases": results["interaction_phases"]})
+    text = vf.metrics_table(table) + _more_tables(results)
     atomic_write(out_dir / "metrics.md", text + "\n")
     if "metrics.md" not in results["files"]:
         results["files"].append("metrics.md")
@@ -792,5 +837,6 @@ def _write_outputs(out_dir, wd, figs, results, gif, all_figures, gif_frames=None
             )
             save(fig, _pareto_name(name))
         save(vf.sweep_speed(figs["sweep"]), "sweep_speed.png")
+    _stress_figure(figs, save)
     results["files"] = sorted(set(results["files"]))
     atomic_write(out_dir / "metrics.json", json.dumps(results, indent=2) + "\n")
