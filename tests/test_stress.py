@@ -206,3 +206,14 @@ def test_stress_table_and_figure_from_plain_numbers(tmp_path):
 def test_unknown_variant_is_refused():
     with pytest.raises(ValueError, match="unknown stress variant 'foggy'"):
         st.variant_env(cfglib.load(), "foggy")
+
+
+def test_eval_cli_takes_the_stress_stage_and_checks_its_size(capsys):
+    from jaxplan import eval as ev
+
+    assert ev.main(["--workdir=/nonexistent", "--only=stress", "--stress_scenes=0"]) == 2
+    assert "--stress_scenes='0' is invalid: must be an integer >= 1" in capsys.readouterr().err
+    assert ev.main(["--workdir=/nonexistent", "--only=stres"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown experiment 'stres'" in err and err.rstrip().endswith("figures, stress")
+    assert "stress" not in run.EXPERIMENTS  # not in the default run

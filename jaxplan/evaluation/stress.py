@@ -207,6 +207,16 @@ def variant_key(key: jax.Array, name: str) -> jax.Array:
     return jax.random.fold_in(key, zlib.crc32(name.encode()) & 0x7FFFFFFF)
 
 
+def variant_scenes(
+    cfg: ml_collections.ConfigDict, name: str, key: jax.Array, n: int
+) -> tuple[TrafficEnv, EnvParams, jax.Array]:
+    """(env, ``(n, ...)`` params, scene key) of the stage's ``n`` scenes of variant ``name``:
+    :func:`run_stress` with ``key`` runs scene ``b`` from ``split(scene key, n)[b]``."""
+    vkey = variant_key(key, name)
+    env, params = variant_params(cfg, name, vkey, n)
+    return env, params, jax.random.fold_in(vkey, 1)
+
+
 def run_variant(
     programs: run.Programs,
     env: TrafficEnv,
@@ -287,6 +297,7 @@ def run_stress(
     batch: int = 1000,
     note: Callable[[str], None] | None = None,
     keep_scenes: bool = False,
+    planners: Sequence[str] = run.PLANNERS,
 ) -> dict[str, Any]:
     """The stress stage: every planner on ``num_scenes`` scenes of each variant.
 
@@ -300,6 +311,7 @@ def run_stress(
         batch: scenes per jitted call.
         note: called with one progress line per variant (None: silent).
         keep_scenes: also return the per-scene arrays (``["scenes"][variant][planner]``).
+        planners: the planners, by their names in ``programs.planners(env)``.
 
     Returns:
         ``{"num_scenes", "decisions", "seconds", "planners", "variants": {name: {"what",
@@ -311,12 +323,12 @@ def run_stress(
     if num_scenes < 1:
         raise ValueError(f"num_scenes={num_scenes!r} is invalid: must be an integer >= 1")
     say = note or (lambda msg: None)
-    out: dict[str, Any] = {"num_scenes": num_scenes, "planners": list(run.PLANNERS)}
+    out: dict[str, Any] = {"num_scenes": num_scenes, "planners": list(planners)}
     out.update(variants={}, skipped={})
     scenes: dict[str, Any] = {}
     for i, name in enumerate(variants, start=1):
         head = f"  stress [{i}/{len(variants)}] {name}"
-        env, params = variant_params(cfg, name, variant_key(key, name), num_scenes)
+        env, params, k_scenes = variant_scenes(cfg, name, key, num_scenes)
         dec = num_decisions or max(1, round(STRESS_SECONDS / env.cfg.decision_period))
         out["decisions"], out["seconds"] = dec, dec * env.cfg.decision_period
         if env.obs_dims != (programs.nets.lc_dim, programs.nets.lk_dim):
@@ -327,8 +339,7 @@ def run_stress(
             continue
         say(f"{head}: {VARIANTS[name].what}; {num_scenes} scenes x {dec} decisions")
         t0 = time.perf_counter()
-        k_scenes = jax.random.fold_in(variant_key(key, name), 1)
-        per = run_variant(programs, env, params, k_scenes, dec, batch)
+        per = run_variant(programs, env, params, k_scenes, dec, batch, planners)
         summ = {p: summarise(m) for p, m in per.items()}
         wall = time.perf_counter() - t0
         out["variants"][name] = {"what": VARIANTS[name].what, "planners": summ, "wall_s": wall}
