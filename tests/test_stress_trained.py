@@ -1,9 +1,10 @@
 """The stress exam (issue 35): the stage on a trained workdir, two variants, a few hundred scenes.
 
 A training of the default config at tests/test_probes_trained.py's ``SIZES``, in this module
-(the lead will move it onto the suite's shared trained fixture), then :func:`jaxplan.evaluation.stress.run_stress` on ``SCENES`` scenes of the
-``pedestrians`` and ``hard`` variants for the three planners and a reckless one (the keep-lane
-path at the fastest speed candidate, no masks), the same scenes for each.
+(the lead will move it onto the suite's shared trained fixture), then
+:func:`jaxplan.evaluation.stress.run_stress` on ``SCENES`` scenes of the ``pedestrians`` and
+``hard`` variants for the three planners and a reckless one (the keep-lane path at the fastest
+speed candidate, no masks), the same scenes for each.
 
 What it asserts:
 
