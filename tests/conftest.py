@@ -38,6 +38,7 @@ LONGEST_FIRST = (
     "test_trainer.py",  # 130
     "test_probes_trained.py",  # 100 (alone)
     "test_play.py",  # ~180 warm (issue 37's scripted drives)
+    "test_stress_trained.py",  # ~90 warm, after the shared trained workdir
     "test_workdir_errors.py",  # 71
     "test_distributed.py",  # 67
     "test_scenes.py",  # 55
