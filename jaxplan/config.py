@@ -105,7 +105,6 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     ),
     "candidates.speed_grid": (lambda x: x in ("paper", "centred"), "one of 'centred', 'paper'"),
     "candidates.emergency": (lambda x: isinstance(x, bool), "true or false"),
-    "candidates.follow": (lambda x: isinstance(x, bool), "true or false"),
     "env.lane_change_check": (lambda x: isinstance(x, bool), "true or false"),
     "candidates.lane_actions": (
         lambda x: x in ("relative", "absolute"),
@@ -550,7 +549,33 @@ def read_json(path: str | pathlib.Path) -> ml_collections.ConfigDict:
         raise ConfigError(f"{path} cannot be read: {e}") from None
     if not isinstance(obj, dict):
         raise ConfigError(f"{path} is damaged: not a JSON object of config sections")
-    return from_json(json.dumps(obj))
+    return from_json(json.dumps(_as_today(obj, path)))
+
+
+def _as_today(obj: dict, path: pathlib.Path) -> dict:
+    """A workdir's config sections with the keys added since it was written at the values it
+    ran with (:func:`jaxplan.params.later_defaults`) and the removed experiments' keys, switched
+    off, dropped (:func:`jaxplan.params.drop_removed`; switched on: an error)."""
+    flat = {}
+    for sec, body in obj.items():
+        if isinstance(body, dict):
+            flat.update({f"{sec}.{k}": v for k, v in body.items()})
+        else:
+            flat[sec] = body
+    try:
+        flat = table.drop_removed(flat, str(path))
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+    for key, value in table.later_defaults().items():
+        flat.setdefault(key, value)
+    out: dict = {}
+    for key, value in flat.items():
+        sec, dot, leaf = key.partition(".")
+        if dot:
+            out.setdefault(sec, {})[leaf] = value
+        else:
+            out[sec] = value
+    return out
 
 
 def from_json(text: str) -> ml_collections.ConfigDict:

@@ -33,7 +33,6 @@ from jaxplan.evaluation import scenarios as sc
 from jaxplan.evaluation.rollout import Trace, rollout, rollout_batch
 from jaxplan.io.checkpoint import check_networks
 from jaxplan.io.workdir import WorkdirLock, atomic_write, check_dir, check_kind, check_unlocked
-from jaxplan.params import drop_removed, later_defaults
 from jaxplan.runtime import batch_sharding, make_mesh
 from jaxplan.sim.distribution import env_from_config, with_styles
 from jaxplan.sim.env import TrafficEnv
@@ -75,11 +74,7 @@ def workdir_config(
     default.
     """
     cfg_path = pathlib.Path(cfg_path)
-    try:
-        flat = drop_removed(cfglib._flatten(cfglib.read_json(cfg_path)), str(cfg_path))
-    except ValueError as e:
-        raise cfglib.ConfigError(str(e)) from None
-    saved = {**later_defaults(), **flat}
+    saved = cfglib._flatten(cfglib.read_json(cfg_path))  # later keys filled, removed ones gone
     cfg = cfglib.load()
     try:
         cfglib.apply_overrides(

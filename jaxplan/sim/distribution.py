@@ -56,7 +56,7 @@ def env_from_config(cfg: ml_collections.ConfigDict) -> tuple[TrafficEnv, EnvPara
         max_vehicles=max(e.num_vehicles, 1),
         reward_split=r.split,
         lane_actions=c.lane_actions,
-        lane_change_check=bool(e.get("lane_change_check", False)),
+        lane_change_check=bool(e.lane_change_check),
     )
     # Every settable EnvParams field by its config key (jaxplan/params.py); the curvature table
     # of the (straight) ring is the one internal field that depends on the config.
@@ -88,7 +88,7 @@ def sample_training_params(
     params = sample_lanes(k_lanes, params, e.min_lanes, e.num_lanes)
     params = sample_v_ref(k_vref, params, e.v_ref_lo, e.v_ref_hi)
     params = sample_roads(k_road, params, e.curve_prob, e.min_radius)
-    density_lo = e.get("density_lo", 1.0)  # absent from configs made before it
+    density_lo = e.density_lo
     if density_lo < 1.0:
         params = sample_density(jax.random.fold_in(k_road, 1), params, density_lo)
     return params
