@@ -162,16 +162,6 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     ),
     "train.lc_temperature": (_pos, "a number > 0 (return units)"),
     "train.lc_branch_policy": (lambda x: x in ("sample", "greedy"), "one of 'sample', 'greedy'"),
-    "train.lk_estimator": (
-        lambda x: x in ("sampled", "branch"),
-        "one of 'sampled' (train.algo), 'branch' (every speed simulated)",
-    ),
-    "train.lk_temperature": (_pos, "a number > 0 (return units)"),
-    "train.lk_branch_policy": (lambda x: x in ("sample", "greedy"), "one of 'sample', 'greedy'"),
-    "train.lk_gamma": (
-        lambda x: x < 1 and (x >= 0 or x == -1),
-        "a number in [0, 1), or -1 (train.gamma)",
-    ),
     "train.num_seeds": (_ge(1), "an integer >= 1"),
     "train.keep_checkpoints": (_ge(1), "an integer >= 1"),
     "train.init_params": (lambda x: isinstance(x, str), "a path to a params.msgpack, or ''"),
@@ -210,12 +200,12 @@ CROSS_RULES: list[tuple[Callable[[ml_collections.ConfigDict], bool], str]] = [
     ),
     (
         lambda c: (
-            (c.train.lc_estimator != "branch" or "lane_change" not in c.train.phases)
-            and (c.train.lk_estimator != "branch" or "lane_keep" not in c.train.phases)
+            c.train.lc_estimator != "branch"
+            or "lane_change" not in c.train.phases
             or c.train.num_envs % c.train.num_minibatches == 0
         ),
-        "train.num_minibatches must divide train.num_envs (a branch estimator splits the "
-        "batch's states into minibatches)",
+        "train.num_minibatches must divide train.num_envs (train.lc_estimator='branch' splits "
+        "the batch's states into minibatches)",
     ),
     (
         lambda c: c.train.phases[0] != "lane_change" or c.train.init_params != "",

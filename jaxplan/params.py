@@ -442,7 +442,8 @@ def hash_view(obj: Mapping[str, Any]) -> dict[str, Any]:
     earlier config unchanged (the same run, the same hash).
     """
     out = {k: dict(v) if isinstance(v, Mapping) else v for k, v in obj.items()}
-    for key, default in {**later_defaults(), **REMOVED_KEYS}.items():
+    removed = {key: off for key, (off, _) in REMOVED_KEYS.items()}
+    for key, default in {**later_defaults(), **removed}.items():
         sec, leaf = key.split(".", 1)
         node = out.get(sec)
         if isinstance(node, dict) and leaf in node and _same(node[leaf], default):
@@ -460,25 +461,24 @@ LATER_KEYS: dict[str, Any] = {
     "train.lc_branch_policy": "sample",
     "train.lc_env_steps": 0,
     "train.plateau_window": 0,
-    "train.lk_estimator": "sampled",
-    "train.lk_temperature": 0.1,
-    "train.lk_branch_policy": "greedy",
-    "train.lk_gamma": -1.0,
 }
 
 
-# Config keys of measured experiments that were not adopted and left the code (the last commit
-# that has them: d9ea749; docs/experiments/ says what each measured), with the value that
-# switched each off. A config.json that holds one at that value loads and hashes as if it were
-# absent (the same run); at any other value it is refused (:func:`drop_removed`).
-REMOVED_COMMIT = "d9ea749"
-REMOVED_KEYS: dict[str, Any] = {
-    "candidates.follow": False,
-    "reward.lk_comfort_weight": 0.0,
-    "reward.lk_comfort_brake": 1.0,
-    "train.lc_explore": 0.0,
-    "train.lc_keep_init": 0.0,
-    "train.lk_comfort_ramp": (0.0, 0.0),
+# Config keys of measured experiments that were not adopted and left the code, with the value
+# that switched each off and the last commit that has it (docs/experiments/ says what each
+# measured). A config.json that holds one at that value loads and hashes as if it were absent
+# (the same run); at any other value it is refused (:func:`drop_removed`).
+REMOVED_KEYS: dict[str, tuple[Any, str]] = {
+    "candidates.follow": (False, "d9ea749"),
+    "reward.lk_comfort_weight": (0.0, "d9ea749"),
+    "reward.lk_comfort_brake": (1.0, "d9ea749"),
+    "train.lc_explore": (0.0, "d9ea749"),
+    "train.lc_keep_init": (0.0, "d9ea749"),
+    "train.lk_comfort_ramp": ((0.0, 0.0), "d9ea749"),
+    "train.lk_estimator": ("sampled", "fd1d264"),
+    "train.lk_temperature": (0.1, "fd1d264"),
+    "train.lk_branch_policy": ("greedy", "fd1d264"),
+    "train.lk_gamma": (-1.0, "fd1d264"),
 }
 
 
@@ -490,13 +490,13 @@ def drop_removed(flat: Mapping[str, Any], source: str) -> dict[str, Any]:
             that still runs it.
     """
     out = dict(flat)
-    for key, off in REMOVED_KEYS.items():
+    for key, (off, commit) in REMOVED_KEYS.items():
         if key not in out:
             continue
         if not _same(out[key], off):
             raise ValueError(
                 f"{source}: {key}={out[key]!r} is an experiment removed from the code; "
-                f"`git checkout {REMOVED_COMMIT}` runs it (here only {off!r} is accepted)"
+                f"`git checkout {commit}` runs it (here only {off!r} is accepted)"
             )
         del out[key]
     return out

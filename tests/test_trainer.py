@@ -18,7 +18,6 @@ from jaxplan import experiment
 from jaxplan.agents import branch as branch_lib
 from jaxplan.agents import networks as agent_nets
 from jaxplan.agents import rollout as rollout_lib
-from jaxplan.agents import state as state_lib
 from jaxplan.agents import trainer as trainer_lib
 
 TINY = (
@@ -288,87 +287,4 @@ def test_branch_phase_trains_the_lane_change_networks_only():
     for k in ("lc_branch_gain", "lc_branch_agree", "lc_approx_kl", "lc_explained_var"):
         assert np.isfinite(m[k]), k
     assert m["lc_branch_gain"] >= 0 and 0 <= m["lc_branch_agree"] <= 1
-    chex.assert_tree_all_finite(runner.params)
-
-
-def test_speed_branches_are_forced_copies_under_eq_21():
-    # The lane-keep head's branches (train.lk_estimator = "branch"): copy j of every scene takes
-    # speed j on the keep-lane path at the first decision, then the lane-keep network's greedy
-    # speed, exactly as the original scenes forced onto j; Q(s0, j) is the N-step return of
-    # eq. 21's reward (F + lambda_e E + lambda_c C of the scene's style), worked out in numpy.
-    cfg = cfg_of("--config.env.horizon=1.5", "--config.train.lk_estimator=branch")
-    tr = trainer_lib.make_train(cfg, "lane_keep")
-    runner = jax.jit(tr.init)(jax.random.PRNGKey(6))
-    env, nets, params = tr.env, tr.networks, runner.params
-    b, cs, steps, gamma = 8, nets.num_actions[1], 4, 0.8
-    q, ret, v, traj, after = jax.jit(
-        lambda c, ep: branch_lib.branch_values(
-            env, nets, params, c, ep, steps, gamma, lambda t: t.total, later="greedy", head="lk"
-        )
-    )(runner.carry, runner.env_params)
-    chex.assert_shape(q, (b, cs))
-    chex.assert_tree_all_finite((q, ret, v))
-    first = np.asarray(traj.action[0, :, 1]).reshape(cs, b)
-    np.testing.assert_array_equal(first, np.repeat(np.arange(cs)[:, None], b, 1))
-    keep = np.asarray(jax.vmap(env.keep_lane_action)(runner.carry.env_state, runner.env_params))
-    np.testing.assert_array_equal(np.asarray(traj.action[..., 0]), np.tile(keep, (steps, cs)))
-    greedy = rollout_lib.behaviour(env, nets, params, "lane_keep", "greedy")
-    jnp = jax.numpy
-
-    @jax.jit
-    def plain(c, ep, j):
-        def forced(key, obs, st, ep):
-            path = jax.vmap(env.keep_lane_action)(st, ep)
-            zero = jnp.zeros((b, 2))
-            return jnp.stack([path, jnp.full((b,), j, jnp.int32)], -1), zero, zero
-
-        c1, t0 = rollout_lib.collect(env, forced, c, ep, 1, lambda t: t.total)
-        _, t1 = rollout_lib.collect(env, greedy, c1, ep, steps - 1, lambda t: t.total)
-        return jax.tree.map(lambda x, y: jnp.concatenate([x, y]), t0, t1)
-
-    for j in range(cs):
-        want = plain(runner.carry, runner.env_params, jnp.int32(j))
-        got = jax.tree.map(lambda x, j=j: x[:, j * b : (j + 1) * b], traj)
-        chex.assert_trees_all_close(got.info.total, want.info.total, atol=1e-5)
-        chex.assert_trees_all_close(got.action, want.action)
-    # The copies differ: the speeds (and so the eq. 21 rewards) of the first decision differ.
-    speeds = np.asarray(traj.info.speed[0]).reshape(cs, b)
-    assert np.ptp(speeds, axis=0).max() > 0.1
-    r = np.asarray(traj.info.total)
-    term, trunc = np.asarray(traj.term), np.asarray(traj.trunc)
-    v_boot = np.asarray(nets.value(params, traj.final_obs, "lk"))
-    last = np.asarray(nets.value(params, after.obs, "lk"))
-    want_q = np.zeros(cs * b)
-    for k in range(cs * b):
-        g, total = 1.0, 0.0
-        for t in range(steps):
-            total += g * r[t, k]
-            g *= gamma
-            if term[t, k]:
-                break
-            if trunc[t, k]:
-                total += g * v_boot[t, k]
-                break
-        else:
-            total += g * last[k]
-        want_q[k] = total
-    np.testing.assert_allclose(np.asarray(q).T.reshape(-1), want_q, rtol=1e-5, atol=1e-5)
-
-
-def test_speed_branch_phase_trains_the_lane_keep_networks_only():
-    cfg = cfg_of("--config.train.lk_estimator=branch", "--config.train.lk_gamma=0.95")
-    tr = trainer_lib.make_train(cfg, "lane_keep")
-    assert tr.num_updates == 3 and tr.chunk_env_steps == 96
-    assert state_lib.head_gamma(cfg.train, "lk") == pytest.approx(0.95)
-    runner = jax.jit(tr.init)(jax.random.PRNGKey(1))
-    before = runner.params
-    runner, m = jax.jit(tr.update_chunk)(runner)
-    changed = _changed(before, runner.params)
-    assert changed == {"lc_actor": False, "lc_critic": False, "lk_actor": True, "lk_critic": True}
-    m = jax.device_get(m)
-    for k in ("lk_branch_agree", "lk_explained_var", "lk_actor_loss", "reward"):
-        assert np.isfinite(m[k]), k
-    assert 0 <= m["lk_branch_agree"] <= 1
-    assert m["lc_hist_1"] == 1.0  # the keep-lane path (the middle of 3) at every decision
-    np.testing.assert_allclose(m["reward"], m["total_reward"], rtol=1e-6)  # eq. 21 is its reward
     chex.assert_tree_all_finite(runner.params)

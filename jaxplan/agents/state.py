@@ -41,7 +41,7 @@ class PhaseSpec:
     phase: str  # one of PHASES
     heads: tuple[str, ...]  # the heads this phase trains
     algo: str  # "a2c" (Algorithm 1) or "ppo"
-    branch: str | None  # the head fitted by the branch estimator ("lc", "lk"), or None
+    branch: bool  # the lane-change head fitted by the branch estimator
     num_envs: int  # B, scenarios
     num_steps: int  # N_d, decisions per rollout
     num_updates: int  # updates of the phase
@@ -54,8 +54,8 @@ class PhaseSpec:
     normalize_advantages: bool
     entropy_coef: float  # entropy bonus at the phase's start ...
     entropy_coef_end: float  # ... annealed linearly to this at its end
-    temperatures: dict  # branch, by head: the policy's target is softmax(Q / this)
-    branch_policy: str  # branch: the head's policy after the first decision
+    lc_temperature: float  # branch: the policy's target is softmax(Q / this)
+    lc_branch_policy: str  # branch: the lane-change policy after the first decision
 
     @classmethod
     def of(cls, config: ml_collections.ConfigDict, phase: str) -> PhaseSpec:
@@ -64,18 +64,14 @@ class PhaseSpec:
             raise ValueError(f"phase={phase!r} is invalid: must be one of {PHASES}")
         tc = config.train
         heads = PHASE_HEADS[phase]
-        branch = None
-        if phase == "lane_change" and tc.lc_estimator == "branch":
-            branch = "lc"
-        elif phase == "lane_keep" and tc.lk_estimator == "branch":
-            branch = "lk"
+        branch = tc.lc_estimator == "branch" and phase == "lane_change"
         total = tc.total_env_steps
         if phase == "lane_change" and tc.lc_env_steps > 0:
             total = tc.lc_env_steps  # the lane-change phase's own length
         num_updates = max(total // (tc.num_envs * tc.num_steps), 1)
         # The branch estimator fits its targets with num_epochs x num_minibatches Adam steps
         # per update with either algo (one step per update fits a classifier too slowly).
-        sgd = branch is not None or tc.algo == "ppo"
+        sgd = branch or tc.algo == "ppo"
         return cls(
             phase=phase,
             heads=heads,
@@ -93,8 +89,8 @@ class PhaseSpec:
             normalize_advantages=tc.normalize_advantages,
             entropy_coef=tc.entropy_coef,
             entropy_coef_end=tc.entropy_coef_end,
-            temperatures={"lc": tc.lc_temperature, "lk": tc.lk_temperature},
-            branch_policy=tc.lk_branch_policy if branch == "lk" else tc.lc_branch_policy,
+            lc_temperature=tc.lc_temperature,
+            lc_branch_policy=tc.lc_branch_policy,
         )
 
     @property
@@ -114,10 +110,9 @@ class PhaseSpec:
 
 
 def head_gamma(tc: ml_collections.ConfigDict, head: str) -> float:
-    """The discount of a head's returns: ``train.lc_gamma`` / ``train.lk_gamma`` where set
-    (>= 0), else ``train.gamma`` (Table 1's one discount)."""
-    own = tc.lc_gamma if head == "lc" else tc.lk_gamma
-    return float(own) if own >= 0 else float(tc.gamma)
+    """The discount of a head's returns: ``train.lc_gamma`` for the lane-change head where it is
+    set (>= 0), else ``train.gamma`` (the lane-keep head always; Table 1's one discount)."""
+    return float(tc.lc_gamma) if head == "lc" and tc.lc_gamma >= 0 else float(tc.gamma)
 
 
 def shard_runner(runner: Runner, mesh) -> Runner:

@@ -85,7 +85,7 @@ def make_train(config: ml_collections.ConfigDict, phase: str, mesh=None) -> Trai
         txs[f"{h}_actor"] = optimizer(tc.actor_lr, tc.max_grad_norm, tc.lr_schedule, opt_steps)
         txs[f"{h}_critic"] = optimizer(tc.critic_lr, tc.max_grad_norm, tc.lr_schedule, opt_steps)
     v_reset = jax.vmap(env.reset, in_axes=(0, 0))
-    rule = policy_gradient if spec.branch is None else branch
+    rule = branch if spec.branch else policy_gradient
     update = rule.make_update(spec, env, networks, phase_reward(phase), mesh)
 
     def init(key: jax.Array, params: dict | None = None) -> Runner:

@@ -88,9 +88,5 @@ def get_config() -> ml_collections.ConfigDict:
     c.train.lc_estimator = "branch"  # lane-change gradient: sampled path, or branch (all) [-]
     c.train.lc_temperature = 0.1  # branch: the policy's target is softmax(Q / this) [return]
     c.train.lc_branch_policy = "greedy"  # branch: lane-change policy after the first decision [-]
-    c.train.lk_estimator = "sampled"  # lane-keep: sampled (train.algo), or branch (all speeds) [-]
-    c.train.lk_temperature = 0.1  # lk branch: the policy's target is softmax(Q / this) [return]
-    c.train.lk_branch_policy = "greedy"  # lk branch: lane-keep policy after the first decision [-]
-    c.train.lk_gamma = -1.0  # the lane-keep head's discount (-1: train.gamma) [-]
     c.train.init_params = ""  # params.msgpack to start the first phase from ("": fresh) [-]
     return c
