@@ -14,9 +14,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from jaxplan.sim.scenarios import env_from_config, sample_training_params
 
 from jaxplan import config as cfglib
+from jaxplan.sim.distribution import env_from_config, sample_training_params
 from jaxplan.sim.types import lane_centres, nearest_lane
 
 

@@ -9,11 +9,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from jaxplan.sim.scenarios import env_from_config, sample_training_params
 
 from jaxplan import config as cfglib
 from jaxplan.evaluation import run
 from jaxplan.evaluation import stress as st
+from jaxplan.sim.distribution import env_from_config, sample_training_params
 from jaxplan.sim.validate import check_params
 
 N = 64  # scenes drawn per variant

@@ -31,7 +31,8 @@ import numpy as np
 from jaxplan.evaluation import metrics as mt
 from jaxplan.evaluation import scenarios as sc
 from jaxplan.evaluation.rollout import Trace, _decision
-from jaxplan.sim.env import COLLISION_KINDS, EnvState, TrafficEnv
+from jaxplan.sim.collision import COLLISION_KINDS
+from jaxplan.sim.env import EnvState, TrafficEnv
 from jaxplan.sim.traffic import occupied_lane_range
 from jaxplan.sim.types import EnvParams, HumanInput, Vehicles, wrap_ds
 
@@ -82,7 +83,7 @@ def human_scene(
         scen, idx = _with_car(scen, *CURVED_HUMAN), 2
     else:
         from jaxplan.evaluation.run import random_scene_params
-        from jaxplan.sim.scenarios import with_styles
+        from jaxplan.sim.distribution import with_styles
 
         lam_e, lam_c = sc.STYLES[style]
         params = with_styles(random_scene_params(base), lam_e, lam_c)
@@ -460,10 +461,13 @@ def evaluate_drive(
 def drive_figure(traces: dict[str, Trace], scen: sc.Scenario, idx: int):
     """Fig. 9's panels (:func:`jaxplan.viz.figures.fig9_interaction`) for a replayed drive."""
     import matplotlib.pyplot as plt
+    import numpy as np
 
+    from jaxplan.evaluation import metrics as mt
     from jaxplan.viz import figures as vf
 
-    fig = vf.fig9_interaction(traces, {}, scen, human=idx)
+    inc = {k: np.asarray(mt.action_increment(tr.a_tau, tr.a_n)) for k, tr in traces.items()}
+    fig = vf.fig9_interaction(traces, {}, scen, inc, human=idx)
     fig.suptitle(f"A recorded human drive replayed to each planner ({scen.name})")
     plt.close(fig)
     return fig

@@ -1,7 +1,7 @@
 """The stress stage (issue 35): the three planners in traffic the networks were not trained on.
 
 Every variant starts from the training distribution of the workdir's config
-(:func:`jaxplan.sim.scenarios.sample_training_params`: lane counts, ``v_ref``, roads with bends,
+(:func:`jaxplan.sim.distribution.sample_training_params`: lane counts, ``v_ref``, roads with bends,
 density, parked cars, obstacle scenes and walkers as training draws them) at the config's fixed
 style, as ``eval.py``'s random scenes, and pushes it out along one axis:
 
@@ -50,8 +50,9 @@ import numpy as np
 
 from jaxplan import config as cfglib
 from jaxplan.evaluation import run
-from jaxplan.sim.env import COLLISION_KINDS, TrafficEnv
-from jaxplan.sim.scenarios import env_from_config, sample_training_params
+from jaxplan.sim.collision import COLLISION_KINDS
+from jaxplan.sim.distribution import env_from_config, sample_training_params
+from jaxplan.sim.env import TrafficEnv
 from jaxplan.sim.types import EnvParams
 
 STRESS_SECONDS = 50.0  # length of a stress scene [s]

@@ -59,7 +59,7 @@ def load(workdir: str | pathlib.Path, planner: str):
     """
     from jaxplan.evaluation import planners as pl
     from jaxplan.evaluation.run import load_workdir, workdir_config
-    from jaxplan.sim.scenarios import env_from_config
+    from jaxplan.sim.distribution import env_from_config
 
     if planner not in PLANNERS:
         raise ValueError(f"planner={planner!r} is invalid: must be one of {', '.join(PLANNERS)}")

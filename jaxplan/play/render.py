@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from jaxplan.viz.figures import box_corners, to_global
+from jaxplan.viz.figures import box_corners
+from jaxplan.viz.traversal import global_pose as to_global
 
 WIDTH, ROAD_H, PANEL_H = 960, 250, 120
 HEIGHT = ROAD_H + PANEL_H

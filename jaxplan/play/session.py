@@ -25,7 +25,7 @@ import numpy as np
 from jaxplan.evaluation import human as hm
 from jaxplan.evaluation import scenarios as sc
 from jaxplan.play.control import Control, presses
-from jaxplan.sim.env import COLLISION_KINDS
+from jaxplan.sim.collision import COLLISION_KINDS
 from jaxplan.sim.types import HumanInput
 
 ROAD_END_MARGIN = 5.0  # an episode ends this far before the road's last station [m]
