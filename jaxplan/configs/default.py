@@ -61,10 +61,11 @@ def get_config() -> ml_collections.ConfigDict:
     c.train.num_steps = 10  # N_d, decisions per rollout before each update [-]
     c.train.total_env_steps = 2_000_000  # decisions per network (phase) [-]
     c.train.lc_env_steps = 6_000_000  # decisions of the lane-change phase (0: the above) [-]
-    # A phase stops before its length once its reward has plateaued: the mean of its last
-    # plateau_window chunks is no more than one standard error above the mean of the window
-    # before (jaxplan/experiment.py, plateaued); the lengths above are the caps.
-    c.train.plateau_window = 5  # chunks per window of that test; 0: every phase to its cap [-]
+    # plateau_window > 0: a phase stops before its length once its reward has plateaued (the
+    # mean of its last window of chunks is within one standard error of the window before;
+    # experiment.plateaued) and the lengths above are caps. Off in the default until three seeds
+    # show that the shorter phases drive as well (docs/experiments/plateau_and_seeds.md).
+    c.train.plateau_window = 0  # chunks per window of that test; 0: every phase to its cap [-]
     c.train.actor_lr = 1e-3  # alpha, actor learning rate (Adam) [-]
     c.train.critic_lr = 1e-3  # beta, critic learning rate (Adam) [-]
     c.train.lr_schedule = "constant"  # constant, or linear decay to 0 over the phase [-]
