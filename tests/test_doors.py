@@ -96,9 +96,8 @@ def _one_line(text: str, *words: str) -> None:
 @pytest.fixture(scope="module")
 def fake_workdir(tmp_path_factory):
     """A workdir as train.py leaves it, without training: the smoke config and fresh networks."""
-    from jaxplan.agents.a2c import Networks
-
     from jaxplan import experiment
+    from jaxplan.agents.networks import Networks
 
     wd = tmp_path_factory.mktemp("wd")
     cfg = cfglib.validate(cfglib.load("smoke"))

@@ -471,3 +471,23 @@ def drive_figure(traces: dict[str, Trace], scen: sc.Scenario, idx: int):
     fig.suptitle(f"A recorded human drive replayed to each planner ({scen.name})")
     plt.close(fig)
     return fig
+
+
+__all__ = [
+    "Drive",
+    "DriveError",
+    "check_drive_fits",
+    "compare",
+    "decision_keys",
+    "decision_program",
+    "drive_figure",
+    "evaluate_drive",
+    "human_deviation",
+    "human_gaps",
+    "human_scene",
+    "human_states",
+    "load_drive",
+    "replay",
+    "report_table",
+    "save_drive",
+]

@@ -15,7 +15,7 @@ from jaxplan.sim import features
 from jaxplan.sim.env import EnvState, TrafficEnv
 from jaxplan.sim.types import EnvParams
 
-__all__ = ["rollout", "rollout_batch", "Trace"]
+__all__ = ["rollout", "rollout_batch", "time_to_collision", "Trace"]
 
 
 @struct.dataclass

@@ -19,7 +19,16 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["COLUMNS", "aggregate", "load", "main", "speed_by_lambda_e", "sweep_rise", "table"]
+__all__ = [
+    "COLUMNS",
+    "aggregate",
+    "load",
+    "main",
+    "speed_by_lambda_e",
+    "speed_lines",
+    "sweep_rise",
+    "table",
+]
 
 # The columns of the printed table (every metric is in the returned dict).
 COLUMNS = (

@@ -400,3 +400,17 @@ def figure_numbers(res: dict[str, Any]) -> tuple[list[str], dict[str, list[float
         for p in planners
     }
     return names, rate, fault
+
+
+__all__ = [
+    "Variant",
+    "figure_numbers",
+    "run_stress",
+    "run_variant",
+    "stress_table",
+    "summarise",
+    "variant_env",
+    "variant_key",
+    "variant_params",
+    "variant_scenes",
+]

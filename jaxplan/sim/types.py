@@ -26,13 +26,14 @@ from jaxplan.params import ROAD_SAMPLES
 __all__ = [
     "Ego",
     "EnvParams",
+    "HumanInput",
+    "Pedestrians",
+    "Vehicles",
     "lane_centres",
     "lane_valid",
     "lateral_velocity",
     "nearest_lane",
-    "Pedestrians",
     "road_curvature",
-    "Vehicles",
     "wrap_ds",
 ]
 

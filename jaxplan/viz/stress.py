@@ -75,3 +75,8 @@ def collision_bars(
     ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
     return fig
+
+
+__all__ = [
+    "collision_bars",
+]

@@ -12,7 +12,12 @@ import sys
 
 import matplotlib
 
-__all__ = ["draw_road", "main", "traversal_figure"]
+__all__ = [
+    "draw_road",
+    "global_pose",
+    "main",
+    "traversal_figure",
+]
 
 matplotlib.use("Agg")
 import jax  # noqa: E402
