@@ -21,11 +21,14 @@ from __future__ import annotations
 
 import json
 import os
+import pathlib
 import statistics
 import sys
 import time
 
-from _cli import opt
+# The command-line helpers the diagnostic tools share (tools/_cli.py), not a copy of them.
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "tools"))
+from _cli import opt  # noqa: E402
 
 
 def main(argv: list[str]) -> dict:
