@@ -1,5 +1,6 @@
 """Command-line helpers shared by the tools and bench scripts that take a workdir and
-``--name=value`` options (imported as ``_cli``: a script's own directory is first on ``sys.path``)."""
+``--name=value`` options (imported as ``_cli``: a script's own directory, or tools/, is first
+on ``sys.path``)."""
 
 from __future__ import annotations
 
