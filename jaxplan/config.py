@@ -106,6 +106,7 @@ RULES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "candidates.speed_grid": (lambda x: x in ("paper", "centred"), "one of 'centred', 'paper'"),
     "candidates.emergency": (lambda x: isinstance(x, bool), "true or false"),
     "env.lane_change_check": (lambda x: isinstance(x, bool), "true or false"),
+    "env.walker_shield": (lambda x: isinstance(x, bool), "true or false"),
     "candidates.lane_actions": (
         lambda x: x in ("relative", "absolute"),
         "one of 'relative', 'absolute'",

@@ -95,6 +95,7 @@ EPISODE_SECONDS = 50.0  # H_d, episode length before truncation [s]
 EPISODE_DECISIONS = round(EPISODE_SECONDS / (DECISION_STEPS * PLANNING_PERIOD))  # H_d / T_d [-]
 REWARD_SPLIT = "modular"  # per-network rewards: paper, full, lc_full, modular (sim.reward) [-]
 LANE_CHANGE_CHECK = True  # the observation's path mask hides changes without eq. 22's gaps [-]
+WALKER_SHIELD = True  # the masks hide candidates that run into a walker's predicted path [-]
 ROAD_SAMPLES = 64  # default length of the road-curvature table road_kappa [-]
 RING_LENGTH = 400.0  # default period of the ring road [m]
 
@@ -457,6 +458,7 @@ def hash_view(obj: Mapping[str, Any]) -> dict[str, Any]:
 LATER_KEYS: dict[str, Any] = {
     "env.density_lo": 1.0,
     "env.lane_change_check": False,
+    "env.walker_shield": False,
     "train.lc_estimator": "sampled",
     "train.lc_temperature": 0.1,
     "train.lc_branch_policy": "sample",

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxplan.agents import losses
-from jaxplan.agents.networks import HEADS
+from jaxplan.agents.networks import HEADS, speed_mask
 from jaxplan.agents.rollout import Transition
 
 
@@ -107,7 +107,7 @@ def update_metrics(
         m.update({f"{h}_hist_{a}": frac[a] for a in range(n)})
         if h == "lc" and phase == "lane_keep":
             continue  # the path is the keep-lane rule, not a policy
-        mask = traj.obs.path_mask if h == "lc" else traj.obs.speed_mask
+        mask = traj.obs.path_mask if h == "lc" else speed_mask(traj.obs, traj.action[..., 0])
         m[f"{h}_entropy"] = traj.entropy[..., i].mean()
         m[f"{h}_entropy_norm"] = entropy_norm(traj.entropy[..., i], mask)
         if h in fits:

@@ -36,6 +36,7 @@ __all__ = [
     "log_prob",
     "masked_logits",
     "sample",
+    "speed_mask",
 ]
 
 NET_NAMES = ("lc_actor", "lc_critic", "lk_actor", "lk_critic")
@@ -260,9 +261,11 @@ class Networks:
         return masked_logits(self.lc_actor.apply(params["lc_actor"], obs.lc), obs.path_mask)
 
     def lk_logits(self, params: dict, obs: Observation, path: jax.Array | None = None):
-        """Lane-keep logits ``(..., C_s)`` given the chosen path (None: the lane-keeping path)."""
+        """Lane-keep logits ``(..., C_s)`` given the chosen path (None: the lane-keeping path),
+        the speeds masked by :func:`speed_mask` for it."""
         x = obs.lk if path is None else lk_input(obs, path)
-        return masked_logits(self.lk_actor.apply(params["lk_actor"], x), obs.speed_mask)
+        path = self.keep_idx if path is None else path
+        return masked_logits(self.lk_actor.apply(params["lk_actor"], x), speed_mask(obs, path))
 
     def logits(self, params: dict, obs: Observation, head: str, path=None) -> jax.Array:
         """The logits of ``head`` (``"lc"`` or ``"lk"``; the latter for ``path``)."""
@@ -281,6 +284,14 @@ class Networks:
         """
         path = greedy(self.lc_logits(params, obs))
         return jnp.stack([path, greedy(self.lk_logits(params, obs, path))], axis=-1)
+
+
+def speed_mask(obs: Observation, path: jax.Array | int) -> jax.Array:
+    """``(..., C_s)`` bool: the speeds allowed on path candidate ``path`` (``(...)``): feasible
+    (``obs.speed_mask``) and clear of the walkers on that path (``obs.walker_clear``)."""
+    idx = jnp.broadcast_to(jnp.asarray(path, jnp.int32), obs.path_mask.shape[:-1])
+    row = jnp.take_along_axis(obs.walker_clear, idx[..., None, None], axis=-2)[..., 0, :]
+    return obs.speed_mask & row
 
 
 def lk_input(obs: Observation, path: jax.Array) -> jax.Array:

@@ -227,7 +227,7 @@ def behaviour(env: TrafficEnv, networks: Networks, params: dict, phase: str, mod
                 continue
             logits = networks.logits(params, obs, head, path=actions[0] if i else None)
             if mode == "random" and head in trained:
-                mask = obs.path_mask if head == "lc" else obs.speed_mask
+                mask = obs.path_mask if head == "lc" else nets.speed_mask(obs, actions[0])
                 logits = nets.masked_logits(jnp.zeros(mask.shape, jnp.float32), mask)
             if mode in ("sample", "random") and head in trained:
                 a = nets.sample(keys[i], logits)

@@ -46,4 +46,5 @@ def get_config():
     c.env.obstacle_prob = 0.0  # no obstacle scenes [-]
     c.env.walker_lane_prob = 0.0  # walkers on the footway only [-]
     c.env.lane_change_check = False  # the networks may pick any path to an existing lane [-]
+    c.env.walker_shield = False  # nor is a candidate hidden for the walkers [-]
     return c

@@ -15,6 +15,8 @@ import jax.numpy as jnp
 from jaxplan.sim.fastmath import sin_cos, wrap_ds
 from jaxplan.sim.types import Ego, EnvParams, Pedestrians, Vehicles
 
+STANDING = 0.1  # an ego slower than this stands: a walker that touches it walked into it [m/s]
+
 # Kinds of the first collision of a decision (info["collision_kind"]); see collision_kind().
 COLLISION_KINDS = ("none", "front", "rear", "side", "pedestrian", "parked", "offroad")
 
@@ -178,6 +180,37 @@ def ego_collision(
     return jnp.any(with_vehicle) | jnp.any(with_ped), with_vehicle, with_ped
 
 
+def walker_contact(
+    s: jax.Array,
+    l: jax.Array,
+    yaw: jax.Array,
+    peds_s: jax.Array,
+    peds_l: jax.Array,
+    peds: Pedestrians,
+    params: EnvParams,
+) -> jax.Array:
+    """Whether an ego body at ``(s, l, yaw)`` touches any active pedestrian disc at
+    ``(peds_s, peds_l)``, as :func:`ego_collision` decides a pedestrian contact.
+
+    Args:
+        s, l, yaw: ego poses, any shape ``(...)`` [m, m, rad].
+        peds_s, peds_l: the pedestrians' centres, ``(..., M)`` (broadcast against the poses
+            with a trailing pedestrian axis) [m].
+        peds: the pedestrians (``radius``, ``active``: ``(M,)``).
+        params: ``ring_length``, ``ego_length``, ``ego_half_width`` are used.
+
+    Returns:
+        ``(...)`` bool.
+    """
+    sin, cos = sin_cos(jnp.asarray(yaw, jnp.float32)[..., None])
+    dx = wrap_ds(peds_s - jnp.asarray(s)[..., None], params.ring_length)
+    dy = peds_l - jnp.asarray(l)[..., None]
+    x, y = dx * cos + dy * sin, -dx * sin + dy * cos
+    hl, hw = 0.5 * params.ego_length, params.ego_half_width
+    ex, ey = x - jnp.clip(x, -hl, hl), y - jnp.clip(y, -hw, hw)
+    return jnp.any(peds.active & (ex**2 + ey**2 < peds.radius**2), axis=-1)
+
+
 def off_road(
     l: jax.Array,
     yaw: jax.Array,
@@ -220,10 +253,12 @@ def collision_kind(
     """Kind of a contact (index into :data:`COLLISION_KINDS`) and whether the ego caused it.
 
     A pedestrian, then a parked car, then the first moving vehicle touched, then leaving the
-    road. With a moving vehicle the contact is *front* (the ego runs into it: ego at fault) or
-    *rear* (it runs into the ego) when the bodies overlap less along the road than across it
-    (axis-aligned penetration depths), else *side*, caused by whichever moves towards the other
-    faster across the road.
+    road. A pedestrian contact is the ego's fault unless the ego stands (speed below
+    :data:`STANDING`: the walker walked into it); a parked car's always. With a moving
+    vehicle the contact is *front* (the ego runs into it: ego at fault) or *rear* (it runs
+    into the ego) when the bodies overlap less along the road than across it (axis-aligned
+    penetration depths), else *side*, caused by whichever moves towards the other faster
+    across the road.
     """
     k = jnp.argmax(with_v)
     ds = wrap_ds(others.s[k] - ego.s, params.ring_length)
@@ -242,5 +277,7 @@ def collision_kind(
     kind = jnp.where(
         ped, 4, jnp.where(parked, 5, jnp.where(any_v, kind_v, jnp.where(out, 6, 0)))
     ).astype(jnp.int32)
-    fault = jnp.where(ped | parked, True, jnp.where(any_v, fault_v, out))
+    fault = jnp.where(
+        ped, ego.v >= STANDING, jnp.where(parked, True, jnp.where(any_v, fault_v, out))
+    )
     return kind, fault

@@ -57,6 +57,7 @@ def env_from_config(cfg: ml_collections.ConfigDict) -> tuple[TrafficEnv, EnvPara
         reward_split=r.split,
         lane_actions=c.lane_actions,
         lane_change_check=bool(e.lane_change_check),
+        walker_shield=bool(e.walker_shield),
     )
     # Every settable EnvParams field by its config key (jaxplan/params.py); the curvature table
     # of the (straight) ring is the one internal field that depends on the config.

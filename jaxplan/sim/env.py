@@ -34,7 +34,7 @@ from jaxplan.planning.candidates import (
     station_profile,
 )
 from jaxplan.sim import features, reward
-from jaxplan.sim.collision import collision_kind, ego_collision, off_road
+from jaxplan.sim.collision import collision_kind, ego_collision, off_road, walker_contact
 from jaxplan.sim.fastmath import (
     materialise,
     ring_mod,
@@ -49,6 +49,7 @@ from jaxplan.sim.traffic import (
     pedestrians_step,
     safe_speed,
     traffic_step,
+    walker_lateral_at,
 )
 from jaxplan.sim.types import (
     Ego,
@@ -85,6 +86,7 @@ class EnvConfig:
     reward_split: str = table.REWARD_SPLIT  # per-network rewards, see jaxplan.sim.reward [-]
     lane_actions: str = table.LANE_ACTIONS  # path i = lane offset i - (C_p - 1) / 2, or "absolute"
     lane_change_check: bool = table.LANE_CHANGE_CHECK  # the path mask hides unsafe changes [-]
+    walker_shield: bool = table.WALKER_SHIELD  # the masks hide candidates that hit a walker [-]
 
     def __post_init__(self):
         checks = [
@@ -325,6 +327,33 @@ class TrafficEnv:
         speed_mask = (a_n <= params.max_lat_accel) | (jnp.arange(a_n.shape[0]) == 0)
         return path_mask, speed_mask
 
+    def walker_clear(
+        self, state: EnvState, params: EnvParams, path_mask: jax.Array, speed_mask: jax.Array
+    ) -> jax.Array:
+        """``(C_p, C_s)`` bool: the allowed candidates that keep clear of the walkers.
+
+        Every candidate of the grid (eq. 11) is followed over its horizon, sample by sample,
+        against each pedestrian's predicted position (its velocity along the road kept, its
+        lateral walk by :func:`~jaxplan.sim.traffic.walker_lateral_at`: a free walker turns
+        back at its turn-around points, a crossing one walks on to the far kerb, a waiting one
+        waits), with the body contact of :func:`~jaxplan.sim.collision.ego_collision`. The
+        candidates without a contact within the horizon are clear; where every allowed one
+        (``path_mask x speed_mask``) has a contact, those whose first contact comes last. So
+        the result always holds an allowed candidate, and only allowed ones.
+        """
+        spec = self.cfg.spec
+        grid = self.candidates(state, params)  # (Cp, Cs, K), sample k at k T_p
+        peds = state.peds
+        t = jnp.arange(grid.s.shape[-1], dtype=jnp.float32) * spec.dt  # (K,)
+        p_s = peds.s[None, :] + jnp.where(peds.active, peds.vs, 0.0)[None, :] * t[:, None]
+        p_l = jax.vmap(lambda tk: walker_lateral_at(peds, tk))(t)  # (K, M)
+        touch = walker_contact(grid.s, grid.l, grid.yaw, p_s, p_l, peds, params)  # (Cp, Cs, K)
+        k_max = touch.shape[-1]
+        first = jnp.where(jnp.any(touch, -1), jnp.argmax(touch, -1), k_max)  # (Cp, Cs)
+        allowed = path_mask[:, None] & speed_mask[None, :]
+        best = jnp.max(jnp.where(allowed, first, -1))
+        return allowed & (first >= best)
+
     @traced_once
     def observe(self, state: EnvState, params: EnvParams) -> features.Observation:
         cfg = self.cfg
@@ -339,7 +368,7 @@ class TrafficEnv:
         targets = jnp.clip(self.path_lanes(ego, params)[0], 0, params.num_lanes - 1)
         # The lateral quartic of the uniform-motion candidate (eq. 4 with eq. 8's span v T).
         span = ego.v * sin_cos(ego.yaw)[1] * cfg.spec.horizon_steps * cfg.spec.dt
-        return features.observe(
+        obs = features.observe(
             ego,
             state.others,
             state.peds,
@@ -356,6 +385,10 @@ class TrafficEnv:
             gap_check=cfg.lane_change_check,
             sur=sur,
         )
+        if cfg.walker_shield:
+            clear = self.walker_clear(state, params, obs.path_mask, obs.speed_mask)
+            obs = obs.replace(path_mask=jnp.any(clear, axis=-1), walker_clear=clear)
+        return obs
 
     # ----------------------------------------------------------------------------- reset
     def reset(self, key: jax.Array, params: EnvParams):

@@ -65,6 +65,8 @@ class Observation:
     lk_paths: jax.Array  # (C_p, LK_DIM) lane-keep input for each path candidate (lk_for_paths)
     path_mask: jax.Array  # (C_p,) bool: path candidates that end in an existing lane
     speed_mask: jax.Array  # (C_s,) bool: feasible speed candidates (lateral acceleration)
+    # (C_p, C_s) bool: candidates clear of the walkers (env.walker_shield; all True when off)
+    walker_clear: jax.Array
 
 
 LK_DIM = 16 + len(CURVE_AHEAD) + 1
@@ -464,7 +466,15 @@ def observe(
         lambda lanes, front_in, tgt: _lk_input(sur, ego, params, occ, lanes, front_in, tgt, curve)
     )(lanes_i, in_path, path_targets)
     lk = lk_paths[keep_idx]
-    return Observation(lc=lc, lk=lk, lk_paths=lk_paths, path_mask=path_mask, speed_mask=speed_mask)
+    clear = jnp.ones(path_mask.shape + speed_mask.shape, bool)
+    return Observation(
+        lc=lc,
+        lk=lk,
+        lk_paths=lk_paths,
+        path_mask=path_mask,
+        speed_mask=speed_mask,
+        walker_clear=clear,
+    )
 
 
 def path_corridor(
