@@ -2,7 +2,8 @@
 
     jaxplan-eval --workdir=DIR [--only=curved,interaction,random,sweep,figures,stress]
                  [--num_scenes=10000] [--sweep_scenes=1000] [--stress_scenes=10000]
-                 [--stress_decisions=N] [--no_gif] [--gif_frames=N]
+                 [--stress_decisions=N] [--stress_variants=pedestrians,hard,...]
+                 [--no_gif] [--gif_frames=N]
                  [--no_progress] [--random_decisions=N] [--sweep_grid=10] [--sweep_decisions=40]
                  [--curved_decisions=N] [--sweep_planners=learned[,rule-based,IDM+MOBIL]]
                  [--seed=0] [--out=eval] [--config.KEY=VALUE ...]
@@ -17,7 +18,8 @@ the learned one; ``learned,rule-based`` adds the greedy eq. 21 planner as a refe
 ``sweep_speed.png`` plots each one's mean speed against lambda_e);
 ``--gif_frames=N`` keeps each GIF's first N frames (default: every decision of the scene).
 ``--only=stress`` runs the stress stage (jaxplan.evaluation.stress: nine traffic variants beyond
-the training distribution, ``--stress_scenes`` each, ``--stress_decisions`` long, default 50 s),
+the training distribution, ``--stress_scenes`` each, ``--stress_decisions`` long, default 50 s;
+``--stress_variants`` picks some of them),
 which the default run leaves out; ``stress.png`` and a table in metrics.md show it.
 ``--config.KEY=VALUE`` evaluates the trained networks under a changed config (scenes, reward,
 ``env.lane_change_check``; not the networks' shapes), best with ``--out=NAME`` so the results go
@@ -38,6 +40,7 @@ __all__ = ["INTS", "OPTIONS", "USAGE", "main"]
 USAGE = (
     "usage: python eval.py --workdir=DIR [--only=curved,interaction,random,sweep,figures,stress] "
     "[--num_scenes=N] [--sweep_scenes=N] [--stress_scenes=N] [--stress_decisions=N] "
+    "[--stress_variants=V,...] "
     "[--no_gif] [--gif_frames=N] [--no_progress] "
     "[--random_decisions=N] [--sweep_grid=N] [--sweep_decisions=N] [--curved_decisions=N] "
     "[--sweep_planners=learned,rule-based,IDM+MOBIL] [--seed=N] [--out=NAME] "
@@ -63,6 +66,7 @@ OPTIONS = (
     "human",
     "stress_scenes",
     "stress_decisions",
+    "stress_variants",
 )
 # Integer options: (smallest, largest) allowed value and how the message says it.
 INTS = {
@@ -135,6 +139,8 @@ def main(argv: list[str] | None = None) -> int:
         overrides = {k[len("config.") :]: v for k, v in opts.items() if k.startswith("config.")}
         if "sweep_planners" in opts:
             ints["sweep_planners"] = tuple(opts["sweep_planners"].split(","))
+        if "stress_variants" in opts:
+            ints["stress_variants"] = tuple(opts["stress_variants"].split(","))
         res = run.evaluate(
             opts["workdir"],
             only=only,

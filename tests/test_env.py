@@ -40,7 +40,7 @@ ENV = TrafficEnv(
     )
 )
 DEFAULT_ENV = TrafficEnv(
-    EnvConfig(reward_split="paper", lane_change_check=False)
+    EnvConfig(reward_split="paper", lane_change_check=False, walker_shield=False)
 )  # the default grid
 CFG = ENV.cfg
 N, M, LANES = CFG.max_vehicles, CFG.max_pedestrians, CFG.max_lanes

@@ -65,7 +65,9 @@ def scene(env, base, ego_v, ego_lane, walkers, far_car=True):
         radius=jnp.full(m, RADIUS),
         active=jnp.arange(m) < len(walkers),
     )
-    others = sc._vehicles([(S0 - 300.0, -0.5 * LW, 0.0, 0.0, True, 1.0)], env.cfg.max_vehicles, 2, base)
+    others = sc._vehicles(
+        [(S0 - 300.0, -0.5 * LW, 0.0, 0.0, True, 1.0)], env.cfg.max_vehicles, 2, base
+    )
     ego = sc._ego(S0, (0.5 - ego_lane) * LW, ego_v, ego_lane)
     return EnvState(ego=ego, others=others, peds=peds, t=jnp.int32(0))
 

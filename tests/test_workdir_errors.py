@@ -447,6 +447,8 @@ def test_eval_config_overrides_go_to_their_own_folder(copy, capsys):
         ("--config.env.lane_change_check=maybe", ["env.lane_change_check"]),
         ("--sweep_planners=learned,greedy", ["'greedy'", "rule-based", "IDM+MOBIL"]),
         ("--sweep_planners=learned,learned", ["('learned', 'learned')", "each once"]),
+        ("--stress_variants=hard,fog", ["'fog'", "pedestrians", "each once"]),
+        ("--stress_variants=hard,hard", ["('hard', 'hard')", "each once"]),
     ],
 )
 def test_eval_bad_out_or_override_is_one_line_error(arg, words, copy, capsys):

@@ -542,6 +542,18 @@ def _summ(values: np.ndarray) -> dict[str, float]:
     return {"mean": float(np.mean(values)), "std": float(np.std(values))}
 
 
+def _some_of(chosen: tuple[str, ...], names: tuple[str, ...], what: str, option: str, which: str):
+    """``chosen`` (option ``option``) if it is one or more of ``names``, each once; else a
+    one-line ValueError."""
+    bad = [c for c in chosen if c not in names]
+    if bad or not chosen or len(set(chosen)) != len(chosen):
+        head = f"unknown {what} {bad[0]!r}" if bad else f"{option}={chosen!r}"
+        raise ValueError(
+            f"{head} is invalid: {which} are one or more of {', '.join(names)}, each once"
+        )
+    return chosen
+
+
 def evaluate(
     workdir: str | pathlib.Path,
     only: tuple[str, ...] = EXPERIMENTS,
@@ -560,6 +572,7 @@ def evaluate(
     sweep_planners: tuple[str, ...] = ("learned",),
     stress_scenes: int = 10_000,
     stress_decisions: int | None = None,
+    stress_variants: tuple[str, ...] | None = None,
 ) -> dict[str, Any]:
     """Runs the selected experiments and writes ``workdir/eval/`` (see module docstring).
 
@@ -587,18 +600,20 @@ def evaluate(
             every sweep result of an earlier evaluation in the same folder.
         stress_scenes: scenes per variant of the stress stage (``only`` with ``"stress"``).
         stress_decisions: decisions per stress scene (None: ``stress.STRESS_SECONDS``).
+        stress_variants: the stress stage's variants (of ``stress.VARIANTS``; None: all).
     """
     bad = [o for o in only if o not in EXPERIMENTS + OPTIONAL]
     if bad:
         allowed = ", ".join(EXPERIMENTS + OPTIONAL)
         raise ValueError(f"unknown experiment {bad[0]!r}: choose from {allowed}")
-    sweep_planners = tuple(sweep_planners)
-    bad = [p for p in sweep_planners if p not in PLANNERS]
-    if bad or not sweep_planners or len(set(sweep_planners)) != len(sweep_planners):
-        what = f"unknown planner {bad[0]!r}" if bad else f"sweep_planners={sweep_planners!r}"
-        raise ValueError(
-            f"{what} is invalid: the sweep's planners are one or more of {', '.join(PLANNERS)}, "
-            "each once"
+    sweep_planners = _some_of(
+        tuple(sweep_planners), PLANNERS, "planner", "sweep_planners", "the sweep's planners"
+    )
+    if stress_variants is not None:
+        from jaxplan.evaluation.stress import VARIANTS
+
+        _some_of(
+            tuple(stress_variants), tuple(VARIANTS), "variant", "stress_variants", "the variants"
         )
     wd = pathlib.Path(workdir)
     if not out or pathlib.PurePath(out).name != out or out in (".", ".."):
@@ -616,6 +631,7 @@ def evaluate(
         "sweep_planners": sweep_planners,
         "stress_scenes": stress_scenes,
         "stress_decisions": stress_decisions,
+        "stress_variants": stress_variants,
         "curved_seconds": (
             sc.CURVED_DURATION
             if curved_decisions is None
@@ -744,10 +760,10 @@ def _run_experiments(out_dir, env, base, programs, only, sizes, seed, prog, cfg=
     if "stress" in only:
         from jaxplan.evaluation import stress
 
-        n, variants = sizes["stress_scenes"], tuple(stress.VARIANTS)
+        n, variants = sizes["stress_scenes"], sizes["stress_variants"] or tuple(stress.VARIANTS)
         with prog.stage("stress", f"{len(variants)} variants x {n} scenes x 3 planners"):
             results["stress"] = stress.run_stress(
-                cfg, programs, key, n, sizes["stress_decisions"], note=prog.note
+                cfg, programs, key, n, sizes["stress_decisions"], variants, note=prog.note
             )
             figs["stress"] = results["stress"]
 
