@@ -3,6 +3,7 @@
     jaxplan-eval --workdir=DIR [--only=curved,interaction,random,sweep,figures,stress]
                  [--num_scenes=10000] [--sweep_scenes=1000] [--stress_scenes=10000]
                  [--stress_decisions=N] [--stress_variants=pedestrians,hard,...]
+                 [--stress_planners=learned,learned+check,rule-based,IDM+MOBIL]
                  [--no_gif] [--gif_frames=N]
                  [--no_progress] [--random_decisions=N] [--sweep_grid=10] [--sweep_decisions=40]
                  [--curved_decisions=N] [--sweep_planners=learned[,rule-based,IDM+MOBIL]]
@@ -19,7 +20,8 @@ the learned one; ``learned,rule-based`` adds the greedy eq. 21 planner as a refe
 ``--gif_frames=N`` keeps each GIF's first N frames (default: every decision of the scene).
 ``--only=stress`` runs the stress stage (jaxplan.evaluation.stress: nine traffic variants beyond
 the training distribution, ``--stress_scenes`` each, ``--stress_decisions`` long, default 50 s;
-``--stress_variants`` picks some of them),
+``--stress_variants`` picks some of them, ``--stress_planners`` the planners: the three, or
+``learned+check`` as well, the learned planner behind the rule-based planner's safety check),
 which the default run leaves out; ``stress.png`` and a table in metrics.md show it.
 ``--config.KEY=VALUE`` evaluates the trained networks under a changed config (scenes, reward,
 ``env.lane_change_check``; not the networks' shapes), best with ``--out=NAME`` so the results go
@@ -40,7 +42,7 @@ __all__ = ["INTS", "OPTIONS", "USAGE", "main"]
 USAGE = (
     "usage: python eval.py --workdir=DIR [--only=curved,interaction,random,sweep,figures,stress] "
     "[--num_scenes=N] [--sweep_scenes=N] [--stress_scenes=N] [--stress_decisions=N] "
-    "[--stress_variants=V,...] "
+    "[--stress_variants=V,...] [--stress_planners=P,...] "
     "[--no_gif] [--gif_frames=N] [--no_progress] "
     "[--random_decisions=N] [--sweep_grid=N] [--sweep_decisions=N] [--curved_decisions=N] "
     "[--sweep_planners=learned,rule-based,IDM+MOBIL] [--seed=N] [--out=NAME] "
@@ -67,6 +69,7 @@ OPTIONS = (
     "stress_scenes",
     "stress_decisions",
     "stress_variants",
+    "stress_planners",
 )
 # Integer options: (smallest, largest) allowed value and how the message says it.
 INTS = {
@@ -139,8 +142,9 @@ def main(argv: list[str] | None = None) -> int:
         overrides = {k[len("config.") :]: v for k, v in opts.items() if k.startswith("config.")}
         if "sweep_planners" in opts:
             ints["sweep_planners"] = tuple(opts["sweep_planners"].split(","))
-        if "stress_variants" in opts:
-            ints["stress_variants"] = tuple(opts["stress_variants"].split(","))
+        for name in ("stress_variants", "stress_planners"):
+            if name in opts:
+                ints[name] = tuple(opts[name].split(","))
         res = run.evaluate(
             opts["workdir"],
             only=only,

@@ -438,14 +438,15 @@ def evaluate_drive(
         DriveError: a bad drive file or one from another scene; ValueError / OSError: a bad
         workdir.
     """
-    from jaxplan.evaluation.run import load_workdir, make_planners
+    from jaxplan.evaluation.run import PLANNERS, load_workdir, make_planners
     from jaxplan.io.workdir import atomic_write
 
     drive = load_drive(path)
     _, env, base, nets, net_params = load_workdir(workdir)
     duration = drive.num_decisions * env.cfg.decision_period
     scen, idx = human_scene(drive.scenario, env, base, drive.style, drive.seed, duration)
-    traces, report = compare(env, make_planners(scen.env, nets, net_params), scen, idx, drive)
+    every = make_planners(scen.env, nets, net_params)
+    traces, report = compare(env, {k: every[k] for k in PLANNERS}, scen, idx, drive)
     stem = pathlib.Path(path).stem
     out_dir = pathlib.Path(workdir) / out
     out_dir.mkdir(exist_ok=True)

@@ -9,6 +9,8 @@ scenario (``jax.vmap`` it over scenarios):
   checking safety (eqs. 22-23) and collisions along the whole candidate against a prediction
   of the others (:func:`predict_others`), and takes the best that does not collide (greedy:
   each moment optimal; docs/paper_notes.md, "The rule-based planner");
+* :func:`checked_planner`: the learned planner behind the rule-based planner's safety check
+  (the networks decide among the candidates that check finds free of contact);
 * :func:`idm_mobil_planner`: the classic rule-based driver: IDM for the speed and MOBIL for the
   lane, mapped onto the nearest candidate so that it drives with the same kinematics.
 """
@@ -41,6 +43,7 @@ __all__ = [
     "COLLIDES",
     "RAW_FLOOR",
     "candidate_scores",
+    "checked_planner",
     "idm_mobil_planner",
     "keep_lane_planner",
     "learned_planner",
@@ -278,6 +281,16 @@ def candidate_scores(env: TrafficEnv, state: EnvState, params: EnvParams) -> dic
     }
 
 
+def _best(sc: dict, cs: int) -> jax.Array:
+    """The rule-based planner's pick of :func:`candidate_scores`' ``sc``: the largest ``rank``;
+    of candidates within ``1e-6`` of it (a tie) the safer (larger ``safety_raw``), then the
+    lowest index. ``(2,)`` int32 ``(path, speed)``."""
+    rank = sc["rank"].reshape(-1)
+    tie = rank >= jnp.max(rank) - 1e-6
+    flat = jnp.argmax(jnp.where(tie, sc["safety_raw"].reshape(-1), -jnp.inf))
+    return jnp.stack([flat // cs, flat % cs]).astype(jnp.int32)
+
+
 def rule_based_planner(env: TrafficEnv) -> Planner:
     """The paper's rule-based baseline: the best candidate of :func:`candidate_scores`.
 
@@ -287,12 +300,38 @@ def rule_based_planner(env: TrafficEnv) -> Planner:
 
     def plan(key, obs, state, params):
         del key, obs
+        return _best(candidate_scores(env, state, params), env.cfg.spec.num_speed_total)
+
+    return plan
+
+
+def checked_planner(env: TrafficEnv, networks: Networks, net_params: dict) -> Planner:
+    """The learned planner behind the rule-based planner's safety check (a shield).
+
+    Every candidate is followed over its horizon against :func:`predict_others` as the
+    rule-based planner follows it (:func:`candidate_scores`: any contact with a vehicle, a
+    pedestrian or the road's edge). The networks decide as :func:`learned_planner` does, among
+    the candidates without a contact that the observation's masks allow (the lane-change
+    network over the paths that hold one, the lane-keep network over that path's); where the
+    masks allow none, among every candidate without a contact; where every candidate has a
+    contact, the rule-based planner's pick (the latest, then the safest contact). It costs a
+    rule-based decision and a learned one.
+    """
+    cs = env.cfg.spec.num_speed_total
+
+    def plan(key, obs, state, params):
+        del key
         sc = candidate_scores(env, state, params)
-        rank = sc["rank"].reshape(-1)
-        tie = rank >= jnp.max(rank) - 1e-6
-        flat = jnp.argmax(jnp.where(tie, sc["safety_raw"].reshape(-1), -jnp.inf))
-        cs = env.cfg.spec.num_speed_total
-        return jnp.stack([flat // cs, flat % cs]).astype(jnp.int32)
+        free = ~sc["collides"] & jnp.isfinite(sc["total"])  # (C_p, C_s)
+        allowed = obs.path_mask[:, None] & obs.speed_mask[None, :] & obs.walker_clear
+        ok = jnp.where(jnp.any(free & allowed), free & allowed, free)
+        rule = _best(sc, cs)
+        pick = (jnp.arange(ok.shape[0])[:, None] == rule[0]) & (jnp.arange(cs)[None, :] == rule[1])
+        ok = jnp.where(jnp.any(ok), ok, pick)
+        lc = networks.lc_actor.apply(net_params["lc_actor"], obs.lc)
+        path = nets.greedy(nets.masked_logits(lc, jnp.any(ok, axis=-1)))
+        lk = networks.lk_actor.apply(net_params["lk_actor"], nets.lk_input(obs, path))
+        return jnp.stack([path, nets.greedy(nets.masked_logits(lk, ok[path]))]).astype(jnp.int32)
 
     return plan
 

@@ -41,6 +41,7 @@ from jaxplan.sim.types import EnvParams
 __all__ = [
     "EVAL_PARKED_PROB",
     "EXPERIMENTS",
+    "EXTRA_PLANNERS",
     "PLANNERS",
     "RUN_ORDER",
     "batched_decision_times",
@@ -49,6 +50,7 @@ __all__ = [
     "evaluate",
     "load_workdir",
     "make_planners",
+    "network_planner",
     "Programs",
     "Progress",
     "random_scene_params",
@@ -59,6 +61,9 @@ __all__ = [
 ]
 
 PLANNERS = ("learned", "rule-based", "IDM+MOBIL")
+# Planners an evaluation runs only when asked (eval.py --stress_planners): the learned planner
+# behind the rule-based planner's safety check (planners.checked_planner).
+EXTRA_PLANNERS = ("learned+check",)
 EXPERIMENTS = ("curved", "interaction", "random", "sweep", "figures")  # the default run
 OPTIONAL = ("stress",)  # run only when --only names them (evaluation.stress: issue 35)
 RUN_ORDER = ("interaction", "curved", "random", "sweep", "stress")  # as _run_experiments runs
@@ -108,11 +113,22 @@ def load_workdir(workdir: str | pathlib.Path, overrides: dict[str, str] | None =
 
 
 def make_planners(env: TrafficEnv, nets: Networks, params: dict) -> dict:
+    """Every planner by name: :data:`PLANNERS` and :data:`EXTRA_PLANNERS`."""
     return {
         "learned": pl.learned_planner(nets, params),
         "rule-based": pl.rule_based_planner(env),
         "IDM+MOBIL": pl.idm_mobil_planner(env),
+        "learned+check": pl.checked_planner(env, nets, params),
     }
+
+
+def network_planner(env: TrafficEnv, name: str, nets: Networks, params: dict):
+    """Planner ``name`` of the networks with ``params``, or None for a planner without them."""
+    if name == "learned":
+        return pl.learned_planner(nets, params)
+    if name == "learned+check":
+        return pl.checked_planner(env, nets, params)
+    return None
 
 
 class BoundProgram:
@@ -210,11 +226,11 @@ class Programs:
         weights as constants each workdir compiled its own: docs/experiments/perf_history.md,
         "2026-12-20 late").
         """
-        if name != "learned":
+        if network_planner(env, name, self.nets, self.net_params) is None:
             plan = self.planners(env)[name]
             return jax.jit(lambda *args: body(plan, *args))
         nets = self.nets
-        jitted = jax.jit(lambda np_, *args: body(pl.learned_planner(nets, np_), *args))
+        jitted = jax.jit(lambda np_, *args: body(network_planner(env, name, nets, np_), *args))
         return BoundProgram(jitted, self.net_params)
 
     def rollout(self, env: TrafficEnv, name: str, num_decisions: int):
@@ -573,6 +589,7 @@ def evaluate(
     stress_scenes: int = 10_000,
     stress_decisions: int | None = None,
     stress_variants: tuple[str, ...] | None = None,
+    stress_planners: tuple[str, ...] = PLANNERS,
 ) -> dict[str, Any]:
     """Runs the selected experiments and writes ``workdir/eval/`` (see module docstring).
 
@@ -601,6 +618,8 @@ def evaluate(
         stress_scenes: scenes per variant of the stress stage (``only`` with ``"stress"``).
         stress_decisions: decisions per stress scene (None: ``stress.STRESS_SECONDS``).
         stress_variants: the stress stage's variants (of ``stress.VARIANTS``; None: all).
+        stress_planners: the stress stage's planners (of :data:`PLANNERS` and
+            :data:`EXTRA_PLANNERS`).
     """
     bad = [o for o in only if o not in EXPERIMENTS + OPTIONAL]
     if bad:
@@ -608,6 +627,13 @@ def evaluate(
         raise ValueError(f"unknown experiment {bad[0]!r}: choose from {allowed}")
     sweep_planners = _some_of(
         tuple(sweep_planners), PLANNERS, "planner", "sweep_planners", "the sweep's planners"
+    )
+    stress_planners = _some_of(
+        tuple(stress_planners),
+        PLANNERS + EXTRA_PLANNERS,
+        "planner",
+        "stress_planners",
+        "the stress stage's planners",
     )
     if stress_variants is not None:
         from jaxplan.evaluation.stress import VARIANTS
@@ -632,6 +658,7 @@ def evaluate(
         "stress_scenes": stress_scenes,
         "stress_decisions": stress_decisions,
         "stress_variants": stress_variants,
+        "stress_planners": stress_planners,
         "curved_seconds": (
             sc.CURVED_DURATION
             if curved_decisions is None
@@ -761,9 +788,17 @@ def _run_experiments(out_dir, env, base, programs, only, sizes, seed, prog, cfg=
         from jaxplan.evaluation import stress
 
         n, variants = sizes["stress_scenes"], sizes["stress_variants"] or tuple(stress.VARIANTS)
-        with prog.stage("stress", f"{len(variants)} variants x {n} scenes x 3 planners"):
+        names = sizes["stress_planners"]
+        with prog.stage("stress", f"{len(variants)} variants x {n} scenes x {len(names)} planners"):
             results["stress"] = stress.run_stress(
-                cfg, programs, key, n, sizes["stress_decisions"], variants, note=prog.note
+                cfg,
+                programs,
+                key,
+                n,
+                sizes["stress_decisions"],
+                variants,
+                note=prog.note,
+                planners=names,
             )
             figs["stress"] = results["stress"]
 
