@@ -1,13 +1,14 @@
 """The decisions before each of the learned planner's collisions in a stress variant.
 
     PYTHONPATH=. python tools/stress_trace.py WORKDIR [--variant=pedestrians] [--kind=pedestrian]
-        [--scenes=200] [--decisions=40] [--seed=0] [--show=6] [--before=6] [--config.KEY=VALUE]
+        [--scenes=200] [--decisions=40] [--seed=0] [--show=6] [--before=6] [--planner=learned]
+        [--config.KEY=VALUE]
 
 Draws the stage's scenes of ``--variant`` (``jaxplan.evaluation.stress.variant_scenes`` with
 ``PRNGKey(seed)``: the scenes ``eval.py --only=stress --seed=SEED`` and the suite's exam run),
-rolls the learned planner out over them, and for the first ``--show`` scenes that end in a
-``--kind`` collision prints, for the ``--before`` decisions up to it: the ego's speed, lateral
-offset and lane, the learned ``(path, speed)`` and the rule-based planner's in the same state,
+rolls the learned planner (``--planner``: any of ``run.make_planners``) out over them, and
+for the first ``--show`` scenes that end in a ``--kind`` collision prints, for the ``--before``
+decisions up to it: the ego's speed, lateral offset and lane, its ``(path, speed)`` and the rule-based planner's in the same state,
 whether the rule-based check (``planners.candidate_scores``: every candidate followed over its
 horizon against ``predict_others``) finds the learned choice colliding and when, how many
 allowed candidates it finds collision-free, the nearest walker (station ahead of the ego's
@@ -87,7 +88,11 @@ def main(argv: list[str]) -> None:
     over = dict(a[len("--config.") :].split("=", 1) for a in argv if a.startswith("--config."))
     cfg, _, _, nets, net_params = R.load_workdir(wd, over)
     env, p, k_scenes = st.variant_scenes(cfg, variant, jax.random.PRNGKey(seed), n)
-    plan = pl.learned_planner(nets, net_params)
+    name = opt(argv, "planner", "learned")
+    every = R.make_planners(env, nets, net_params)
+    if name not in every:
+        raise SystemExit(f"--planner={name!r} is invalid: must be one of {list(every)}")
+    plan = every[name]
     keys = jax.vmap(jax.random.split)(jax.random.split(k_scenes, n))
 
     @jax.jit
@@ -99,7 +104,7 @@ def main(argv: list[str]) -> None:
     ck = np.asarray(tr.collision_kind)
     code = COLLISION_KINDS.index(kind)
     hits = np.where((ck == code).any(axis=1))[0]
-    print(f"{variant}: {len(hits)} of {n} learned scenes end in a {kind} collision")
+    print(f"{variant}: {len(hits)} of {n} {name} scenes end in a {kind} collision")
 
     @jax.jit
     def trace_one(k, pb):
