@@ -8,9 +8,10 @@ Draws the stage's scenes of ``--variant`` (``jaxplan.evaluation.stress.variant_s
 ``PRNGKey(seed)``: the scenes ``eval.py --only=stress --seed=SEED`` and the suite's exam run),
 rolls the learned planner (``--planner``: any of ``run.make_planners``) out over them, and
 for the first ``--show`` scenes that end in a ``--kind`` collision prints, for the ``--before``
-decisions up to it: the ego's speed, lateral offset and lane, its ``(path, speed)`` and the rule-based planner's in the same state,
-whether the rule-based check (``planners.candidate_scores``: every candidate followed over its
-horizon against ``predict_others``) finds the learned choice colliding and when, how many
+decisions up to it: the ego's speed, lateral offset and lane, its ``(path, speed)`` and the
+rule-based planner's in the same state, whether the rule-based check
+(``planners.candidate_scores``: every candidate followed over its horizon against
+``predict_others``) finds the planner's choice colliding and when, how many
 allowed candidates it finds collision-free, the nearest walker (station ahead of the ego's
 centre, lateral offset, whether it occupies or claims a lane the ego is in), and what the
 lane-keep input says of the front object (flag, bumper gap). ``--config.KEY=VALUE`` changes
