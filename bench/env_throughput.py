@@ -31,13 +31,15 @@ says it was skipped.
 
 The last line printed is one JSON object for B = 4096 (or the largest batch run if 4096 was not
 requested) with keys ``batch``, ``env_steps_per_s``, ``vehicle_seconds_per_s``, ``devices``,
-``step``, ``lane_change_check``, ``refill``; ``--json`` prints only that line.
+``step``, ``lane_change_check``, ``walker_shield``, ``refill``; ``--json`` prints only that
+line.
 
 ``--lane_change_check`` turns on the observation's lane-change gap check (``configs/default.py``
-and ``EnvConfig()`` have it on; this benchmark steps it off unless asked).
+and ``EnvConfig()`` have it on; this benchmark steps it off unless asked), ``--walker_shield``
+the masks' walker shield (the same).
 
 Usage: ``python bench/env_throughput.py [--batches=1,256,4096,16384] [--devices=N]
-[--step=batch|vmap] [--refill=K] [--lane_change_check] [--json]``
+[--step=batch|vmap] [--refill=K] [--lane_change_check] [--walker_shield] [--json]``
 """
 
 from __future__ import annotations
@@ -75,6 +77,12 @@ def parse_args(argv=None):
         action="store_true",
         help="the observation's lane-change gap check on (EnvConfig.lane_change_check, as in "
         "configs/default.py; off here unless this flag asks for it)",
+    )
+    ap.add_argument(
+        "--walker_shield",
+        action="store_true",
+        help="the masks' walker shield on (EnvConfig.walker_shield, as in configs/default.py; "
+        "off here unless this flag asks for it)",
     )
     ap.add_argument(
         "--refill",
@@ -117,6 +125,7 @@ def bench_jaxplan(
     mode: str = "batch",
     lane_change_check: bool = False,
     refill: int | float = 1 / 16,
+    walker_shield: bool = False,
 ) -> dict:
     import jax
     import jax.numpy as jnp
@@ -126,7 +135,13 @@ def bench_jaxplan(
     from jaxplan.planning.candidates import CandidateSpec
     from jaxplan.sim.env import EnvConfig, TrafficEnv
 
-    env = TrafficEnv(EnvConfig(spec=CandidateSpec(), lane_change_check=lane_change_check))
+    env = TrafficEnv(
+        EnvConfig(
+            spec=CandidateSpec(),
+            lane_change_check=lane_change_check,
+            walker_shield=walker_shield,
+        )
+    )
     num_path, num_speed = env.num_actions
     params = jax.tree.map(jnp.asarray, env.default_params())
     devices = jax.devices()
@@ -191,6 +206,7 @@ def bench_jaxplan(
         "devices": len(devices),
         "step": mode,
         "lane_change_check": lane_change_check,
+        "walker_shield": walker_shield,
         "refill": refill,
         "wall_s": wall,
         "compile_s": compile_s,
@@ -252,6 +268,7 @@ def main(argv=None) -> dict:
             args.step,
             args.lane_change_check,
             args.refill,
+            args.walker_shield,
         )
         rows.append(r)
         say(

@@ -50,7 +50,7 @@ SIZES = (
 VARIANTS = ("pedestrians", "hard")
 SCENES = 200  # per variant
 DECISIONS = 40  # 20 s per scene
-PLANNERS = run.PLANNERS + ("reckless",)
+PLANNERS = run.PLANNERS + ("learned+check", "reckless")
 # The bound: the learned planner's collision rate may exceed the rule-based planner's by MARGIN
 # (a fraction of the scenes), and at most PED_AT_FAULT of the scenes may end with the ego hitting
 # a walker. Today's planner is at 6.0% / 6.0% on the pedestrians (the rule-based one at 0); the
@@ -62,6 +62,9 @@ MARGIN = 0.10
 PED_AT_FAULT = 0.10
 TARGET_MARGIN = 0.0  # issue 35: learned collisions <= the rule-based planner's
 TARGET_PED_AT_FAULT = 0.0  # and no ego-at-fault pedestrian collision
+# The learned planner behind the rule-based planner's check (planners.checked_planner) is held
+# to the rule-based planner's rate plus CHECK_MARGIN (2 scenes of 200): it takes the same check.
+CHECK_MARGIN = 0.01
 
 
 class _WithReckless(run.Programs):
@@ -142,6 +145,11 @@ def test_learned_planner_within_the_regression_bound(stressed):
 def test_the_bound_fails_a_reckless_planner(stressed):
     failed = _failures(stressed, "reckless", MARGIN, PED_AT_FAULT)
     assert all(failed.values()), failed
+
+
+def test_checked_planner_within_the_rule_based_rate(stressed):
+    failed = _failures(stressed, "learned+check", CHECK_MARGIN, TARGET_PED_AT_FAULT)
+    assert not any(failed.values()), failed
 
 
 @pytest.mark.xfail(reason="issue 35: the learned planner hits walkers the rule-based one avoids")

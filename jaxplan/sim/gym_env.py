@@ -20,7 +20,10 @@ gives :class:`VectorTrafficEnv`, which steps all N scenes in one call of the jit
   physical bounds of unclipped entries could ever bite), ``"lk_paths"`` (``(C_p, LK_DIM)``:
   the lane-keep input for each path candidate, ``"lk"`` being the lane-keeping one's; a
   client that decides the path first picks its row), ``"path_mask"`` and ``"speed_mask"``
-  (``MultiBinary``, 1 where allowed), ``"lane"`` (the lane the ego is nearest to, 0 = leftmost)
+  (``MultiBinary``, 1 where allowed), ``"walker_clear"`` (``(C_p, C_s)``, 1 where a candidate
+  keeps clear of the walkers: ``env.walker_shield``, all 1 when off; the path mask already
+  leaves out the paths without a clear speed, and a client that decides the path first takes
+  the speeds of its row), ``"lane"`` (the lane the ego is nearest to, 0 = leftmost)
   and ``"target_lane"`` (the lane relative lane actions count from, ``TrafficEnv.ref_lane``: the
   one its last decision heads for, held within one lane of ``"lane"``);
 * reward: eq. 21 (what ``TrafficEnv.step`` returns) as ``np.float32`` from every form (the
@@ -218,6 +221,7 @@ def _gym_obs(env: TrafficEnv, obs: features.Observation, state, params: EnvParam
         "lk_paths": jnp.clip(obs.lk_paths, lk_lo, lk_hi),
         "path_mask": obs.path_mask.astype(jnp.int8),
         "speed_mask": obs.speed_mask.astype(jnp.int8),
+        "walker_clear": obs.walker_clear.astype(jnp.int8),
         "lane": nearest_lane(ego.l, params.num_lanes, params.lane_width).astype(jnp.int32),
         "target_lane": env.ref_lane(ego, params),
     }
@@ -331,6 +335,7 @@ def _spaces(env: TrafficEnv) -> tuple[spaces.MultiDiscrete, spaces.Dict]:
             ),
             "path_mask": spaces.MultiBinary(num_path),
             "speed_mask": spaces.MultiBinary(num_speed),
+            "walker_clear": spaces.MultiBinary([num_path, num_speed]),
             "lane": spaces.Discrete(lanes),
             "target_lane": spaces.Discrete(lanes),
         }
