@@ -95,7 +95,10 @@ EPISODE_SECONDS = 50.0  # H_d, episode length before truncation [s]
 EPISODE_DECISIONS = round(EPISODE_SECONDS / (DECISION_STEPS * PLANNING_PERIOD))  # H_d / T_d [-]
 REWARD_SPLIT = "modular"  # per-network rewards: paper, full, lc_full, modular (sim.reward) [-]
 LANE_CHANGE_CHECK = True  # the observation's path mask hides changes without eq. 22's gaps [-]
-WALKER_SHIELD = True  # the masks hide candidates that run into a walker's predicted path [-]
+# The masks hide candidates that run into a walker's predicted path. Off in the default: seed 2
+# trained with it never changed lane in the curved and interaction scenes, without it it did
+# (docs/experiments/walker_shield.md).
+WALKER_SHIELD = False  # [-]
 ROAD_SAMPLES = 64  # default length of the road-curvature table road_kappa [-]
 RING_LENGTH = 400.0  # default period of the ring road [m]
 

@@ -1,8 +1,9 @@
 """The walker shield (``env.walker_shield``) and the fault of a walker contact, by hand.
 
-The shield hides the candidates that run into a walker's predicted position within their
-horizon (``TrafficEnv.walker_clear``); where every allowed candidate does, it keeps those whose
-first contact comes last. Here the contacts are recomputed in numpy from the candidates'
+The shield (off in the default config; ``--config.env.walker_shield=true``) hides the
+candidates that run into a walker's predicted position within their horizon
+(``TrafficEnv.walker_clear``); where every allowed candidate does, it keeps those whose first
+contact comes last. Here the contacts are recomputed in numpy from the candidates'
 samples (``env.candidates``, tested on their own in tests/test_candidates.py) and each walker
 moving at constant velocity (``vl = 0``: its lateral offset stays), with the disc-rectangle
 distance written out below, and the scene of the stress traces (a walker walking head-on at a
@@ -36,9 +37,10 @@ RADIUS = 0.3
 @pytest.fixture(scope="module")
 def envs():
     cfg = cfglib.parse_args(["--config=default", "--config.env.num_vehicles=3"])[0]
-    assert cfg.env.walker_shield is True  # the default turns the shield on
+    assert cfg.env.walker_shield is False  # the default leaves the shield off
     env, base = env_from_config(cfg)
-    off = TrafficEnv(dataclasses.replace(env.cfg, walker_shield=False))
+    off = env
+    env = TrafficEnv(dataclasses.replace(off.cfg, walker_shield=True))
     base = base.replace(
         num_lanes=jnp.float32(2),
         lane_width=jnp.float32(LW),

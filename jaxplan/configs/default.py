@@ -43,7 +43,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.env.curve_prob = 0.5  # chance that a training road has bends (else straight) [-]
     c.env.min_radius = 40.0  # sharpest bend of a training road (radius) [m]
     c.env.lane_change_check = params.LANE_CHANGE_CHECK  # mask changes without eq. 22's gaps [-]
-    c.env.walker_shield = params.WALKER_SHIELD  # mask candidates that run into a walker [-]
+    c.env.walker_shield = params.WALKER_SHIELD  # mask candidates that hit a walker; off [-]
 
     # Reward (eqs. 21-25).
     c.reward = ml_collections.ConfigDict(params.section("reward"))  # EnvParams fields
