@@ -14,6 +14,9 @@ What it asserts:
   every scene that ended in a collision;
 * a regression bound on the learned planner's safety (:data:`MARGIN`, :data:`PED_AT_FAULT`),
   which a reckless planner fails by far (the exam has teeth);
+* the learned planner behind the rule-based planner's check (``learned+check``,
+  ``planners.checked_planner``) within the rule-based planner's rate plus :data:`CHECK_MARGIN`
+  and without an ego-at-fault walker collision;
 * issue 35's target (learned <= rule-based, no ego-at-fault pedestrian collision), expected
   to fail today (``xfail``, not strict): it reports XPASS once the planner meets it, the cue
   to tighten the bound above to it.
@@ -27,9 +30,10 @@ pedestrians    6.0%       0.0%        1.5%       98.0%
 hard           2.0%       0.0%        2.5%       99.0%
 =============  =========  ==========  =========  ========
 
-Every one of the learned planner's 12 collisions among the pedestrians is a walker, the ego at
-fault (``sim.env.collision_kind`` counts every pedestrian and parked-car contact as the ego's
-fault, even at a standstill): the failure issue 35 describes, at this training size too.
+Every one of the learned planner's 12 collisions among the pedestrians is a walker (then counted
+as the ego's fault even at a standstill; since 2026-12-25 a walker who walks into a standing ego
+is not): the failure issue 35 describes, at this training size too
+(docs/experiments/walker_shield.md traces it on a full training).
 """
 
 import jax
