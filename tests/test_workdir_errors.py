@@ -449,6 +449,7 @@ def test_eval_config_overrides_go_to_their_own_folder(copy, capsys):
         ("--sweep_planners=learned,learned", ["('learned', 'learned')", "each once"]),
         ("--stress_variants=hard,fog", ["'fog'", "pedestrians", "each once"]),
         ("--stress_variants=hard,hard", ["('hard', 'hard')", "each once"]),
+        ("--stress_planners=learned,fancy", ["'fancy'", "learned+check", "each once"]),
     ],
 )
 def test_eval_bad_out_or_override_is_one_line_error(arg, words, copy, capsys):

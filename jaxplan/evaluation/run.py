@@ -570,6 +570,21 @@ def _some_of(chosen: tuple[str, ...], names: tuple[str, ...], what: str, option:
     return chosen
 
 
+def _check_stress(variants: tuple[str, ...] | None, planners: tuple[str, ...]):
+    """The stress stage's planners, checked, after its variants (None: all) are checked."""
+    if variants is not None:
+        from jaxplan.evaluation.stress import VARIANTS
+
+        _some_of(tuple(variants), tuple(VARIANTS), "variant", "stress_variants", "the variants")
+    return _some_of(
+        tuple(planners),
+        PLANNERS + EXTRA_PLANNERS,
+        "planner",
+        "stress_planners",
+        "the stress stage's planners",
+    )
+
+
 def evaluate(
     workdir: str | pathlib.Path,
     only: tuple[str, ...] = EXPERIMENTS,
@@ -628,19 +643,7 @@ def evaluate(
     sweep_planners = _some_of(
         tuple(sweep_planners), PLANNERS, "planner", "sweep_planners", "the sweep's planners"
     )
-    stress_planners = _some_of(
-        tuple(stress_planners),
-        PLANNERS + EXTRA_PLANNERS,
-        "planner",
-        "stress_planners",
-        "the stress stage's planners",
-    )
-    if stress_variants is not None:
-        from jaxplan.evaluation.stress import VARIANTS
-
-        _some_of(
-            tuple(stress_variants), tuple(VARIANTS), "variant", "stress_variants", "the variants"
-        )
+    stress_planners = _check_stress(stress_variants, stress_planners)
     wd = pathlib.Path(workdir)
     if not out or pathlib.PurePath(out).name != out or out in (".", ".."):
         raise ValueError(f"out={out!r} is invalid: must be a plain folder name, like 'eval'")
