@@ -31,7 +31,6 @@ checkpoint (a workdir every process can read: one machine, or a shared filesyste
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import os
 import pathlib
@@ -500,14 +499,8 @@ def run_phase(plan: _Plan, p_idx: int, runner: Any, loop: _Loop) -> Any:
     tc = plan.cfg.train
     trainer = plan.builders[p_idx]
     first, end = int(plan.offsets[p_idx]), int(plan.offsets[p_idx + 1])
-    # Several seeds: one program that runs each seed's chunk in turn (lax.map), the chunk
-    # compiled once for all. jax.vmap over the seeds compiled for minutes on the default config
-    # and then never returned (docs/experiments/plateau_and_seeds.md); on 2 cores one seed's
-    # chunk already keeps both busy, so a batch of seeds would gain little wall time.
     step_fn = jax.jit(
-        trainer.update_chunk
-        if tc.num_seeds == 1
-        else functools.partial(jax.lax.map, trainer.update_chunk),
+        trainer.update_chunk if tc.num_seeds == 1 else jax.vmap(trainer.update_chunk),
         donate_argnums=0,
     )
     phase_rows = [r for r in read(plan.log_path) if r.get("phase") == p_idx]

@@ -30,10 +30,13 @@ def test_each_seed_of_a_multi_seed_run_is_a_workdir(tmp_path):
     a, b = (np.concatenate([np.ravel(x) for x in jax.tree.leaves(p)]) for p in params)
     assert a.shape == b.shape and not np.array_equal(a, b)
     # Seed 1 stands for the one-seed run of seed 1: the same config (but num_seeds), and the
-    # same networks to the bit (the seeds' chunks run in turn in one program, lax.map).
+    # same networks but for the drift of the vmapped program's float rounding over 40 PPO
+    # updates (measured: a mean |difference| well below the one between two seeds).
     one = cfglib.parse_args([TWO[0], "--config.seed=1"])[0]
     assert cfglib.to_json(one) == cfglib.to_json(cfgs[1])
     experiment.train(one, tmp_path / "one", progress=False)
     _, _, _, _, p1 = load_workdir(tmp_path / "one")
     c = np.concatenate([np.ravel(x) for x in jax.tree.leaves(p1)])
-    np.testing.assert_array_equal(b, c)
+    same, other = float(np.abs(b - c).mean()), float(np.abs(a - b).mean())
+    print(f"mean |seed 1 - one-seed run| {same:.2e}, |seed 0 - seed 1| {other:.2e}")
+    assert same < 0.2 * other, (same, other)
