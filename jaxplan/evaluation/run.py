@@ -50,6 +50,7 @@ __all__ = [
     "evaluate",
     "load_workdir",
     "make_planners",
+    "NETWORK_PLANNERS",
     "network_planner",
     "Programs",
     "Progress",
@@ -112,23 +113,26 @@ def load_workdir(workdir: str | pathlib.Path, overrides: dict[str, str] | None =
     return cfg, env, base, nets, params
 
 
+# The planners that decide with the networks, by name: ``f(env, nets, params) -> Planner``.
+NETWORK_PLANNERS = {
+    "learned": lambda env, nets, params: pl.learned_planner(nets, params),
+    "learned+check": pl.checked_planner,
+}
+
+
 def make_planners(env: TrafficEnv, nets: Networks, params: dict) -> dict:
     """Every planner by name: :data:`PLANNERS` and :data:`EXTRA_PLANNERS`."""
     return {
-        "learned": pl.learned_planner(nets, params),
+        "learned": network_planner(env, "learned", nets, params),
         "rule-based": pl.rule_based_planner(env),
         "IDM+MOBIL": pl.idm_mobil_planner(env),
-        "learned+check": pl.checked_planner(env, nets, params),
+        "learned+check": network_planner(env, "learned+check", nets, params),
     }
 
 
 def network_planner(env: TrafficEnv, name: str, nets: Networks, params: dict):
-    """Planner ``name`` of the networks with ``params``, or None for a planner without them."""
-    if name == "learned":
-        return pl.learned_planner(nets, params)
-    if name == "learned+check":
-        return pl.checked_planner(env, nets, params)
-    return None
+    """Planner ``name`` (of :data:`NETWORK_PLANNERS`) of the networks with ``params``."""
+    return NETWORK_PLANNERS[name](env, nets, params)
 
 
 class BoundProgram:
@@ -226,7 +230,7 @@ class Programs:
         weights as constants each workdir compiled its own: docs/experiments/perf_history.md,
         "2026-12-20 late").
         """
-        if network_planner(env, name, self.nets, self.net_params) is None:
+        if name not in NETWORK_PLANNERS:
             plan = self.planners(env)[name]
             return jax.jit(lambda *args: body(plan, *args))
         nets = self.nets
